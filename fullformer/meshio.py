@@ -1,0 +1,204 @@
+"""The toolkit's one mesh loader: OBJ, OFF, PLY, STL, GLB/GLTF -> a validated ``trimesh.Trimesh``.
+
+Real ShapeNet files are messy (multi-group OBJ, missing ``.mtl``, polygons, duplicated vertices, broken
+files). Everything that is wrong with a file raises :class:`MeshError`, whose message names the file and the
+problem, so batch jobs can record it and go on.
+
+OBJ is parsed by a strict reader of our own (faster than trimesh's for ShapeNet-size files, and it detects
+truncation, bad indices and non-numeric coordinates instead of silently dropping them); it ignores
+materials, so a missing ``.mtl`` never matters. Other formats go through trimesh, with scenes merged into
+one mesh.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+
+
+class MeshError(Exception):
+    """A mesh file cannot be used. ``path`` is the file, ``problem`` says what is wrong."""
+
+    def __init__(self, path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+def file_sha256(path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(chunk_bytes), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def load_mesh(path, merge_vertices: bool = True) -> trimesh.Trimesh:
+    """Load and validate a mesh file.
+
+    Returns a ``trimesh.Trimesh`` in the file's own coordinates (source units), all parts merged, duplicated
+    vertices merged when ``merge_vertices``. ``mesh.metadata`` holds ``source_path`` and ``parts`` (number of
+    OBJ objects/groups or scene geometries).
+
+    Raises MeshError for: a missing path, a directory, an empty or unreadable file, a truncated or
+    malformed file, NaN/inf coordinates, face indices out of range, no faces, zero total area.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise MeshError(path, "no such file")
+    if path.is_dir():
+        raise MeshError(path, "is a directory, expected a mesh file")
+    suffix = path.suffix.lower()
+    if suffix not in SUPPORTED_SUFFIXES:
+        raise MeshError(path, f"unsupported format {suffix!r} (supported: {', '.join(SUPPORTED_SUFFIXES)})")
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise MeshError(path, f"cannot stat file ({exc})") from exc
+    if size == 0:
+        raise MeshError(path, "empty file")
+
+    if suffix == ".obj":
+        vertices, faces, parts = _read_obj(path)
+    else:
+        vertices, faces, parts = _read_with_trimesh(path, suffix)
+    _validate_arrays(path, vertices, faces)
+
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    if merge_vertices:
+        mesh.merge_vertices()
+    area = float(mesh.area)
+    if not np.isfinite(area) or area <= 0.0:
+        raise MeshError(path, f"zero total surface area ({len(mesh.faces)} faces, all degenerate)")
+    mesh.metadata["source_path"] = str(path)
+    mesh.metadata["parts"] = int(parts)
+    return mesh
+
+
+def _validate_arrays(path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    if len(vertices) == 0:
+        raise MeshError(path, "no vertices")
+    if len(faces) == 0:
+        raise MeshError(path, "no faces")
+    if not np.all(np.isfinite(vertices)):
+        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
+        raise MeshError(path, f"{bad} vertices have NaN or infinite coordinates")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise MeshError(path, f"face index out of range (indices {faces.min()}..{faces.max()}, "
+                              f"{len(vertices)} vertices)")
+
+
+def _read_obj(path: Path):
+    """Strict OBJ reader: returns vertices (V, 3) float64, triangles (F, 3) int64, number of parts."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(path, f"cannot read file ({exc})") from exc
+    if b"\x00" in raw[:4096]:
+        raise MeshError(path, "binary data in an OBJ file (not a text mesh)")
+    text = raw.decode("utf-8", errors="replace")
+    vertex_rows: list[str] = []
+    face_rows: list[tuple[int, str]] = []
+    groups = set()
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if line.startswith("v "):
+            vertex_rows.append(line)
+        elif line.startswith("f "):
+            face_rows.append((lineno, line))
+        elif line.startswith(("o ", "g ")):
+            groups.add(line.strip())
+    if not vertex_rows and not face_rows:
+        raise MeshError(path, "not an OBJ mesh (no 'v' or 'f' lines)")
+
+    vertices = np.empty((len(vertex_rows), 3))
+    for i, line in enumerate(vertex_rows):
+        parts = line.split()
+        if len(parts) < 4:
+            raise MeshError(path, f"malformed vertex line {line!r} (truncated file?)")
+        try:
+            vertices[i] = (float(parts[1]), float(parts[2]), float(parts[3]))
+        except ValueError as exc:
+            raise MeshError(path, f"malformed vertex line {line!r}") from exc
+
+    n_vertices = len(vertices)
+    triangles: list[tuple[int, int, int]] = []
+    for lineno, line in face_rows:
+        refs = line.split()[1:]
+        if len(refs) < 3:
+            raise MeshError(path, f"line {lineno}: face with fewer than 3 vertices {line!r} (truncated file?)")
+        try:
+            idx = [int(r.split("/", 1)[0]) for r in refs]
+        except ValueError as exc:
+            raise MeshError(path, f"line {lineno}: malformed face {line!r}") from exc
+        # OBJ indices are 1-based; negative ones count back from the vertices read so far.
+        resolved = []
+        for k in idx:
+            if k == 0:
+                raise MeshError(path, f"line {lineno}: face index 0 (OBJ indices start at 1)")
+            resolved.append(k - 1 if k > 0 else n_vertices + k)
+        for j in range(1, len(resolved) - 1):  # fan-triangulate polygons
+            triangles.append((resolved[0], resolved[j], resolved[j + 1]))
+    faces = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    return vertices, faces, max(1, len(groups))
+
+
+def _read_with_trimesh(path: Path, suffix: str):
+    try:
+        loaded = trimesh.load(str(path), file_type=suffix[1:], force=None, process=False)
+    except Exception as exc:  # trimesh raises many types for broken files
+        raise MeshError(path, f"cannot parse {suffix[1:].upper()} file ({type(exc).__name__}: {exc})") from exc
+    if isinstance(loaded, trimesh.Scene):
+        geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        if not geoms:
+            raise MeshError(path, "scene contains no triangle meshes")
+        parts = len(geoms)
+        mesh = trimesh.util.concatenate(geoms)
+    elif isinstance(loaded, trimesh.Trimesh):
+        parts, mesh = 1, loaded
+    else:
+        raise MeshError(path, f"no triangle mesh in file (got {type(loaded).__name__})")
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    return vertices, faces, parts
+
+
+def write_ply_points(path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Write an (N, 3) point cloud as binary PLY, atomically (temp file + rename)."""
+    points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    cloud = trimesh.PointCloud(points, colors=colors)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    cloud.export(str(tmp), file_type="ply")
+    os.replace(tmp, path)
+
+
+def read_points(path) -> np.ndarray:
+    """Read an (N, 3) float32 point cloud from ``.ply`` (vertices) or ``.npz`` (key ``points``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(path, "no such point-cloud file")
+    try:
+        if path.suffix.lower() == ".npz":
+            with np.load(path) as data:
+                if "points" not in data:
+                    raise MeshError(path, f"npz has no 'points' key (keys: {sorted(data.keys())})")
+                pts = np.asarray(data["points"], dtype=np.float32)
+        else:
+            loaded = trimesh.load(str(path), process=False)
+            pts = np.asarray(loaded.vertices, dtype=np.float32)
+    except MeshError:
+        raise
+    except Exception as exc:
+        raise MeshError(path, f"cannot read point cloud ({type(exc).__name__}: {exc})") from exc
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise MeshError(path, f"expected an (N, 3) point cloud, got shape {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise MeshError(path, "point cloud has NaN or infinite coordinates")
+    return pts
