@@ -82,7 +82,7 @@ def _build(cls, data: dict, origin: str, prefix: str):
         key = unknown[0]
         close = difflib.get_close_matches(key, list(fields), n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else f"; known keys: {', '.join(fields)}"
-        raise ConfigError(f"{origin}: unknown config key {prefix}{key!r}{hint}")
+        raise ConfigError(f"{origin}: unknown config key '{prefix}{key}'{hint}")
     kwargs = {}
     for name, value in data.items():
         hint = hints[name]

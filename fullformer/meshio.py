@@ -4,15 +4,16 @@ Real ShapeNet files are messy (multi-group OBJ, missing ``.mtl``, polygons, dupl
 files). Everything that is wrong with a file raises :class:`MeshError`, whose message names the file and the
 problem, so batch jobs can record it and go on.
 
-OBJ is parsed by a strict reader of our own (faster than trimesh's for ShapeNet-size files, and it detects
-truncation, bad indices and non-numeric coordinates instead of silently dropping them); it ignores
-materials, so a missing ``.mtl`` never matters. Other formats go through trimesh, with scenes merged into
+OBJ is parsed by a strict, vectorised reader of our own (about as fast as trimesh's, but it detects
+truncation, bad indices and non-numeric coordinates instead of silently dropping or mis-reading them, and
+it keeps every group); it ignores materials, so a missing ``.mtl`` never matters. Other formats go through trimesh, with scenes merged into
 one mesh.
 """
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +96,11 @@ def _validate_arrays(path, vertices: np.ndarray, faces: np.ndarray) -> None:
 
 
 def _read_obj(path: Path):
-    """Strict OBJ reader: returns vertices (V, 3) float64, triangles (F, 3) int64, number of parts."""
+    """Strict OBJ reader: returns vertices (V, 3) float64, triangles (F, 3) int64, number of parts.
+
+    Vectorised: lines are classified in one pass, numbers converted in bulk, polygons fan-triangulated per
+    polygon size. Any malformed line raises MeshError with its line number.
+    """
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -103,49 +108,87 @@ def _read_obj(path: Path):
     if b"\x00" in raw[:4096]:
         raise MeshError(path, "binary data in an OBJ file (not a text mesh)")
     text = raw.decode("utf-8", errors="replace")
-    vertex_rows: list[str] = []
-    face_rows: list[tuple[int, str]] = []
-    groups = set()
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        if line.startswith("v "):
-            vertex_rows.append(line)
-        elif line.startswith("f "):
-            face_rows.append((lineno, line))
-        elif line.startswith(("o ", "g ")):
-            groups.add(line.strip())
+    # One regex pass per line kind (C speed); line numbers only matter for error messages.
+    vertex_rows = _OBJ_V.findall(text)
+    face_rows = _OBJ_F.findall(text)
     if not vertex_rows and not face_rows:
         raise MeshError(path, "not an OBJ mesh (no 'v' or 'f' lines)")
-
-    vertices = np.empty((len(vertex_rows), 3))
-    for i, line in enumerate(vertex_rows):
-        parts = line.split()
-        if len(parts) < 4:
-            raise MeshError(path, f"malformed vertex line {line!r} (truncated file?)")
-        try:
-            vertices[i] = (float(parts[1]), float(parts[2]), float(parts[3]))
-        except ValueError as exc:
-            raise MeshError(path, f"malformed vertex line {line!r}") from exc
-
-    n_vertices = len(vertices)
-    triangles: list[tuple[int, int, int]] = []
-    for lineno, line in face_rows:
-        refs = line.split()[1:]
-        if len(refs) < 3:
-            raise MeshError(path, f"line {lineno}: face with fewer than 3 vertices {line!r} (truncated file?)")
-        try:
-            idx = [int(r.split("/", 1)[0]) for r in refs]
-        except ValueError as exc:
-            raise MeshError(path, f"line {lineno}: malformed face {line!r}") from exc
-        # OBJ indices are 1-based; negative ones count back from the vertices read so far.
-        resolved = []
-        for k in idx:
-            if k == 0:
-                raise MeshError(path, f"line {lineno}: face index 0 (OBJ indices start at 1)")
-            resolved.append(k - 1 if k > 0 else n_vertices + k)
-        for j in range(1, len(resolved) - 1):  # fan-triangulate polygons
-            triangles.append((resolved[0], resolved[j], resolved[j + 1]))
-    faces = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    groups = set(_OBJ_GROUP.findall(text))
+    vertices = _parse_obj_vertices(path, vertex_rows)
+    faces = _parse_obj_faces(path, text, face_rows)
     return vertices, faces, max(1, len(groups))
+
+
+_OBJ_V = re.compile(r"^v[ \t]+(.*)$", re.M)
+_OBJ_F = re.compile(r"^f[ \t]+(.*)$", re.M)
+_OBJ_GROUP = re.compile(r"^[og][ \t]+(.*)$", re.M)
+_OBJ_SLASH = re.compile(r"/\S*")
+
+
+def _parse_obj_vertices(path: Path, rows: list[str]) -> np.ndarray:
+    split = [r.split() for r in rows]
+    lengths = np.fromiter(map(len, split), dtype=np.int64, count=len(split))
+    if len(split) and lengths.min() < 3:
+        bad = rows[int(np.argmax(lengths < 3))]
+        raise MeshError(path, f"malformed vertex line 'v {bad}' (truncated file?)")
+    # x y z [w | r g b]: keep the first three numbers
+    flat = [t for s in split for t in s[:3]]
+    try:
+        return np.array(flat, dtype=np.float64).reshape(-1, 3)
+    except ValueError:
+        for r, s in zip(rows, split):
+            try:
+                [float(t) for t in s[:3]]
+            except ValueError:
+                raise MeshError(path, f"malformed vertex line 'v {r}'") from None
+        raise
+
+
+def _parse_obj_faces(path: Path, text: str, rows: list[str]) -> np.ndarray:
+    if not rows:
+        return np.zeros((0, 3), dtype=np.int64)
+
+    def lineno(i):  # only for error messages
+        match = next(m for k, m in enumerate(_OBJ_F.finditer(text)) if k == i)
+        return text.count("\n", 0, match.start()) + 1
+
+    split = [r.split() for r in _OBJ_SLASH.sub("", "\n".join(rows)).split("\n")]  # "v/vt/vn" -> "v"
+    lengths = np.fromiter(map(len, split), dtype=np.int64, count=len(split))
+    if lengths.min() < 3:
+        i = int(np.argmax(lengths < 3))
+        raise MeshError(path, f"line {lineno(i)}: face with fewer than 3 vertices 'f {rows[i]}' (truncated file?)")
+    try:
+        flat = np.array([t for s in split for t in s], dtype=np.int64)
+    except ValueError:
+        for i, s in enumerate(split):
+            try:
+                [int(t) for t in s]
+            except ValueError:
+                raise MeshError(path, f"line {lineno(i)}: malformed face 'f {rows[i]}'") from None
+        raise
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    row_of = np.repeat(np.arange(len(rows)), lengths)
+    if np.any(flat == 0):
+        i = int(row_of[np.argmax(flat == 0)])
+        raise MeshError(path, f"line {lineno(i)}: face index 0 (OBJ indices start at 1)")
+    if np.any(flat < 0):
+        # Negative indices count back from the vertices defined so far (rare; worth a second pass).
+        v_starts = np.array([m.start() for m in _OBJ_V.finditer(text)], dtype=np.int64)
+        f_starts = np.array([m.start() for m in _OBJ_F.finditer(text)], dtype=np.int64)
+        n_before = np.searchsorted(v_starts, f_starts)
+        flat = np.where(flat > 0, flat, n_before[row_of] + flat + 1)
+    flat = flat - 1  # OBJ indices are 1-based
+    if len(np.unique(lengths)) == 1 and lengths[0] == 3:
+        return flat.reshape(-1, 3)
+    triangles, owners = [], []
+    for n in np.unique(lengths):  # fan-triangulate polygons of each size at once
+        rows_n = np.flatnonzero(lengths == n)
+        poly = flat[starts[rows_n][:, None] + np.arange(n)]
+        for j in range(1, n - 1):
+            triangles.append(np.stack([poly[:, 0], poly[:, j], poly[:, j + 1]], axis=1))
+            owners.append(rows_n * 1000 + j)  # keep file order: by row, then fan position
+    order = np.argsort(np.concatenate(owners), kind="stable")
+    return np.concatenate(triangles)[order]
 
 
 def _read_with_trimesh(path: Path, suffix: str):

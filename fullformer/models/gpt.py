@@ -1,0 +1,255 @@
+"""The latent transformer: a nanoGPT-style decoder-only GPT over VQUDF token sequences.
+
+Vocabulary: the V codebook indices ``0 .. V-1`` plus two specials with their own ids, ``[START] = V`` and
+``[END] = V + 1`` (taming-transformers shares the start token with code 0; we do not). A shape of K^3 codes
+``c_0 .. c_{K^3-1}`` (order: :mod:`fullformer.data.tokens`) is the sequence ``[START] c_0 .. c_{K^3-1} [END]``;
+the model reads ``[START] c_0 .. c_{K^3-1}`` (K^3 + 1 tokens) and predicts ``c_0 .. c_{K^3-1} [END]``.
+
+Learned absolute positions, pre-LayerNorm blocks, attention through
+:func:`torch.nn.functional.scaled_dot_product_attention`, tied input/output embeddings, and a :class:`KVCache`
+so sampling costs one token of compute per step instead of the whole prefix.
+
+Optional input corruption (``keep < 1``), as in the authors' released code: during training each input
+code is replaced by a uniformly random code with probability ``1 - keep``; targets stay the true codes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+@dataclass
+class GPTModelConfig:
+    """Architecture. ``codebook_size`` and ``grid_size`` must match the token set (checked at training)."""
+
+    codebook_size: int = 64       # V: VQUDF codes; vocab = V + 2 ([START] = V, [END] = V + 1)
+    grid_size: int = 8            # K: a shape is K^3 tokens
+    block_size: int = 514         # context length, >= K^3 + 1 (K^3 + 2 leaves room for [END])
+    n_layer: int = 4
+    n_head: int = 4
+    n_embd: int = 128
+    dropout: float = 0.0
+    bias: bool = True
+    keep: float = 1.0             # input-token keep rate in training (authors' code: 0.3); 1.0 = off
+
+    @property
+    def vocab_size(self) -> int:
+        return self.codebook_size + 2
+
+    @property
+    def start_id(self) -> int:
+        return self.codebook_size
+
+    @property
+    def end_id(self) -> int:
+        return self.codebook_size + 1
+
+    @property
+    def sequence_length(self) -> int:
+        return self.grid_size ** 3
+
+
+@dataclass
+class GPTTrainConfig:
+    """Optimisation settings of the transformer task (the shared loop in ``fullformer.train`` runs them)."""
+
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    betas: tuple[float, ...] = (0.9, 0.95)
+    grad_clip: float = 1.0
+    warmup_steps: int = 50
+    min_lr_ratio: float = 0.1     # cosine decay to lr * min_lr_ratio at max_steps
+    batch_size: int = 8
+    max_steps: int = 2000
+    eval_every: int = 200
+    eval_batches: int = 4
+    checkpoint_every: int = 200
+    log_every: int = 10
+    amp: str = "auto"             # auto / off / bf16 / fp16 (CUDA only)
+    seed: int = 0
+    device: str = "auto"
+    num_workers: int = 0
+
+
+@dataclass
+class GPTConfig:
+    """A transformer run: ``model`` (architecture) and ``train`` (optimisation). Presets in configs/gpt/."""
+
+    preset_dir: ClassVar[str] = "gpt"
+    model: GPTModelConfig = field(default_factory=GPTModelConfig)
+    train: GPTTrainConfig = field(default_factory=GPTTrainConfig)
+
+
+class KVCache:
+    """Keys and values of every layer for the tokens seen so far.
+
+    k, v: (n_layer, B, n_head, max_len, head_dim); ``length`` tokens are filled.
+    """
+
+    def __init__(self, cfg: GPTModelConfig, batch_size: int, max_len: int, device, dtype=torch.float32):
+        shape = (cfg.n_layer, batch_size, cfg.n_head, max_len, cfg.n_embd // cfg.n_head)
+        self.k = torch.zeros(shape, device=device, dtype=dtype)
+        self.v = torch.zeros(shape, device=device, dtype=dtype)
+        self.length = 0
+        self.max_len = max_len
+
+
+class CausalSelfAttention(nn.Module):
+    def __init__(self, cfg: GPTModelConfig, layer_index: int):
+        super().__init__()
+        self.n_head, self.n_embd, self.layer_index = cfg.n_head, cfg.n_embd, layer_index
+        self.qkv = nn.Linear(cfg.n_embd, 3 * cfg.n_embd, bias=cfg.bias)
+        self.proj = nn.Linear(cfg.n_embd, cfg.n_embd, bias=cfg.bias)
+        self.dropout = cfg.dropout
+        self.resid_drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+        """x: (B, T, C) -> (B, T, C). With ``cache`` the T new tokens attend to the cached prefix too."""
+        b, t, c = x.shape
+        q, k, v = self.qkv(x).split(self.n_embd, dim=2)
+        q, k, v = (z.view(b, t, self.n_head, c // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, H, T, D)
+        mask, causal = None, True
+        if cache is not None:
+            past = cache.length
+            cache.k[self.layer_index, :, :, past:past + t] = k
+            cache.v[self.layer_index, :, :, past:past + t] = v
+            k = cache.k[self.layer_index, :, :, :past + t]
+            v = cache.v[self.layer_index, :, :, :past + t]
+            if past > 0:
+                causal = False
+                if t > 1:  # new token i (absolute past + i) sees keys 0 .. past + i
+                    mask = torch.ones(t, past + t, dtype=torch.bool, device=x.device).tril(diagonal=past)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal,
+                                           dropout_p=self.dropout if self.training else 0.0)
+        y = y.transpose(1, 2).contiguous().view(b, t, c)
+        return self.resid_drop(self.proj(y))
+
+
+class Block(nn.Module):
+    def __init__(self, cfg: GPTModelConfig, layer_index: int):
+        super().__init__()
+        self.ln1 = nn.LayerNorm(cfg.n_embd, bias=cfg.bias)
+        self.attn = CausalSelfAttention(cfg, layer_index)
+        self.ln2 = nn.LayerNorm(cfg.n_embd, bias=cfg.bias)
+        self.mlp = nn.Sequential(nn.Linear(cfg.n_embd, 4 * cfg.n_embd, bias=cfg.bias), nn.GELU(),
+                                 nn.Linear(4 * cfg.n_embd, cfg.n_embd, bias=cfg.bias), nn.Dropout(cfg.dropout))
+
+    def forward(self, x, cache=None):
+        x = x + self.attn(self.ln1(x), cache)
+        return x + self.mlp(self.ln2(x))
+
+
+class GPT(nn.Module):
+    def __init__(self, cfg: GPTModelConfig):
+        super().__init__()
+        if cfg.n_embd % cfg.n_head:
+            raise ValueError(f"n_embd {cfg.n_embd} is not divisible by n_head {cfg.n_head}")
+        if cfg.block_size < cfg.sequence_length + 1:
+            raise ValueError(f"block_size {cfg.block_size} < K^3 + 1 = {cfg.sequence_length + 1} "
+                             f"([START] + {cfg.sequence_length} codes for K={cfg.grid_size})")
+        if not 0.0 < cfg.keep <= 1.0:
+            raise ValueError(f"keep must be in (0, 1], got {cfg.keep}")
+        self.cfg = cfg
+        self.tok_emb = nn.Embedding(cfg.vocab_size, cfg.n_embd)
+        self.pos_emb = nn.Embedding(cfg.block_size, cfg.n_embd)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.blocks = nn.ModuleList(Block(cfg, i) for i in range(cfg.n_layer))
+        self.ln_f = nn.LayerNorm(cfg.n_embd, bias=cfg.bias)
+        self.head = nn.Linear(cfg.n_embd, cfg.vocab_size, bias=False)
+        self.head.weight = self.tok_emb.weight  # weight tying (nanoGPT)
+        self.apply(self._init_weights)
+        for name, p in self.named_parameters():  # GPT-2 scaled init of residual projections
+            if name.endswith("attn.proj.weight") or name.endswith("mlp.2.weight"):
+                nn.init.normal_(p, mean=0.0, std=0.02 / math.sqrt(2 * cfg.n_layer))
+
+    @staticmethod
+    def _init_weights(m):
+        if isinstance(m, nn.Linear):
+            nn.init.normal_(m.weight, mean=0.0, std=0.02)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, nn.Embedding):
+            nn.init.normal_(m.weight, mean=0.0, std=0.02)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def new_cache(self, batch_size: int, max_len: int | None = None, device=None, dtype=None) -> KVCache:
+        p = self.tok_emb.weight
+        return KVCache(self.cfg, batch_size, max_len or self.cfg.block_size, device or p.device, dtype or p.dtype)
+
+    def forward(self, idx: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+        """idx: (B, T) token ids -> logits (B, T, vocab_size). With ``cache``, idx continues the cached prefix
+        (positions ``cache.length ..``) and the cache is extended by T."""
+        b, t = idx.shape
+        start = cache.length if cache is not None else 0
+        if start + t > self.cfg.block_size or (cache is not None and start + t > cache.max_len):
+            raise ValueError(f"sequence of {start + t} tokens exceeds the context of {self.cfg.block_size}")
+        pos = torch.arange(start, start + t, device=idx.device)
+        x = self.drop(self.tok_emb(idx) + self.pos_emb(pos))
+        for block in self.blocks:
+            x = block(x, cache)
+        if cache is not None:
+            cache.length += t
+        return self.head(self.ln_f(x))
+
+
+# --- training objective -----------------------------------------------------------------------------------
+
+def make_inputs(codes: torch.Tensor, cfg: GPTModelConfig, keep: float = 1.0, generator=None):
+    """codes: (B, K^3) code indices -> (inputs (B, K^3 + 1), targets (B, K^3 + 1)).
+
+    inputs = [START] + codes (each code replaced by a random code with probability 1 - keep);
+    targets = codes + [END].
+    """
+    b = codes.shape[0]
+    inp = codes
+    if keep < 1.0:
+        keep_mask = torch.rand(codes.shape, device=codes.device, generator=generator) < keep
+        random_codes = torch.randint(0, cfg.codebook_size, codes.shape, device=codes.device, generator=generator)
+        inp = torch.where(keep_mask, codes, random_codes)
+    start = torch.full((b, 1), cfg.start_id, dtype=codes.dtype, device=codes.device)
+    end = torch.full((b, 1), cfg.end_id, dtype=codes.dtype, device=codes.device)
+    return torch.cat([start, inp], dim=1), torch.cat([codes, end], dim=1)
+
+
+def sequence_loss(model: GPT, codes: torch.Tensor, keep: float = 1.0, generator=None) -> torch.Tensor:
+    """Mean next-token cross-entropy (nats per token) of ``codes`` (B, K^3), including the [END] prediction."""
+    inputs, targets = make_inputs(codes, model.cfg, keep=keep, generator=generator)
+    logits = model(inputs)
+    return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), targets.reshape(-1))
+
+
+# --- loading a run ----------------------------------------------------------------------------------------
+
+def load_gpt(run_dir, device="cpu"):
+    """Load a trained transformer: ``(model.eval(), GPTConfig, checkpoint_sha256)``.
+
+    ``run_dir`` is a run folder written by ``train_transformer`` (or a checkpoint file inside it)."""
+    from ..config import load_config
+    from ..train.transformer_task import find_transformer_checkpoint
+
+    ckpt_path = find_transformer_checkpoint(run_dir)
+    from ..meshio import file_sha256
+
+    sha = file_sha256(ckpt_path)
+    state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    cfg = load_config(GPTConfig, state["config"])
+    model = GPT(cfg.model)
+    model.load_state_dict(_model_state(state))
+    return model.to(device).eval(), cfg, sha
+
+
+def _model_state(state: dict) -> dict:
+    sd = state.get("model", state)
+    return {k.removeprefix("module.").removeprefix("_orig_mod."): v for k, v in sd.items()}
+
+
+def checkpoint_path_hint(run_dir) -> Path:
+    return Path(run_dir)

@@ -1,0 +1,88 @@
+"""The one mesh loader: real meshes, formats, and a corpus of broken files."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from fullformer.meshio import MeshError, file_sha256, load_mesh, read_points, write_ply_points
+from corrupt import GOOD_OBJ, write_corrupt_corpus
+
+
+@pytest.mark.parametrize("name", ["airplane.obj", "bunny.obj", "cow.obj", "bone.ply", "colored_airplane.ply",
+                                  "bunny10k_textured.obj", "cube.obj"])
+def test_loads_pymeshlab_sample_meshes(pymeshlab_meshes, name):
+    path = pymeshlab_meshes / name
+    mesh = load_mesh(path)
+    reference = trimesh.load(str(path), force="mesh")
+    assert len(mesh.faces) == len(reference.faces)
+    assert np.allclose(mesh.bounds, reference.bounds, atol=1e-6)
+    assert mesh.area == pytest.approx(reference.area, rel=1e-6)
+    assert mesh.metadata["source_path"] == str(path)
+
+
+def test_other_formats_roundtrip(tmp_path, pymeshlab_meshes):
+    src = load_mesh(pymeshlab_meshes / "cow.obj")
+    for ext in ("off", "ply", "stl", "glb"):
+        out = tmp_path / f"cow.{ext}"
+        src.export(str(out))
+        mesh = load_mesh(out)
+        assert len(mesh.faces) == len(src.faces), ext
+        assert mesh.area == pytest.approx(src.area, rel=1e-5), ext
+
+
+def test_obj_groups_polygons_negative_indices_and_missing_mtl(tmp_path):
+    text = ("mtllib missing.mtl\no body\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nusemtl red\nf 1/1/1 2/2/2 3/3/3 4/4/4\n"
+            "o seat\nv 0 0 1\nv 1 0 1\nv 0 1 1\nf -3 -2 -1\n")
+    path = tmp_path / "model.obj"
+    path.write_text(text)
+    mesh = load_mesh(path)
+    assert len(mesh.faces) == 3  # quad -> 2 triangles, plus one
+    assert mesh.metadata["parts"] == 2
+    assert mesh.area == pytest.approx(1.0 + 0.5)
+
+
+def test_duplicated_vertices_are_merged(tmp_path):
+    soup = trimesh.creation.box().copy()
+    soup = trimesh.Trimesh(soup.triangles.reshape(-1, 3), np.arange(36).reshape(-1, 3), process=False)
+    path = tmp_path / "soup.obj"
+    soup.export(str(path))
+    mesh = load_mesh(path)
+    assert len(mesh.vertices) == 8 and len(mesh.faces) == 12
+    assert len(load_mesh(path, merge_vertices=False).vertices) == 36
+
+
+@pytest.mark.parametrize("kind", ["truncated", "random_bytes", "nan_vertex", "index_out_of_range", "empty",
+                                  "zero_area", "directory"])
+def test_corrupt_corpus_raises_mesh_error_naming_the_file(tmp_path, kind):
+    path = write_corrupt_corpus(tmp_path)[kind]
+    with pytest.raises(MeshError) as info:
+        load_mesh(path)
+    assert str(path) in str(info.value)
+    assert info.value.problem
+
+
+def test_missing_file_and_bad_suffix(tmp_path):
+    with pytest.raises(MeshError, match="no such file"):
+        load_mesh(tmp_path / "nope.obj")
+    bad = tmp_path / "x.xyz"
+    bad.write_text("1 2 3\n")
+    with pytest.raises(MeshError, match="unsupported format"):
+        load_mesh(bad)
+    broken_glb = tmp_path / "broken.glb"
+    broken_glb.write_bytes(b"glTF" + bytes(40))
+    with pytest.raises(MeshError, match=str(broken_glb)):
+        load_mesh(broken_glb)
+
+
+def test_point_cloud_io_and_sha(tmp_path):
+    pts = np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32)
+    write_ply_points(tmp_path / "a.ply", pts)
+    assert np.allclose(read_points(tmp_path / "a.ply"), pts)
+    np.savez(tmp_path / "b.npz", points=pts)
+    assert np.allclose(read_points(tmp_path / "b.npz"), pts)
+    np.savez(tmp_path / "c.npz", other=pts)
+    with pytest.raises(MeshError, match="no 'points' key"):
+        read_points(tmp_path / "c.npz")
+    (tmp_path / "g.obj").write_text(GOOD_OBJ)
+    assert len(file_sha256(tmp_path / "g.obj")) == 64
