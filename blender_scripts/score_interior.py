@@ -109,9 +109,10 @@ def import_triangles(path):
 
 # ----------------------------------------------------------------------------- scoring
 def sample_surface(vertices, triangles, n_points, seed):
-    """Area-weighted uniform surface samples (n_points, 3), seeded."""
+    """Area-weighted uniform surface samples, seeded -> (points (n_points, 3), face normals (n_points, 3))."""
     a, b, c = (vertices[triangles[:, k]] for k in range(3))
-    areas = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    cross = np.cross(b - a, c - a)
+    areas = 0.5 * np.linalg.norm(cross, axis=1)
     total = areas.sum()
     if not np.isfinite(total) or total <= 0:
         raise RuntimeError("zero surface area")
@@ -121,31 +122,42 @@ def sample_surface(vertices, triangles, n_points, seed):
     u, v = rng.random(n_points), rng.random(n_points)
     flip = u + v > 1.0  # fold the unit square onto the triangle
     u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
-    return a[face] + u[:, None] * (b[face] - a[face]) + v[:, None] * (c[face] - a[face])
+    points = a[face] + u[:, None] * (b[face] - a[face]) + v[:, None] * (c[face] - a[face])
+    normals = cross[face] / np.maximum(2.0 * areas[face], 1e-30)[:, None]
+    return points, normals
 
 
-def count_hits(tree, points, directions, eps, need):
-    """Per-point number of directions whose ray hits geometry, with early exit.
+def count_hits(tree, points, normals, directions, eps, need):
+    """Per-point number of directions whose ray hits geometry (N,) int32, with early exit.
 
-    A point leaves the candidate set as soon as it can no longer reach ``need`` hits, so hull points (whose
-    outward rays miss) cost only a few rays. The returned counts are exact for points that stayed candidates
-    to the end and lower bounds otherwise (enough to decide interior = hits >= need).
+    Every point casts first along the directions closest to its face normal (both signs: ShapeNet normals
+    are not reliably oriented), because an outer-hull point's outward ray is the one that misses. A point
+    leaves the candidate set as soon as it can no longer reach ``need`` hits, so hull points cost ~2 rays
+    instead of D. Counts are exact for points that stayed candidates to the end and lower bounds otherwise
+    (enough to decide interior = hits >= need). ``normals`` may be None (fixed direction order).
     """
-    n_dirs = len(directions)
-    hits = np.zeros(len(points), dtype=np.int32)
-    misses = np.zeros(len(points), dtype=np.int32)
+    n_points, n_dirs = len(points), len(directions)
+    hits = np.zeros(n_points, dtype=np.int32)
+    misses = np.zeros(n_points, dtype=np.int32)
     allowed_misses = n_dirs - need
-    alive = np.arange(len(points))
+    if normals is None:
+        order = np.broadcast_to(np.arange(n_dirs), (n_points, n_dirs))
+    else:
+        order = np.argsort(-np.abs(normals @ directions.T), axis=1, kind="stable")
+    alive = np.arange(n_points)
     ray_cast = tree.ray_cast
-    for d in directions:
+    for step in range(n_dirs):
         if len(alive) == 0:
             break
-        dv = Vector(d)
-        origins = (points[alive] + eps * d).tolist()
-        hit_flags = np.fromiter((ray_cast(Vector(o), dv)[0] is not None for o in origins),
-                                dtype=bool, count=len(origins))
-        hits[alive[hit_flags]] += 1
-        misses[alive[~hit_flags]] += 1
+        step_dirs = order[alive, step]
+        for k in np.unique(step_dirs):
+            idx = alive[step_dirs == k]
+            d = directions[k]
+            dv = Vector(d)
+            origins = (points[idx] + eps * d).tolist()
+            hit = np.fromiter((ray_cast(o, dv)[0] is not None for o in origins), dtype=bool, count=len(idx))
+            hits[idx[hit]] += 1
+            misses[idx[~hit]] += 1
         alive = alive[misses[alive] <= allowed_misses]
     return hits
 
@@ -163,10 +175,10 @@ def score_model(model, params, directions, version):
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
         diag = float(np.linalg.norm(hi - lo))
         n_points = int(params.get("n_points", 10000))
-        points = sample_surface(vertices, triangles, n_points, int(params.get("seed", 0)))
+        points, normals = sample_surface(vertices, triangles, n_points, int(params.get("seed", 0)))
         tree = BVHTree.FromPolygons(vertices.tolist(), triangles.tolist(), all_triangles=True, epsilon=0.0)
         need = required_hits(len(directions), float(params.get("min_hit_fraction", 1.0)))
-        hits = count_hits(tree, points, directions, float(params.get("eps", 1e-4)) * diag, need)
+        hits = count_hits(tree, points, normals, directions, float(params.get("eps", 1e-4)) * diag, need)
         interior = hits >= need
         n_interior = int(interior.sum())
         row.update(n_points=n_points, n_interior=n_interior, interior_ratio=n_interior / n_points,

@@ -4,9 +4,10 @@
 masked out at code positions, so every sample decodes to a full grid. The probability the model gives
 [END] after the last code is returned as a sanity statistic (a trained model should put it near 1).
 
-Seeding: sample ``i`` of a call draws its randomness from its own stream seeded ``seed + i`` (one uniform
-number per token, inverse-CDF sampling), so a sample depends on ``(seed, i)`` and not on the batch it was
-drawn in (up to float round-off between batch shapes). ``use_cache=False`` recomputes the whole prefix for
+Seeding: sample ``i`` draws its randomness from its own stream ``numpy.random.default_rng([seed, i])`` (one
+uniform number per token, inverse-CDF sampling), so a sample depends on ``(seed, i)`` only -- not on the
+batch it was drawn in (up to float round-off between batch shapes), nor on which other samples are drawn
+(resuming a half-written sample folder regenerates exactly the missing ones). ``use_cache=False`` recomputes the whole prefix for
 every token: the reference path for tests and the speed benchmark.
 """
 from __future__ import annotations
@@ -60,19 +61,21 @@ def _draw(probs: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return idx.clamp_(max=probs.shape[-1] - 1)
 
 
-def sample_uniforms(n_tokens: int, seeds: list[int], device) -> torch.Tensor:
-    """(B, n_tokens) uniforms, row i from a generator seeded ``seeds[i]`` (CPU, so identical on every device)."""
-    rows = [torch.rand(n_tokens, generator=torch.Generator().manual_seed(int(s)), dtype=torch.float64)
-            for s in seeds]
-    return torch.stack(rows).to(device)
+def sample_uniforms(n_tokens: int, seed: int, indices, device) -> torch.Tensor:
+    """(B, n_tokens) uniforms in [0, 1); row j from ``default_rng([seed, indices[j]])`` (same on every device)."""
+    import numpy as np
+
+    rows = np.stack([np.random.default_rng([int(seed), int(i)]).random(n_tokens) for i in indices])
+    return torch.from_numpy(rows).to(device)
 
 
 @torch.no_grad()
 def generate(model: GPT, n: int, seed: int = 0, settings: SamplingSettings | None = None, batch_size: int = 8,
-             use_cache: bool = True, progress: bool = False, return_stats: bool = False):
+             use_cache: bool = True, progress: bool = False, return_stats: bool = False, indices=None):
     """Sample ``n`` shapes' code sequences: -> (n, K^3) long tensor on CPU (codes in [0, V)).
 
-    With ``return_stats`` also returns {"end_prob": (n,) P([END] | all codes)}.
+    indices: the sample numbers to draw (default ``range(n)``; ``n`` is then ignored); sample ``i`` uses the
+    random stream ``(seed, i)``. With ``return_stats`` also returns {"end_prob": (n,) P([END] | all codes)}.
     """
     from tqdm import tqdm
 
@@ -84,9 +87,11 @@ def generate(model: GPT, n: int, seed: int = 0, settings: SamplingSettings | Non
     device = next(model.parameters()).device
     out, end_probs = [], []
     bar = tqdm(total=n * cfg.sequence_length, disable=not progress, unit="tok", desc="sample tokens")
-    for start in range(0, n, batch_size):
-        seeds = [seed + i for i in range(start, min(n, start + batch_size))]
-        codes, end_p = _generate_batch(model, seeds, settings, use_cache, device, bar)
+    indices = list(range(n)) if indices is None else [int(i) for i in indices]
+    bar.total = len(indices) * cfg.sequence_length
+    for start in range(0, len(indices), batch_size):
+        u = sample_uniforms(cfg.sequence_length, seed, indices[start:start + batch_size], device)
+        codes, end_p = _generate_batch(model, u, settings, use_cache, device, bar)
         out.append(codes.cpu())
         end_probs.append(end_p.cpu())
     bar.close()
@@ -97,10 +102,10 @@ def generate(model: GPT, n: int, seed: int = 0, settings: SamplingSettings | Non
     return codes
 
 
-def _generate_batch(model: GPT, seeds, settings, use_cache, device, bar):
+def _generate_batch(model: GPT, u, settings, use_cache, device, bar):
+    """u: (B, K^3) uniforms -> (codes (B, K^3), P([END]) (B,))."""
     cfg = model.cfg
-    b, length, v = len(seeds), cfg.sequence_length, cfg.codebook_size
-    u = sample_uniforms(length, seeds, device)
+    b, length, v = u.shape[0], cfg.sequence_length, cfg.codebook_size
     seq = torch.full((b, length + 1), cfg.start_id, dtype=torch.long, device=device)
     cache = model.new_cache(b, max_len=length + 1) if use_cache else None
     for i in range(length + 1):

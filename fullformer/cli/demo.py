@@ -1,8 +1,22 @@
-"""`fullformer demo` (placeholder until its issue lands)."""
+"""`fullformer demo`: the whole pipeline on a built-in synthetic default."""
 import click
 
 
-@click.command(name="demo")
-def demo():
-    """(not yet implemented)"""
-    raise click.ClickException("not implemented yet")
+@click.command()
+@click.option("--out", "out_dir", default="runs/demo", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder (re-running resumes finished stages).")
+@click.option("--minutes", type=float, default=None, help="Total training budget in minutes (VQUDF + transformer).")
+@click.option("--config", "config", default="default", show_default=True,
+              help="Demo preset name (default, ci) or a YAML file.")
+@click.option("--set", "overrides", multiple=True, help="Override a config key, e.g. --set n_cars=30.")
+def demo(out_dir, minutes, config, overrides):
+    """Run synth -> curate -> prep -> train -> sample -> evaluate on CPU and write REPORT.md."""
+    import logging
+
+    from fullformer.demo import StageError, run_demo
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+    try:
+        run_demo(out_dir, config, minutes=minutes, overrides=list(overrides))
+    except StageError as exc:
+        raise click.ClickException(f"{exc} (outputs of earlier stages are kept in {out_dir}; re-run to resume)")

@@ -190,14 +190,14 @@ def check_fresh(ts: TokenSet, current_vqudf_sha256: str, what: str = "the VQUDF 
 
 def check_recorded_checkpoint(ts: TokenSet) -> None:
     """If the VQUDF checkpoint file recorded in ``ts`` still exists, check it is the one that made ``ts``."""
-    from ..meshio import file_sha256
+    from ..train.checkpoint import checkpoint_sha256
 
     ckpt = Path(ts.vqudf_checkpoint) if ts.vqudf_checkpoint else None
     if ckpt is None or not ckpt.is_file():
         logger.warning("%s: recorded VQUDF checkpoint %s not found; cannot check the token set is fresh",
                        ts.path, ts.vqudf_checkpoint or "(none)")
         return
-    check_fresh(ts, file_sha256(ckpt), what=f"{ckpt} (now)")
+    check_fresh(ts, checkpoint_sha256(ckpt), what=f"{ckpt} (now)")
 
 
 # --- encoding a cache ---------------------------------------------------------------------------------------
@@ -283,14 +283,10 @@ def _as_dict(cfg):
 
 
 def _vqudf_checkpoint_path(vqudf_run, sha: str) -> str:
-    """The checkpoint file inside ``vqudf_run`` whose sha256 is ``sha`` (absolute path), or '' if not found."""
-    from ..meshio import file_sha256
+    """The checkpoint file of ``vqudf_run`` (absolute path), recorded so a later check can re-hash it."""
+    from ..train.checkpoint import checkpoint_sha256, resolve_checkpoint
 
-    run = Path(vqudf_run)
-    if run.is_file():
-        return str(run.resolve())
-    candidates = sorted(run.rglob("*.pt"), key=lambda p: p.stat().st_mtime, reverse=True)
-    for p in candidates:
-        if file_sha256(p) == sha:
-            return str(p.resolve())
-    return ""
+    path = resolve_checkpoint(vqudf_run).resolve()
+    if checkpoint_sha256(path) != sha:  # the run moved on while we were loading it
+        raise TokenError(f"{path}: checkpoint changed while encoding (sha256 mismatch); re-run encode")
+    return str(path)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import ClassVar
 
 import torch
@@ -231,25 +230,16 @@ def sequence_loss(model: GPT, codes: torch.Tensor, keep: float = 1.0, generator=
 def load_gpt(run_dir, device="cpu"):
     """Load a trained transformer: ``(model.eval(), GPTConfig, checkpoint_sha256)``.
 
-    ``run_dir`` is a run folder written by ``train_transformer`` (or a checkpoint file inside it)."""
+    ``run_dir``: a run folder written by ``train_transformer`` (its ``checkpoints/last.pt``) or a ``.pt`` file.
+    """
     from ..config import load_config
-    from ..train.transformer_task import find_transformer_checkpoint
+    from ..train.checkpoint import checkpoint_sha256, load_checkpoint
 
-    ckpt_path = find_transformer_checkpoint(run_dir)
-    from ..meshio import file_sha256
-
-    sha = file_sha256(ckpt_path)
-    state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-    cfg = load_config(GPTConfig, state["config"])
+    ckpt = load_checkpoint(run_dir, map_location="cpu", kind=CHECKPOINT_KIND)
+    cfg = load_config(GPTConfig, ckpt["config"])
     model = GPT(cfg.model)
-    model.load_state_dict(_model_state(state))
-    return model.to(device).eval(), cfg, sha
+    model.load_state_dict({k.removeprefix("_orig_mod."): v for k, v in ckpt["model"].items()})
+    return model.to(device).eval(), cfg, checkpoint_sha256(ckpt["path"])
 
 
-def _model_state(state: dict) -> dict:
-    sd = state.get("model", state)
-    return {k.removeprefix("module.").removeprefix("_orig_mod."): v for k, v in sd.items()}
-
-
-def checkpoint_path_hint(run_dir) -> Path:
-    return Path(run_dir)
+CHECKPOINT_KIND = "gpt"

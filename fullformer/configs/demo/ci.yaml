@@ -1,0 +1,19 @@
+# A shortened demo for the end-to-end test: same stages, fewer cars, seconds of training.
+seed: 0
+n_cars: 16
+filter_backend: blender
+filter_points: 3000
+filter_min_interior_ratio: 0.05
+workers: 2
+prep_preset: cpu_small
+vqudf_preset: cpu-small
+gpt_preset: cpu-small
+vqudf_minutes: 0.5
+gpt_minutes: 0.3
+vqudf_max_steps: 40
+gpt_max_steps: 40
+n_reconstructions: 1
+n_samples: 2
+sample_points: 4000
+eval_points: 2048
+reference_split: test

@@ -1,0 +1,315 @@
+"""The main job on a built-in default: the whole FullFormer pipeline, end to end, on a small synthetic set.
+
+    synth -> filter (Blender) -> split -> publish -> prep -> train VQUDF -> reconstruct -> encode
+          -> train transformer -> sample -> evaluate -> REPORT.md
+
+This is the top floor (like the CLIs): it may call both ``fullformer`` and ``curation``. Each stage writes
+its outputs under ``OUT/<stage>/`` and, when it finished, a marker ``OUT/stages/<stage>.json`` with its
+summary; re-running skips finished stages (resume). A failure raises :class:`StageError` naming the stage,
+and everything earlier stages produced stays on disk.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, ClassVar
+
+from .config import config_to_dict, load_config
+from .fileio import write_json_atomic, write_text_atomic
+from .provenance import provenance
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class DemoConfig:
+    """What the demo runs. Presets: ``fullformer/configs/demo/{default,ci}.yaml``."""
+
+    preset_dir: ClassVar[str] = "demo"
+    seed: int = 0
+    n_cars: int = 60
+    filter_backend: str = "blender"  # blender | open3d
+    filter_points: int = 10000
+    filter_min_interior_ratio: float = 0.05
+    workers: int = 2
+    prep_preset: str = "cpu_small"
+    vqudf_preset: str = "cpu-small"
+    vqudf_overrides: list[str] = field(default_factory=list)
+    gpt_preset: str = "cpu-small"
+    gpt_overrides: list[str] = field(default_factory=list)
+    vqudf_minutes: float = 5.0
+    gpt_minutes: float = 2.5
+    vqudf_max_steps: int = 100000
+    gpt_max_steps: int = 100000
+    n_reconstructions: int = 2
+    n_samples: int = 8
+    sample_points: int = 20000
+    eval_points: int = 2048
+    reference_split: str = "test"
+
+
+class StageError(RuntimeError):
+    """A demo stage failed; ``stage`` names it. Earlier stages' outputs are kept."""
+
+    def __init__(self, stage: str, cause: BaseException):
+        self.stage = stage
+        super().__init__(f"demo stage '{stage}' failed: {type(cause).__name__}: {cause}")
+
+
+def run_demo(out_dir, config: DemoConfig | str | None = "default", minutes: float | None = None,
+             overrides=None, progress: bool = True) -> dict:
+    """Run (or resume) the whole pipeline into ``out_dir``; returns {stage: summary} and writes REPORT.md.
+
+    minutes: total training budget (VQUDF + transformer), split in the preset's proportion.
+    """
+    cfg = config if isinstance(config, DemoConfig) else load_config(DemoConfig, config, overrides=overrides)
+    if minutes is not None:
+        total = cfg.vqudf_minutes + cfg.gpt_minutes
+        cfg.vqudf_minutes, cfg.gpt_minutes = (minutes * cfg.vqudf_minutes / total, minutes * cfg.gpt_minutes / total)
+    out = Path(out_dir)
+    (out / "stages").mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "demo_config.json", provenance(config_to_dict(cfg)))
+    paths = _Paths(out)
+    stages: list[tuple[str, Callable[[], dict]]] = [
+        ("synth", lambda: _synth(cfg, paths)),
+        ("filter", lambda: _filter(cfg, paths, progress)),
+        ("split", lambda: _split(cfg, paths)),
+        ("publish", lambda: _publish(cfg, paths)),
+        ("prep", lambda: _prep(cfg, paths, progress)),
+        ("train_vqudf", lambda: _train_vqudf(cfg, paths)),
+        ("reconstruct", lambda: _reconstruct(cfg, paths)),
+        ("encode", lambda: _encode(cfg, paths)),
+        ("train_transformer", lambda: _train_transformer(cfg, paths)),
+        ("sample", lambda: _sample(cfg, paths)),
+        ("evaluate", lambda: _evaluate(cfg, paths)),
+    ]
+    summaries = {}
+    for i, (name, fn) in enumerate(stages, start=1):
+        marker = out / "stages" / f"{name}.json"
+        if marker.exists():
+            summaries[name] = json.loads(marker.read_text())["summary"]
+            logger.info("[%d/%d] %s: done earlier, skipped", i, len(stages), name)
+            _say(progress, f"[{i}/{len(stages)}] {name}: already done (resume)")
+            continue
+        _say(progress, f"[{i}/{len(stages)}] {name} ...")
+        start = time.time()
+        try:
+            summary = fn()
+        except Exception as exc:
+            write_text_atomic(out / "stages" / f"{name}.failed.txt", traceback.format_exc())
+            raise StageError(name, exc) from exc
+        summary = dict(summary or {}, seconds=round(time.time() - start, 2))
+        write_json_atomic(marker, {"stage": name, "summary": summary})
+        summaries[name] = summary
+        _say(progress, f"[{i}/{len(stages)}] {name}: done in {summary['seconds']:.1f} s")
+    report = write_report(out, cfg, summaries)
+    _say(progress, f"report: {report}")
+    return summaries
+
+
+@dataclass
+class _Paths:
+    root: Path
+
+    @property
+    def shapenet(self):
+        return self.root / "shapenet"
+
+    @property
+    def curation(self):
+        return self.root / "curation"
+
+    @property
+    def manifests(self):
+        return self.root / "manifests"
+
+    @property
+    def manifest(self):
+        return self.manifests / "demo-full-cars" / "manifest.json"
+
+    @property
+    def cache(self):
+        return self.root / "cache"
+
+    @property
+    def vqudf(self):
+        return self.root / "runs" / "vqudf"
+
+    @property
+    def recon(self):
+        return self.root / "reconstructions"
+
+    @property
+    def tokens(self):
+        return self.root / "tokens"
+
+    @property
+    def gpt(self):
+        return self.root / "runs" / "transformer"
+
+    @property
+    def samples(self):
+        return self.root / "samples"
+
+    @property
+    def report(self):
+        return self.root / "report"
+
+
+def _say(progress: bool, text: str) -> None:
+    logger.info(text)
+    if progress:
+        print(text, flush=True)
+
+
+# --- stages ------------------------------------------------------------------------------------------------
+
+def _synth(cfg: DemoConfig, p: _Paths) -> dict:
+    from .synth import write_synthetic_shapenet
+
+    return write_synthetic_shapenet(p.shapenet, n_cars=cfg.n_cars, seed=cfg.seed, progress=False)
+
+
+def _filter(cfg: DemoConfig, p: _Paths, progress: bool) -> dict:
+    from curation.filter import run_filter
+
+    return run_filter(p.shapenet, p.curation, backend=cfg.filter_backend, n_points=cfg.filter_points,
+                      workers=cfg.workers, min_interior_ratio=cfg.filter_min_interior_ratio, seed=cfg.seed,
+                      progress=progress)
+
+
+def _split(cfg: DemoConfig, p: _Paths) -> dict:
+    from curation.split import run_split
+
+    return run_split(p.curation / "selected.txt", p.curation, seed=cfg.seed)
+
+
+def _publish(cfg: DemoConfig, p: _Paths) -> dict:
+    from curation.manifest import publish
+
+    path = publish(p.curation, p.shapenet, "demo-full-cars", manifests_root=p.manifests)
+    return {"manifest": str(path)}
+
+
+def _prep(cfg: DemoConfig, p: _Paths, progress: bool) -> dict:
+    from curation.prep import run_sample_udf
+
+    summary = run_sample_udf(p.shapenet, p.cache, preset=cfg.prep_preset, manifest=p.manifest, split="all",
+                             workers=cfg.workers, seed=cfg.seed, progress=progress)
+    if summary.get("failed"):
+        logger.warning("prep: %s models failed (see %s)", summary["failed"], p.cache / "errors.jsonl")
+    return summary
+
+
+def _train_vqudf(cfg: DemoConfig, p: _Paths) -> dict:
+    from .train.vqudf_task import train_vqudf
+
+    return train_vqudf(cfg.vqudf_preset, p.cache, p.vqudf, max_steps=cfg.vqudf_max_steps, resume=True,
+                       max_minutes=cfg.vqudf_minutes, overrides=cfg.vqudf_overrides)
+
+
+def _reconstruct(cfg: DemoConfig, p: _Paths) -> dict:
+    from .data.cache import entry_path, load_entry, read_splits
+    from .meshio import read_points
+    from .reconstruct import reconstruct
+    from .render import render_side_by_side
+
+    splits = read_splits(p.cache)
+    ids = (splits["test"] + splits["val"] + splits["train"])[: cfg.n_reconstructions]
+    rows = []
+    for model_id in ids:
+        npz = entry_path(p.cache, model_id)
+        ply = p.recon / f"{model_id}.ply"
+        result = reconstruct(p.vqudf, npz, ply, n_points=cfg.sample_points)
+        entry = load_entry(npz)
+        png = p.recon / f"{model_id}.png"
+        render_side_by_side({"ground truth": entry.surface_points, "VQUDF reconstruction": read_points(ply)}, png)
+        rows.append({"id": model_id, "chamfer": float(result["chamfer"]), "png": str(png)})
+    return {"reconstructions": rows}
+
+
+def _encode(cfg: DemoConfig, p: _Paths) -> dict:
+    from .data.tokens import encode_cache
+
+    return encode_cache(p.vqudf, p.cache, p.tokens)
+
+
+def _train_transformer(cfg: DemoConfig, p: _Paths) -> dict:
+    from .train.transformer_task import train_transformer
+
+    return train_transformer(cfg.gpt_preset, p.tokens, p.gpt, max_steps=cfg.gpt_max_steps, resume=True,
+                             max_minutes=cfg.gpt_minutes, overrides=cfg.gpt_overrides)
+
+
+def _sample(cfg: DemoConfig, p: _Paths) -> dict:
+    from .sample import sample_shapes
+
+    return sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points)
+
+
+def _evaluate(cfg: DemoConfig, p: _Paths) -> dict:
+    from .metrics.evaluate import evaluate
+
+    result = evaluate(p.samples, p.cache, p.report, frame="none", n_points=cfg.eval_points,
+                      split=cfg.reference_split)
+    return {"metrics": result["metrics"], "report": str(p.report / "metrics.md")}
+
+
+# --- report ------------------------------------------------------------------------------------------------
+
+def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:
+    """Write OUT/REPORT.md linking every picture the stages produced."""
+    p = _Paths(out)
+
+    def rel(path) -> str:
+        return str(Path(path).resolve().relative_to(out.resolve()))
+
+    lines = ["# FullFormer demo report", "",
+             "A small end-to-end run on a synthetic ShapeNet-style car set (CPU presets; not the paper's scale).",
+             ""]
+    stage_rows = [f"| {name} | {s.get('seconds', 0):.1f} |" for name, s in summaries.items()]
+    lines += ["## Stages", "", "| stage | seconds |", "|---|---|", *stage_rows, ""]
+
+    f = summaries.get("filter", {})
+    hist = next(iter(sorted(p.manifests.glob("*/*.png"))), None)
+    lines += ["## 1. Curation (Blender interior filter)", "",
+              f"Scored {f.get('scored', f.get('total', '?'))} cars with backend `{cfg.filter_backend}`, "
+              f"selected {f.get('selected', '?')} with interior_ratio >= {cfg.filter_min_interior_ratio}; "
+              f"split: {json.dumps({k: v for k, v in summaries.get('split', {}).items() if k != 'seconds'})}.", ""]
+    if hist:
+        lines += [f"![interior-ratio histogram]({rel(hist)})", ""]
+
+    pr = summaries.get("prep", {})
+    lines += ["## 2. Preprocessing", "",
+              f"`{cfg.prep_preset}` preset: done {pr.get('done', '?')}, skipped {pr.get('skipped', '?')}, "
+              f"failed {pr.get('failed', '?')}.", ""]
+
+    lines += ["## 3. VQUDF training", ""]
+    for run, title in ((p.vqudf, "VQUDF"), (p.gpt, "transformer")):
+        for png in sorted(run.glob("*.png")):
+            lines += [f"![{title} training curves]({rel(png)})", ""]
+        if title == "VQUDF":
+            rec = summaries.get("reconstruct", {}).get("reconstructions", [])
+            if rec:
+                lines += ["### Reconstructions next to their ground truth", "",
+                          "| model | Chamfer (squared, frame units) |", "|---|---|"]
+                lines += [f"| {r['id']} | {r['chamfer']:.5f} |" for r in rec]
+                lines += [""] + [f"![reconstruction {r['id']}]({rel(r['png'])})" for r in rec] + [""]
+            lines += ["## 4. Transformer training", ""]
+
+    lines += ["## 5. Generated samples (with cut-away views of the interior)", ""]
+    for png in sorted(p.samples.glob("*.png"))[: 2 * cfg.n_samples]:
+        lines += [f"![{png.stem}]({rel(png)})"]
+    lines += [""]
+
+    lines += ["## 6. Metrics", ""]
+    md = p.report / "metrics.md"
+    if md.exists():
+        lines += [md.read_text(), ""]
+    path = out / "REPORT.md"
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,571 @@
+"""The one training loop of the toolkit, shared by VQUDF and the latent transformer.
+
+A model plugs in through a :class:`TrainTask` (datasets + loss + hooks); the loop owns everything else:
+device and mixed precision (:mod:`fullformer.device`), Adam, gradient clipping, DDP under ``torchrun``,
+checkpoints with exact resume (:mod:`fullformer.train.checkpoint`), validation, CSV log, curve PNG, tqdm bar,
+step and wall-clock budgets. Usage::
+
+    class MyTask(TrainTask):
+        kind = "gpt"
+        def __init__(self, cfg):
+            seed_everything(cfg.train.seed)          # before building the model: same init every run
+            self.cfg, self.model = cfg, build_model(cfg.model)
+        def train_dataset(self): return MyDataset(..., split="train")
+        def val_dataset(self):   return MyDataset(..., split="val")  # or None
+        def loss(self, model, batch):                 # batch already on the device; model may be DDP-wrapped
+            out = model(batch["x"])
+            return out["loss"], {"nll": out["loss"].item()}
+        def config_dict(self): return config_to_dict(self.cfg)
+
+    summary = run_training(MyTask(cfg), cfg.train, "runs/gpt", max_steps=None, resume=False, max_minutes=None)
+
+Exact resume: data order depends only on ``(train.seed, epoch)`` (a seeded permutation per epoch, the same
+one ``DistributedSampler`` uses), a checkpoint records the batches already consumed in the current epoch,
+and all RNG states (python, numpy, torch, CUDA) are restored. An interrupted and resumed single-process run
+therefore reproduces the uninterrupted run's loss trajectory step by step, provided the task's datasets draw
+their randomness from ``(seed, epoch, index)`` (the loop calls ``dataset.set_epoch(epoch)`` when present)
+and validation / hooks do not consume the global RNG. Under DDP only rank 0 writes (logs, checkpoints);
+rank 0's RNG state is the one saved.
+
+Run folder layout and checkpoint contents: see :mod:`fullformer.train.checkpoint`.
+"""
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data.distributed import DistributedSampler
+
+from .. import device as devmod
+from ..fileio import atomic_path, write_json_atomic
+from ..provenance import provenance
+from . import checkpoint as ckptmod
+
+logger = logging.getLogger(__name__)
+
+# Train-section keys that may change between an interrupted run and its resumption (budgets, logging,
+# hardware); any other config difference makes --resume refuse.
+RESUME_MUTABLE_KEYS = frozenset({
+    "train.max_steps", "train.max_minutes", "train.val_every", "train.val_max_batches", "train.checkpoint_every",
+    "train.keep_checkpoint_every", "train.log_every", "train.progress", "train.num_workers", "train.device",
+})
+
+
+@dataclass
+class TrainConfig:
+    """The ``train:`` section shared by every model config (nest it as ``train: TrainConfig``)."""
+
+    lr: float = 1e-4
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    weight_decay: float = 0.0
+    batch_size: int = 4
+    grad_clip: float = 1.0            # max global grad norm; 0 disables clipping
+    max_steps: int = 1000             # optimizer steps (the CLI's --max-steps overrides)
+    max_minutes: Optional[float] = None  # wall-clock budget; a checkpoint is written when it runs out
+    val_every: int = 200              # steps between validations (0: only at the end)
+    val_max_batches: int = 0          # 0: the whole val split
+    checkpoint_every: int = 200       # steps between writes of checkpoints/last.pt (and at the end)
+    keep_checkpoint_every: int = 0    # also keep checkpoints/step-N.pt every N steps (0: never)
+    log_every: int = 10               # steps per log.csv row (metrics averaged over those steps)
+    seed: int = 0
+    num_workers: int = 0
+    amp: str = "auto"                 # auto | off | bf16 | fp16 (CUDA only; CPU always runs fp32)
+    device: str = "auto"              # auto | cpu | cuda | cuda:N
+    progress: bool = True             # tqdm progress bar
+
+
+class TrainTask:
+    """What a model must provide to :func:`run_training`. Subclass and override.
+
+    Attributes: ``kind`` (checkpoint kind string), ``model`` (an nn.Module, built on CPU; the loop moves it),
+    ``curve_keys`` (metric names plotted in curves.png besides the losses).
+    """
+
+    kind: str = "task"
+    model: torch.nn.Module
+    curve_keys: tuple = ()
+
+    def train_dataset(self) -> Dataset:
+        raise NotImplementedError
+
+    def val_dataset(self) -> Optional[Dataset]:
+        return None
+
+    def collate(self, items):
+        """list of dataset items -> batch (default: torch default_collate)."""
+        return torch.utils.data.default_collate(items)
+
+    def loss(self, model, batch) -> tuple[torch.Tensor, dict]:
+        """(scalar loss tensor, {metric: float}). ``batch`` is on the device; ``model`` may be DDP-wrapped
+        (call it, do not bypass it, so gradients are synchronised). Runs under autocast on CUDA."""
+        raise NotImplementedError
+
+    def on_train_start(self, ctx: "TrainContext") -> None:
+        """Called once after the model is on its device, before the first step (not again on resume)."""
+
+    def on_epoch_end(self, epoch: int, ctx: "TrainContext") -> dict:
+        """Called when an epoch's batches are exhausted; returns metrics logged with split='epoch'."""
+        return {}
+
+    def set_epoch(self, dataset, epoch: int) -> None:
+        """Per-epoch randomness of the dataset (default: ``dataset.set_epoch(epoch)`` when present)."""
+        if hasattr(dataset, "set_epoch"):
+            dataset.set_epoch(epoch)
+
+    def config_dict(self) -> dict:
+        return {}
+
+    def state_dict(self) -> dict:
+        """Task extras stored in the checkpoint (model buffers are already in the model state)."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
+@dataclass
+class TrainContext:
+    """Live state handed to hooks."""
+
+    model: torch.nn.Module            # the unwrapped model
+    device: torch.device
+    dist: devmod.DistInfo
+    step: int = 0
+    epoch: int = 0
+    run_dir: Optional[Path] = None
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python, numpy and torch (all devices)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+class _ListSampler(Sampler):
+    """Yields a fixed list of indices (the rest of an epoch's permutation)."""
+
+    def __init__(self, indices):
+        self.indices = list(indices)
+
+    def __iter__(self):
+        return iter(self.indices)
+
+    def __len__(self):
+        return len(self.indices)
+
+
+def _worker_init(worker_id: int) -> None:
+    # DataLoader seeds torch/python per worker from its own generator; numpy needs it done by hand.
+    np.random.seed(torch.initial_seed() % 2**32)
+
+
+def epoch_indices(n_items: int, seed: int, epoch: int, dist: devmod.DistInfo) -> list[int]:
+    """This rank's item order for ``epoch``: a function of (seed, epoch, rank, world size) only."""
+    sampler = DistributedSampler(range(n_items), num_replicas=dist.world_size, rank=dist.rank, shuffle=True,
+                                 seed=seed, drop_last=False)
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+def to_device(batch, device: torch.device):
+    """Move every tensor in a (nested) dict/list/tuple batch to ``device``."""
+    if torch.is_tensor(batch):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, dict):
+        return {k: to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(to_device(v, device) for v in batch)
+    return batch
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_resume_compatible(saved: dict, current: dict, path) -> None:
+    """Raise CheckpointError when configs differ outside :data:`RESUME_MUTABLE_KEYS`."""
+    a, b = _flatten(saved), _flatten(current)
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUME_MUTABLE_KEYS)
+    if diff:
+        details = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
+        raise ckptmod.CheckpointError(f"{path}: cannot resume, config differs from the checkpoint's ({details})")
+
+
+# --- logging: CSV + curves ---------------------------------------------------------------------------------
+
+class RunLog:
+    """log.csv rows (step, epoch, split, time_s, metrics...); a new metric column rewrites the file."""
+
+    FIXED = ["step", "epoch", "split", "time_s"]
+
+    def __init__(self, path: Path, enabled: bool):
+        self.path, self.enabled = Path(path), enabled
+        self.rows: list[dict] = []
+        self.columns = list(self.FIXED)
+
+    def load_until(self, step: int) -> None:
+        """Resume: keep the rows of steps <= ``step`` (later rows came from the interrupted tail)."""
+        if not self.path.exists():
+            return
+        with open(self.path, newline="") as fh:
+            for row in csv.DictReader(fh):
+                try:
+                    if int(row["step"]) > step:
+                        continue
+                except (KeyError, ValueError):
+                    continue  # a torn last line
+                self.rows.append({k: v for k, v in row.items() if v not in ("", None)})
+        for row in self.rows:
+            for k in row:
+                if k not in self.columns:
+                    self.columns.append(k)
+        if self.enabled:
+            self._rewrite()
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        if not self.enabled:
+            return
+        new = [k for k in row if k not in self.columns]
+        if new or not self.path.exists():
+            self.columns += new
+            self._rewrite()
+        else:
+            with open(self.path, "a", newline="") as fh:
+                csv.DictWriter(fh, fieldnames=self.columns, restval="").writerow(row)
+
+    def _rewrite(self) -> None:
+        with atomic_path(self.path) as tmp:
+            with open(tmp, "w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=self.columns, restval="")
+                w.writeheader()
+                w.writerows(self.rows)
+
+    def series(self, key: str, split: str) -> tuple[list, list]:
+        xs, ys = [], []
+        for r in self.rows:
+            if r.get("split") == split and r.get(key) not in (None, ""):
+                try:
+                    xs.append(int(r["step"]))
+                    ys.append(float(r[key]))
+                except ValueError:
+                    pass
+        return xs, ys
+
+
+def plot_curves(log: RunLog, path: Path, curve_keys=()) -> None:
+    """curves.png: loss (train, val) and each task curve (from any split) against the step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [k for k in curve_keys if any(k in r for r in log.rows)]
+    fig, axes = plt.subplots(1 + len(keys), 1, figsize=(7, 2.6 * (1 + len(keys))), squeeze=False)
+    ax = axes[0, 0]
+    for split in ("train", "val"):
+        xs, ys = log.series("loss", split)
+        if xs:
+            ax.plot(xs, ys, label=split, marker="." if split == "val" else None)
+    ax.set_ylabel("loss")
+    if any(y > 0 for r in log.rows for y in [_as_float(r.get("loss"))] if y is not None):
+        ax.set_yscale("log")
+    ax.legend()
+    for i, key in enumerate(keys, start=1):
+        ax = axes[i, 0]
+        for split in ("train", "val", "epoch"):
+            xs, ys = log.series(key, split)
+            if xs:
+                ax.plot(xs, ys, label=split, marker="." if split != "train" else None)
+        ax.set_ylabel(key)
+        ax.legend()
+    axes[-1, 0].set_xlabel("step")
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+
+
+def _as_float(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+# --- the loop ------------------------------------------------------------------------------------------
+
+def _validate(task: TrainTask, model, dataset, cfg: TrainConfig, device, amp) -> dict:
+    """Mean loss and metrics over the val split (or its first ``val_max_batches`` batches)."""
+    loader = DataLoader(dataset, batch_size=cfg.batch_size, shuffle=False, collate_fn=task.collate,
+                        num_workers=cfg.num_workers, worker_init_fn=_worker_init,
+                        generator=torch.Generator().manual_seed(cfg.seed))
+    was_training = model.training
+    model.eval()
+    totals: dict = {}
+    n = 0
+    with torch.no_grad():
+        for i, batch in enumerate(loader):
+            if cfg.val_max_batches and i >= cfg.val_max_batches:
+                break
+            batch = to_device(batch, device)
+            with devmod.autocast(device, amp):
+                loss, metrics = task.loss(model, batch)
+            bs = _batch_size(batch)
+            for k, v in {"loss": float(loss), **metrics}.items():
+                totals[k] = totals.get(k, 0.0) + float(v) * bs
+            n += bs
+    model.train(was_training)
+    return {k: v / max(n, 1) for k, v in totals.items()}
+
+
+def _batch_size(batch) -> int:
+    if torch.is_tensor(batch):
+        return int(batch.shape[0])
+    if isinstance(batch, dict):
+        for v in batch.values():
+            if torch.is_tensor(v):
+                return int(v.shape[0])
+    if isinstance(batch, (list, tuple)) and batch:
+        return _batch_size(batch[0])
+    return 1
+
+
+def run_training(task: TrainTask, train_cfg: TrainConfig, out_dir, max_steps: int | None = None,
+                 resume: bool = False, max_minutes: float | None = None) -> dict:
+    """Train ``task.model`` and write the run folder ``out_dir``; returns a summary dict.
+
+    max_steps / max_minutes override ``train_cfg`` when given. ``resume=True`` continues from
+    ``out_dir/checkpoints/last.pt`` (or starts fresh if there is none); ``resume=False`` refuses an
+    ``out_dir`` that already holds a checkpoint. Datasets are built (and so validated) before anything is
+    written. Summary keys: run_dir, kind, steps, epochs, stopped ("max_steps" | "max_minutes"),
+    final_train_loss, final_val_loss, checkpoint, device, amp, steps_per_s, peak_memory_mb, wall_s.
+    """
+    cfg = train_cfg
+    max_steps = int(cfg.max_steps if max_steps is None else max_steps)
+    max_minutes = cfg.max_minutes if max_minutes is None else max_minutes
+    out_dir = Path(out_dir)
+    dist = devmod.init_distributed()
+    device = devmod.select_device(cfg.device)
+    amp = devmod.amp_dtype(device, cfg.amp)
+    is_main = dist.is_main
+
+    # Build (and so validate) the data before touching the run folder.
+    train_set = task.train_dataset()
+    if len(train_set) == 0:
+        raise ValueError("the training split is empty")
+    val_set = task.val_dataset()
+    if val_set is not None and len(val_set) == 0:
+        val_set = None
+
+    last_path = ckptmod.last_checkpoint_path(out_dir)
+    if last_path.exists() and not resume:
+        raise ckptmod.CheckpointError(f"{out_dir}: run folder already holds a checkpoint; pass --resume to "
+                                      "continue it or choose another --out")
+    ckpt = None
+    if resume and last_path.exists():
+        ckpt = ckptmod.load_checkpoint(last_path, map_location="cpu", kind=task.kind)
+        check_resume_compatible(ckpt.get("config", {}), task.config_dict(), last_path)
+    elif resume:
+        logger.warning("%s: no checkpoint to resume from; starting a fresh run", out_dir)
+
+    file_handler = None
+    if is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        ckptmod.checkpoint_dir(out_dir).mkdir(exist_ok=True)
+        file_handler = logging.FileHandler(out_dir / "train.log")
+        file_handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logging.getLogger("fullformer").addHandler(file_handler)
+        if logging.getLogger("fullformer").level == logging.NOTSET:
+            logging.getLogger("fullformer").setLevel(logging.INFO)
+    try:
+        return _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_set, val_set, ckpt)
+    finally:
+        if file_handler is not None:
+            logging.getLogger("fullformer").removeHandler(file_handler)
+            file_handler.close()
+
+
+def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_set, val_set, ckpt) -> dict:
+    is_main = dist.is_main
+    model = task.model.to(device)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                           betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
+    scaler = torch.amp.GradScaler(device.type, enabled=(amp == torch.float16))
+    ctx = TrainContext(model=model, device=device, dist=dist, run_dir=out_dir)
+    run_log = RunLog(out_dir / "log.csv", enabled=is_main)
+    step = epoch = batch_in_epoch = 0
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        if ckpt.get("optimizer"):
+            opt.load_state_dict(ckpt["optimizer"])
+        if ckpt.get("scaler") and scaler.is_enabled():
+            scaler.load_state_dict(ckpt["scaler"])
+        task.load_state_dict(ckpt.get("task_state", {}))
+        ckptmod.set_rng_state(ckpt["rng"])
+        step, epoch, batch_in_epoch = ckpt["step"], ckpt["epoch"], ckpt["batch_in_epoch"]
+        run_log.load_until(step)
+        logger.info("resumed %s at step %d (epoch %d, batch %d)", ckpt["path"], step, epoch, batch_in_epoch)
+    else:
+        seed_everything(cfg.seed + dist.rank)
+    ctx.step, ctx.epoch = step, epoch
+    config = task.config_dict()
+    if is_main:
+        save_config_dict(config, out_dir / "config.yaml")
+    if ckpt is None:
+        task.on_train_start(ctx)
+
+    train_model = model
+    if dist.enabled:
+        from torch.nn.parallel import DistributedDataParallel
+
+        train_model = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    def save(tag_step: int):
+        if not is_main:
+            return
+        kw = dict(kind=task.kind, model=model, optimizer=opt, scaler=scaler, step=step, epoch=epoch,
+                  batch_in_epoch=batch_in_epoch, config=config, task_state=task.state_dict(),
+                  provenance=provenance(None, run_dir=str(out_dir), world_size=dist.world_size))
+        ckptmod.save_checkpoint(ckptmod.last_checkpoint_path(out_dir), **kw)
+        if cfg.keep_checkpoint_every and tag_step % cfg.keep_checkpoint_every == 0:
+            ckptmod.save_checkpoint(ckptmod.step_checkpoint_path(out_dir, tag_step), **kw)
+
+    def validate():
+        if val_set is None or not is_main:
+            return None
+        metrics = _validate(task, model, val_set, cfg, device, amp)
+        run_log.add({"step": step, "epoch": epoch, "split": "val", "time_s": round(time.time() - t0, 3),
+                     **_round(metrics)})
+        logger.info("step %d val %s", step, _fmt(metrics))
+        plot_curves(run_log, out_dir / "curves.png", task.curve_keys)
+        return metrics
+
+    t0 = time.time()
+    start_step = step
+    deadline = t0 + 60.0 * max_minutes if max_minutes else None
+    stopped = "max_steps"
+    acc: dict = {}
+    acc_n = 0
+    last_train_loss = last_val = None
+    pbar = None
+    if is_main and cfg.progress:
+        from tqdm.auto import tqdm
+
+        pbar = tqdm(total=max_steps, initial=min(step, max_steps), desc=f"train {task.kind}", dynamic_ncols=True)
+    model.train()
+    while step < max_steps and stopped == "max_steps":
+        indices = epoch_indices(len(train_set), cfg.seed, epoch, dist)
+        task.set_epoch(train_set, epoch)
+        rest = indices[batch_in_epoch * cfg.batch_size:]
+        loader = DataLoader(train_set, batch_size=cfg.batch_size, sampler=_ListSampler(rest),
+                            collate_fn=task.collate, num_workers=cfg.num_workers, worker_init_fn=_worker_init,
+                            generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch),
+                            pin_memory=device.type == "cuda", drop_last=False)
+        for batch in loader:
+            batch = to_device(batch, device)
+            with devmod.autocast(device, amp):
+                loss, metrics = task.loss(train_model, batch)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"non-finite loss {float(loss)} at step {step}")
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            if cfg.grad_clip and cfg.grad_clip > 0:
+                scaler.unscale_(opt)
+                grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                metrics = {**metrics, "grad_norm": float(grad_norm)}
+            scaler.step(opt)
+            scaler.update()
+            step += 1
+            batch_in_epoch += 1
+            ctx.step = step
+            last_train_loss = float(loss)
+            for k, v in {"loss": last_train_loss, **metrics}.items():
+                acc[k] = acc.get(k, 0.0) + float(v)
+            acc_n += 1
+            if pbar is not None:
+                pbar.update(1)
+                pbar.set_postfix(loss=f"{last_train_loss:.4g}")
+            if step % max(cfg.log_every, 1) == 0:
+                run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
+                             **_round({k: v / acc_n for k, v in acc.items()})})
+                acc, acc_n = {}, 0
+            if cfg.val_every and step % cfg.val_every == 0:
+                last_val = validate() or last_val
+            if cfg.checkpoint_every and step % cfg.checkpoint_every == 0:
+                save(step)
+            if step >= max_steps:
+                break
+            if deadline is not None and time.time() > deadline:
+                stopped = "max_minutes"
+                break
+        else:
+            ctx.epoch = epoch
+            epoch_metrics = task.on_epoch_end(epoch, ctx) or {}
+            if epoch_metrics:
+                run_log.add({"step": step, "epoch": epoch, "split": "epoch",
+                             "time_s": round(time.time() - t0, 3), **_round(epoch_metrics)})
+                logger.info("epoch %d end: %s", epoch, _fmt(epoch_metrics))
+            epoch += 1
+            batch_in_epoch = 0
+            ctx.epoch = epoch
+    if pbar is not None:
+        pbar.close()
+    if acc_n:
+        run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
+                     **_round({k: v / acc_n for k, v in acc.items()})})
+    if not (cfg.val_every and step % cfg.val_every == 0 and step > start_step):
+        last_val = validate() or last_val
+    save(step)
+    wall = time.time() - t0
+    summary = {
+        "run_dir": str(out_dir), "kind": task.kind, "steps": step, "epochs": epoch, "stopped": stopped,
+        "final_train_loss": last_train_loss, "final_val_loss": (last_val or {}).get("loss"),
+        "val_metrics": last_val, "checkpoint": str(ckptmod.last_checkpoint_path(out_dir)),
+        "device": str(device), "amp": str(amp) if amp else "off", "world_size": dist.world_size,
+        "steps_per_s": (step - start_step) / wall if wall > 0 else None,
+        "peak_memory_mb": devmod.peak_memory_mb(device), "wall_s": wall,
+    }
+    if is_main:
+        plot_curves(run_log, out_dir / "curves.png", task.curve_keys)
+        write_json_atomic(out_dir / "summary.json", summary)
+        logger.info("finished: %s", _fmt({k: v for k, v in summary.items() if isinstance(v, (int, float))}))
+    return summary
+
+
+def save_config_dict(config: dict, path: Path) -> None:
+    import yaml
+
+    from ..fileio import write_text_atomic
+
+    write_text_atomic(path, yaml.safe_dump(config, sort_keys=False))
+
+
+def _round(d: dict) -> dict:
+    # 7 significant digits keep log.csv readable and still compare runs step by step
+    return {k: (float(f"{float(v):.7g}") if isinstance(v, (int, float)) and math.isfinite(float(v)) else v)
+            for k, v in d.items()}
+
+
+def _fmt(d: dict) -> str:
+    return " ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in d.items())
+
+
+__all__ = ["TrainConfig", "TrainTask", "TrainContext", "run_training", "seed_everything", "epoch_indices",
+           "to_device", "check_resume_compatible", "RESUME_MUTABLE_KEYS", "plot_curves", "RunLog"]
