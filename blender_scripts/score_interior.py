@@ -42,9 +42,9 @@ import time
 
 import numpy as np
 
-import bpy
-from mathutils import Vector
-from mathutils.bvhtree import BVHTree
+# bpy / mathutils are imported inside the functions that need them, so that the pure-numpy helpers
+# (direction_set, required_hits, sample_surface) can be imported by curation/interior_open3d.py without
+# Blender: both backends then share one sampler and one definition of the direction sets.
 
 
 # ----------------------------------------------------------------------------- directions
@@ -69,6 +69,8 @@ def required_hits(n_directions, min_hit_fraction):
 # ----------------------------------------------------------------------------- scene handling
 def clear_scene():
     """Remove every object and the data blocks they leave behind (faster than read_factory_settings)."""
+    import bpy
+
     for obj in list(bpy.data.objects):
         bpy.data.objects.remove(obj, do_unlink=True)
     for collection in (bpy.data.meshes, bpy.data.materials, bpy.data.images, bpy.data.textures,
@@ -79,6 +81,8 @@ def clear_scene():
 
 def import_triangles(path):
     """Import an OBJ and join its mesh objects -> (vertices (V, 3) float64, triangles (F, 3) int64, parts)."""
+    import bpy
+
     before = set(bpy.data.objects)
     # No axis conversion: keep the file's coordinates (the open3d backend and the manifest use them).
     result = bpy.ops.wm.obj_import(filepath=path, forward_axis="Y", up_axis="Z", validate_meshes=True)
@@ -136,6 +140,8 @@ def count_hits(tree, points, normals, directions, eps, need):
     instead of D. Counts are exact for points that stayed candidates to the end and lower bounds otherwise
     (enough to decide interior = hits >= need). ``normals`` may be None (fixed direction order).
     """
+    from mathutils import Vector
+
     n_points, n_dirs = len(points), len(directions)
     hits = np.zeros(n_points, dtype=np.int32)
     misses = np.zeros(n_points, dtype=np.int32)
@@ -163,6 +169,8 @@ def count_hits(tree, points, normals, directions, eps, need):
 
 
 def score_model(model, params, directions, version):
+    from mathutils.bvhtree import BVHTree
+
     t0 = time.perf_counter()
     row = {"event": "result", "id": model["id"], "backend": "blender", "blender_version": version,
            "n_points": 0, "n_interior": 0, "interior_ratio": None, "faces": None, "parts": None,
@@ -188,7 +196,7 @@ def score_model(model, params, directions, version):
             np.savez(os.path.join(params["points_dir"], model["id"] + ".npz"),
                      points=points.astype(np.float32), hits=hits, interior=interior)
     except Exception as exc:  # one bad model must not stop the batch
-        row["error"] = f"blender: {type(exc).__name__}: {exc}"
+        row["error"] = f"{model['path']}: blender: {type(exc).__name__}: {str(exc).strip()}"
     row["seconds"] = round(time.perf_counter() - t0, 4)
     return row
 
@@ -204,6 +212,8 @@ def main(argv):
     parser.add_argument("--job", required=True, help="job JSON (models + params)")
     parser.add_argument("--out", required=True, help="results JSONL, appended to")
     args = parser.parse_args(argv)
+    import bpy
+
     with open(args.job) as fh:
         job = json.load(fh)
     params = job.get("params", {})

@@ -1,26 +1,98 @@
-"""`fullformer-curate filter|split|publish|verify` (placeholders until the curation issue lands)."""
+"""`fullformer-curate filter|split|publish|verify`: parse arguments, call one library function, print."""
+import json
+
 import click
 
 
 @click.command("filter")
-def filter_cmd():
+@click.option("--shapenet-dir", required=True, type=click.Path(exists=True, file_okay=False),
+              help="ShapeNetCore v2 style folder: DIR/<synset>/<id>/models/model_normalized.obj.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Curation folder: scores.jsonl, selected.txt, curation.json (re-running resumes).")
+@click.option("--synset", default="02958343", show_default=True, help="Synset to score (cars: 02958343).")
+@click.option("--backend", type=click.Choice(["blender", "open3d"]), default="blender", show_default=True)
+@click.option("--points", "n_points", default=10000, show_default=True, help="Surface samples per model.")
+@click.option("--workers", default=1, show_default=True, help="Parallel worker processes.")
+@click.option("--min-interior-ratio", type=float, default=None,
+              help="Keep models with interior_ratio >= R (default 0.05 when no --target-count).")
+@click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
+@click.option("--directions", type=click.Choice(["6", "14", "26"]), default="6", show_default=True,
+              help="Rays per point: axes, + cube corners, + cube edges.")
+@click.option("--min-hit-fraction", type=float, default=1.0, show_default=True,
+              help="Share of a point's rays that must hit geometry for it to be interior.")
+@click.option("--seed", default=0, show_default=True, help="Sampling seed.")
+@click.option("--timeout", "timeout_s", default=120.0, show_default=True, help="Per-model timeout (s), Blender.")
+@click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
+def filter_cmd(shapenet_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
+               directions, min_hit_fraction, seed, timeout_s, rescore_errors):
     """Score every model's interior_ratio (Blender or open3d) and select cars with interiors."""
-    raise click.ClickException("not implemented yet")
+    import logging
+
+    from .filter import run_filter
+
+    if min_interior_ratio is not None and target_count is not None:
+        raise click.UsageError("use --min-interior-ratio or --target-count, not both")
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        summary = run_filter(shapenet_dir, out_dir, synset=synset, backend=backend, n_points=n_points,
+                             workers=workers, min_interior_ratio=min_interior_ratio, target_count=target_count,
+                             directions=int(directions), min_hit_fraction=min_hit_fraction, seed=seed,
+                             timeout_s=timeout_s, rescore_errors=rescore_errors)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(json.dumps(summary, indent=2))
 
 
 @click.command("split")
-def split_cmd():
+@click.option("--selected", "selected_txt", required=True, type=click.Path(exists=True, dir_okay=False),
+              help="selected.txt from `filter`.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Where train/val/test.txt go.")
+@click.option("--seed", default=0, show_default=True, help="Shuffle seed.")
+def split_cmd(selected_txt, out_dir, seed):
     """Seeded 70/20/10 train/val/test split of the selected ids."""
-    raise click.ClickException("not implemented yet")
+    from .split import run_split
+
+    summary = run_split(selected_txt, out_dir, seed)
+    click.echo(f"train {summary['train']} / val {summary['val']} / test {summary['test']} (seed {seed}) -> {out_dir}")
 
 
 @click.command("publish")
-def publish_cmd():
+@click.option("--curation", "curation_dir", required=True, type=click.Path(exists=True, file_okay=False),
+              help="Curation folder (filter + split outputs).")
+@click.option("--shapenet-dir", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--name", required=True, help="Dataset name: the folder under --root.")
+@click.option("--root", "manifests_root", default="data_manifests", show_default=True, type=click.Path(file_okay=False))
+def publish_cmd(curation_dir, shapenet_dir, name, manifests_root):
     """Write data_manifests/NAME: manifest.json, split lists, DATASHEET.md."""
-    raise click.ClickException("not implemented yet")
+    from .manifest import publish
+
+    try:
+        path = publish(curation_dir, shapenet_dir, name, manifests_root=manifests_root)
+    except (ValueError, FileNotFoundError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(f"published {path}")
 
 
 @click.command("verify")
-def verify_cmd():
+@click.option("--manifest", "manifest_path", required=True, type=click.Path(exists=True),
+              help="manifest.json (or its folder).")
+@click.option("--shapenet-dir", required=True, type=click.Path(exists=True, file_okay=False))
+def verify_cmd(manifest_path, shapenet_dir):
     """Check a ShapeNet copy against a published manifest (missing / changed files)."""
-    raise click.ClickException("not implemented yet")
+    from .manifest import ManifestError, verify
+
+    try:
+        report = verify(manifest_path, shapenet_dir)
+    except ManifestError as exc:
+        raise click.ClickException(str(exc)) from exc
+    for item in report["missing"]:
+        click.echo(f"MISSING {item['id']}: {item['path']}")
+    for item in report["changed"]:
+        click.echo(f"CHANGED {item['id']}: {item['path']} (sha256 {item['actual'][:12]}..., "
+                   f"expected {item['expected'][:12]}...)")
+    for problem in report["split_lists"]:
+        click.echo(f"SPLIT {problem}")
+    click.echo(f"{report['n_verified']}/{report['n_models']} models verified"
+               f"{'' if report['ok'] else ' -- DIFFERENCES FOUND'}")
+    if not report["ok"]:
+        raise SystemExit(1)

@@ -2,8 +2,8 @@
 cut-away view that removes one half of the shape so the interior (seats, bulkheads) is visible.
 
 Points are in the toolkit frame (+y up for ShapeNet). Each view projects onto two frame axes and colours
-points by their depth along the third (near = bright); points are drawn far-to-near so near ones cover far
-ones. The cut-away removes every point on the near side of the mid-plane across the shape's shorter
+points by their depth along the third (near = yellow, far = purple); points are splatted far-to-near into a
+pixel image so near ones cover far ones. The cut-away removes every point on the near side of the mid-plane across the shape's shorter
 horizontal axis (for a car: one side wall and half the cabin) and looks at the cut face from that side.
 """
 from __future__ import annotations
@@ -56,15 +56,35 @@ def _project(points: np.ndarray, view: str):
     return points[:, h], points[:, v], s * points[:, d], view
 
 
-def _draw(ax, points: np.ndarray, view: str, point_size: float):
+def _raster(u, v, depth, pixels: int, splat: int) -> np.ndarray:
+    """Splat points into a (pixels, pixels, 3) float RGB image, nearest point wins (a z-buffer by draw order).
+
+    Why not ``ax.scatter``: drawing 10^4..10^5 markers per panel is ~10x slower than this numpy splat."""
+    import matplotlib
+
+    img = np.ones((pixels, pixels, 3))
+    if len(u) == 0:
+        return img
+    lim = FRAME_HALF_EXTENT_VIEW
+    col = np.clip(((u + lim) / (2 * lim) * (pixels - 1)).astype(np.int64), 0, pixels - 1)
+    row = np.clip(((lim - v) / (2 * lim) * (pixels - 1)).astype(np.int64), 0, pixels - 1)
+    span = np.ptp(depth) or 1.0
+    colours = matplotlib.colormaps["viridis"]((depth - depth.min()) / span)[:, :3]
+    order = np.argsort(depth)  # far first, near last: later writes win
+    for dr in range(splat):
+        for dc in range(splat):
+            r, c = np.clip(row[order] + dr, 0, pixels - 1), np.clip(col[order] + dc, 0, pixels - 1)
+            img[r, c] = colours[order]
+    return img
+
+
+FRAME_HALF_EXTENT_VIEW = 0.55  # panels show [-0.55, 0.55]^2 frame units
+
+
+def _draw(ax, points: np.ndarray, view: str, pixels: int = 240, splat: int = 2):
     u, v, depth, label = _project(points, view)
-    if len(u):
-        order = np.argsort(depth)  # far first, near last (painter's order)
-        ax.scatter(u[order], v[order], c=depth[order], cmap="viridis", s=point_size, marker=".", linewidths=0,
-                   rasterized=True)
-    ax.set_xlim(-0.55, 0.55)
-    ax.set_ylim(-0.55, 0.55)
-    ax.set_aspect("equal")
+    lim = FRAME_HALF_EXTENT_VIEW
+    ax.imshow(_raster(u, v, depth, pixels, splat), extent=(-lim, lim, -lim, lim), interpolation="nearest")
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_title(label, fontsize=8)
@@ -78,7 +98,7 @@ def _max_points(points: np.ndarray, limit: int, seed: int = 0) -> np.ndarray:
 
 
 def render_views(points: np.ndarray, path, title: str | None = None, views=DEFAULT_VIEWS,
-                 max_points: int = 20000, point_size: float = 1.0, dpi: int = 100) -> Path:
+                 max_points: int = 100_000, pixels: int = 240, dpi: int = 100) -> Path:
     """Write a PNG with one panel per view of ``points`` (N, 3) frame units; views from :data:`DEFAULT_VIEWS`."""
     import matplotlib
 
@@ -90,10 +110,10 @@ def render_views(points: np.ndarray, path, title: str | None = None, views=DEFAU
     points = _max_points(points, max_points)
     fig, axes = plt.subplots(1, len(views), figsize=(2.4 * len(views), 2.6), squeeze=False)
     for ax, view in zip(axes[0], views):
-        _draw(ax, points, view, point_size)
+        _draw(ax, points, view, pixels)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05, hspace=0.15)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi)
@@ -101,8 +121,8 @@ def render_views(points: np.ndarray, path, title: str | None = None, views=DEFAU
     return path
 
 
-def render_side_by_side(clouds: dict, path, views=("front", "side", "iso", "cutaway"), max_points: int = 20000,
-                        point_size: float = 1.0, dpi: int = 100, title: str | None = None) -> Path:
+def render_side_by_side(clouds: dict, path, views=("front", "side", "iso", "cutaway"), max_points: int = 100_000,
+                        pixels: int = 240, dpi: int = 100, title: str | None = None) -> Path:
     """One row per named cloud (e.g. {"ground truth": gt, "reconstruction": rec}), one column per view."""
     import matplotlib
 
@@ -118,11 +138,11 @@ def render_side_by_side(clouds: dict, path, views=("front", "side", "iso", "cuta
     for row, name in enumerate(names):
         pts = _max_points(clouds[name], max_points)
         for col, view in enumerate(views):
-            _draw(axes[row, col], pts, view, point_size)
+            _draw(axes[row, col], pts, view, pixels)
         axes[row, 0].set_ylabel(f"{name}\n({len(np.asarray(clouds[name]).reshape(-1, 3))} pts)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05, hspace=0.15)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi)

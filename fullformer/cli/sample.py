@@ -1,8 +1,34 @@
-"""`fullformer sample` (placeholder until its issue lands)."""
+"""`fullformer sample`: new shapes from a trained transformer and VQUDF."""
 import click
 
 
 @click.command(name="sample")
-def sample():
-    """(not yet implemented)"""
-    raise click.ClickException("not implemented yet")
+@click.option("--vqudf", "vqudf_run", required=True, type=click.Path(exists=True), help="VQUDF run folder or .pt")
+@click.option("--transformer", "transformer_run", required=True, type=click.Path(exists=True),
+              help="transformer run folder or .pt")
+@click.option("--n", "n", required=True, type=int, help="number of shapes")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--points", "n_points", default=100_000, show_default=True, type=int, help="dense cloud size")
+@click.option("--temperature", default=1.0, show_default=True, type=float)
+@click.option("--top-k", default=0, show_default=True, type=int, help="0: no top-k filter")
+@click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter")
+@click.option("--batch-size", default=8, show_default=True, type=int)
+@click.option("--device", default="auto", show_default=True)
+def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device):
+    """Write sample_XXX.ply/.npz/.png and samples.json into OUT (resumes: finished samples are kept)."""
+    import logging
+
+    from ..data.tokens import TokenError
+    from ..sample import SampleError, sample_shapes
+    from ..train.checkpoint import CheckpointError
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        rec = sample_shapes(vqudf_run, transformer_run, n, out_dir, seed=seed, n_points=n_points,
+                            batch_size=batch_size, temperature=temperature, top_k=top_k or None,
+                            top_p=top_p if top_p < 1.0 else None, device=device)
+    except (SampleError, TokenError, CheckpointError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    pts = [s["n_points"] for s in rec["samples"]]
+    click.echo(f"{out_dir}: {len(pts)} samples, {min(pts) if pts else 0}-{max(pts) if pts else 0} points each")

@@ -22,6 +22,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..train.loop import TrainConfig
+
 
 @dataclass
 class GPTModelConfig:
@@ -55,34 +57,12 @@ class GPTModelConfig:
 
 
 @dataclass
-class GPTTrainConfig:
-    """Optimisation settings of the transformer task (the shared loop in ``fullformer.train`` runs them)."""
-
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    betas: tuple[float, ...] = (0.9, 0.95)
-    grad_clip: float = 1.0
-    warmup_steps: int = 50
-    min_lr_ratio: float = 0.1     # cosine decay to lr * min_lr_ratio at max_steps
-    batch_size: int = 8
-    max_steps: int = 2000
-    eval_every: int = 200
-    eval_batches: int = 4
-    checkpoint_every: int = 200
-    log_every: int = 10
-    amp: str = "auto"             # auto / off / bf16 / fp16 (CUDA only)
-    seed: int = 0
-    device: str = "auto"
-    num_workers: int = 0
-
-
-@dataclass
 class GPTConfig:
     """A transformer run: ``model`` (architecture) and ``train`` (optimisation). Presets in configs/gpt/."""
 
     preset_dir: ClassVar[str] = "gpt"
     model: GPTModelConfig = field(default_factory=GPTModelConfig)
-    train: GPTTrainConfig = field(default_factory=GPTTrainConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 class KVCache:
@@ -218,9 +198,13 @@ def make_inputs(codes: torch.Tensor, cfg: GPTModelConfig, keep: float = 1.0, gen
     return torch.cat([start, inp], dim=1), torch.cat([codes, end], dim=1)
 
 
-def sequence_loss(model: GPT, codes: torch.Tensor, keep: float = 1.0, generator=None) -> torch.Tensor:
-    """Mean next-token cross-entropy (nats per token) of ``codes`` (B, K^3), including the [END] prediction."""
-    inputs, targets = make_inputs(codes, model.cfg, keep=keep, generator=generator)
+def sequence_loss(model, codes: torch.Tensor, keep: float = 1.0, cfg: GPTModelConfig | None = None,
+                  generator=None) -> torch.Tensor:
+    """Mean next-token cross-entropy (nats per token) of ``codes`` (B, K^3), including the [END] prediction.
+
+    model: a GPT, or a wrapper of one (DDP) -- then pass its ``cfg``; it is called, not bypassed."""
+    cfg = cfg or model.cfg
+    inputs, targets = make_inputs(codes, cfg, keep=keep, generator=generator)
     logits = model(inputs)
     return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), targets.reshape(-1))
 

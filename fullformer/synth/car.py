@@ -47,7 +47,7 @@ INTERIOR_PREFIXES = ("seat", "dashboard", "steering")
 # ws0 windscreen base, ws1 roof front, rw0/rw1 rear window bottom/top (None: no rear window).
 _PROFILES = {
     "sedan": dict(
-        pts=[(0.0, .42), (0.015, .58), (0.06, .63), (0.24, .655), (0.40, .97), (0.44, 1.0), (0.60, 1.0),
+        pts=[(0.0, .42), (0.015, .58), (0.06, .63), (0.20, .655), (0.36, .97), (0.40, 1.0), (0.60, 1.0),
              (0.64, .97), (0.78, .665), (0.95, .60), (0.99, .52), (1.0, .40)],
         ws0=8, ws1=7, rw0=3, rw1=4, belt=.655, side_windows=(2,)),
     "hatchback": dict(
@@ -166,23 +166,18 @@ class _Hull:
             best = min(best, float(np.interp(y, hy, hx)))
         return best
 
-    def ceiling(self, z0, z1) -> float:
-        return float((self.y_top - np.minimum(0.0, 0))[self._range(z0, z1)].min())
-
     def contains(self, pts: np.ndarray, margin: float) -> np.ndarray:
-        """(n,) bool: points strictly inside the hull with clearance ``margin``, using the cross-section
-        polygon linearly interpolated between the two bracketing stations."""
+        """(n,) bool: points strictly inside the hull with clearance ``margin`` (metres): inside the
+        cross-section polygons of both bracketing stations, at least ``margin`` from their edges."""
         pts = np.asarray(pts, np.float64)
         z = pts[:, 2]
         ok = (z > self.z[0] + margin) & (z < self.z[-1] - margin)
         i = np.clip(np.searchsorted(self.z, z) - 1, 0, self.nz - 2)
-        t = np.clip((z - self.z[i]) / (self.z[i + 1] - self.z[i]), 0, 1)[:, None, None]
-        poly = self.loop2d[i] * (1 - t) + self.loop2d[i + 1] * t  # (n, nc, 2)
-        # both neighbouring stations must contain the point too (conservative near steep changes)
-        res = ok
-        for P in (poly, self.loop2d[i], self.loop2d[i + 1]):
-            res = res & _in_polygon(pts[:, :2], P, margin)
-        return res
+        # inside both bracketing station polygons (the hull between them is their linear blend)
+        n = len(pts)
+        q = np.concatenate([pts[:, :2], pts[:, :2]])
+        r = _in_polygon(q, self.loop2d[np.concatenate([i, i + 1])], margin)
+        return ok & r[:n] & r[n:]
 
 
 def _in_polygon(p: np.ndarray, poly: np.ndarray, margin: float) -> np.ndarray:
@@ -202,17 +197,18 @@ def _in_polygon(p: np.ndarray, poly: np.ndarray, margin: float) -> np.ndarray:
     return inside & (d2.min(axis=1) > margin ** 2)
 
 
-def _budget(target: int, has_interior: bool):
+def _budget(target: int, has_interior: bool, open_windows: bool = False):
     """Split a face budget: (hull stations, loop vertices, wheel major segs, wheel minor segs, box subdiv,
     steering major segs)."""
     wheel = 0.16 * target
     n_maj = int(np.clip(round(np.sqrt(wheel / 4 / (2 / 3 + 4 / 8))), 16, 128))
     n_min = max(8, n_maj // 3)
     interior = 0.22 * target if has_interior else 0.0
-    box_s = int(np.clip(round(np.sqrt(max(interior * 0.8, 1) / (12 * 22))), 1, 16))
-    st_maj = int(np.clip(round(np.sqrt(max(interior, 1) * 0.1 / 2 * 3)), 16, 96))
+    box_s = int(np.clip(round(np.sqrt(max(interior * 0.8, 1) / (12 * 11))), 1, 16))
+    st_maj = int(np.clip(round(np.sqrt(max(interior, 1) * 0.1)), 16, 96))
     wheel_faces = 4 * (2 * n_maj * n_min + 4 * n_maj)
     hull = max(1500.0, target - wheel_faces - interior)
+    hull /= 0.87 * (0.87 if open_windows else 1.0)  # stations lost around the arches / window holes
     nz = int(round(np.sqrt(hull / (2 * 0.55))))
     nc = int(max(28, 2 * round(0.55 * nz / 2)))
     return nz, nc, n_maj, n_min, box_s, st_maj
@@ -259,6 +255,8 @@ def make_car(rng: np.random.Generator, target_faces: int | None = None, **overri
 
     # ---- side profile (jittered control polygon, smoothed)
     pts = np.array(prof["pts"], dtype=np.float64)
+    if style == "pickup" and rng.random() < 0.5:  # crew cab: longer cabin, shorter bed
+        pts[3:6, 0] -= 0.12
     pts[1:-1, 0] += rng.uniform(-0.008, 0.008, len(pts) - 2)
     pts[1:-1, 1] += rng.uniform(-0.02, 0.02, len(pts) - 2)
     pts[:, 0] = np.maximum.accumulate(pts[:, 0])
@@ -267,7 +265,7 @@ def make_car(rng: np.random.Generator, target_faces: int | None = None, **overri
     belt = (prof["belt"] + rng.uniform(-0.015, 0.015)) * H
     sigma = 0.035
 
-    nz, nc, n_maj, n_min, box_s, st_maj = _budget(int(target_faces), has_interior)
+    nz, nc, n_maj, n_min, box_s, st_maj = _budget(int(target_faces), has_interior, windows == "open")
     nc = max(nc, 28)
     Ra = 1.12 * R
     # wheel radius must leave room for the arch below the bonnet/boot
@@ -286,6 +284,11 @@ def make_car(rng: np.random.Generator, target_faces: int | None = None, **overri
         arch_z.append(za + Ra * np.cos(phi))
         zs = zs[np.abs(zs - za) > Ra + 0.35 * L / nz]
     zs = np.unique(np.concatenate([zs] + arch_z))
+    if prof["rw0"] is not None and pts[prof["rw1"], 0] - pts[prof["rw0"], 0] < 0.1 * L:
+        # short, steep rear glass (hatchback): densify its stations so the window gets enough cells
+        lo, hi = pts[prof["rw0"], 0], pts[prof["rw1"], 0]
+        m = (zs[:-1] >= lo - 0.1) & (zs[1:] <= hi + 0.1)
+        zs = np.unique(np.concatenate([zs, 0.5 * (zs[:-1] + zs[1:])[m]]))
     # plan-view rounding
     rp_f, rp_r = _u(rng, (0.25, 0.45)), _u(rng, (0.2, 0.4))
     half = 0.5 * W
@@ -393,7 +396,7 @@ def make_car(rng: np.random.Generator, target_faces: int | None = None, **overri
             "dash": {"Kd": (0.12, 0.12, 0.13), "d": 1.0},
             "plastic": {"Kd": (0.05, 0.05, 0.05), "d": 1.0},
         })
-        want_rows = int(o.pop("seat_rows", 0)) or int(rng.choice([1, 2, 3], p=_ROW_P[style]))
+        want_rows = int(o.pop("seat_rows", 0) or 0) or int(rng.choice([1, 2, 3], p=_ROW_P[style]))
         seat_rows = _add_interior(pb, hull, rng, ws0, belt, want_rows, box_s, st_maj)
         has_interior = seat_rows > 0
         if not has_interior:  # could not fit anything: remove leftovers
@@ -401,6 +404,7 @@ def make_car(rng: np.random.Generator, target_faces: int | None = None, **overri
                 if n.startswith(INTERIOR_PREFIXES):
                     pb.remove(n)
 
+    o.pop("seat_rows", None)
     variant = "soup" if soup else style
     labels = dict(family="car", variant=variant, body_style=style, has_interior=int(has_interior),
                   seat_rows=int(seat_rows), windows=windows, length_m=L)
@@ -439,27 +443,31 @@ def _add_interior(pb, hull: _Hull, rng, z_ws0, belt, want_rows, s, st_maj) -> in
     """Dashboard, steering wheel and up to ``want_rows`` seat rows; returns the rows actually placed."""
     gap = 0.05
     # dashboard: trapezoid profile under the windscreen, extruded across the car
-    dd = _u(rng, (0.35, 0.5))
+    dd = _u(rng, (0.3, 0.42))
     zf, zb = z_ws0 - 0.06, z_ws0 - 0.06 - dd
     y_low = belt - _u(rng, (0.25, 0.35))
     ytf = min(float(np.interp(zf, hull.z, hull.y_top)), belt + 0.02) - 0.06
     ytb = min(float(np.interp(zb, hull.z, hull.y_top)) - 0.08, belt + _u(rng, (0.0, 0.06)))
     y_low = max(y_low, hull.floor(zb, zf) + gap)
-    hw = min(hull.half_width(zb, zf, y_low), hull.half_width(zb, zf, max(ytf, ytb))) - gap
+    hw = min(hull.half_width(zb, zf, y_low), hull.half_width(zf - 0.01, zf, ytf),
+             hull.half_width(zb, zb + 0.01, ytb)) - gap
     if hw > 0.3 and ytf > y_low + 0.05:
         poly = np.array([[zb, y_low], [zf, y_low], [zf, ytf], [zb, ytb]])
         _fit(pb, hull, "dashboard", extrude_polygon(poly, -hw, hw), "dash")
     # seats
     rows = 0
-    z_front = zb - _u(rng, (0.4, 0.55))  # front edge of the first cushion
-    pitch = _u(rng, (0.8, 0.95))
+    z_front = zb - _u(rng, (0.35, 0.48))  # front edge of the first cushion
+    pitch = _u(rng, (0.78, 0.9))
+    gh = np.flatnonzero(hull.g >= 0.3 * hull.g.max())
+    z_cabin_rear = float(hull.z[gh[0]]) if len(gh) else hull.z[0]
     kind_front = "bucket" if rng.random() < 0.6 else "plain"
     x_driver = None
     for r in range(want_rows):
         cd, ct = _u(rng, (0.45, 0.55)), _u(rng, (0.08, 0.14))
         z1 = z_front - r * pitch
         z0 = z1 - cd
-        if z0 < hull.z[0] + 0.3:
+        bt = _u(rng, (0.08, 0.13))
+        if z0 - bt < z_cabin_rear - 0.1:
             break
         y0 = hull.floor(z0 - 0.2, z1) + _u(rng, (0.16, 0.26))
         y1 = y0 + ct
@@ -477,7 +485,6 @@ def _add_interior(pb, hull: _Hull, rng, z_ws0, belt, want_rows, s, st_maj) -> in
             seats = [("left", xs, sw), ("right", -xs, sw)]
             if r == 0:
                 x_driver = xs if rng.random() < 0.5 else -xs
-        bt = _u(rng, (0.08, 0.13))
         bh = _u(rng, (0.5, 0.68))
         tilt = np.deg2rad(_u(rng, (8, 22)))
         rot = rotation_matrix((1, 0, 0), -tilt)
@@ -524,7 +531,7 @@ def _add_interior(pb, hull: _Hull, rng, z_ws0, belt, want_rows, s, st_maj) -> in
             for j, ang in enumerate(np.deg2rad([90.0, 210.0, 330.0])):
                 d = rotation_matrix(normal, ang) @ np.cross(normal, [1.0, 0.0, 0.0])
                 d /= np.linalg.norm(d)
-                rot_sp = np.stack([np.cross(normal, d), d, normal], axis=1)
+                rot_sp = np.stack([np.cross(d, normal), d, normal], axis=1)
                 sp = box(wc + d * rw * scale / 2, [0.03, rw * scale, 0.012], 1, rot_sp)
                 _fit(pb, hull, f"steering_spoke_{j + 1}", sp, "plastic", tries=1)
     return rows

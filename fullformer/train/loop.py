@@ -296,7 +296,7 @@ def plot_curves(log: RunLog, path: Path, curve_keys=()) -> None:
         ax.set_ylabel(key)
         ax.legend()
     axes[-1, 0].set_xlabel("step")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.14, right=0.97, top=0.97, bottom=0.08, hspace=0.35)  # tight_layout costs seconds
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
@@ -495,7 +495,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             step += 1
             batch_in_epoch += 1
             ctx.step = step
-            last_train_loss = float(loss)
+            last_train_loss = float(loss.detach())
             for k, v in {"loss": last_train_loss, **metrics}.items():
                 acc[k] = acc.get(k, 0.0) + float(v)
             acc_n += 1

@@ -1,0 +1,229 @@
+"""Score every model of a ShapeNet-style synset by its interior ratio and select the ones with interiors.
+
+``run_filter(shapenet_dir, out_dir, ...)`` writes
+
+- ``OUT/scores.jsonl``: one row per model, appended as batches finish: ``id, synset, backend,
+  interior_ratio, n_points, n_interior, faces, parts, bbox, seconds, blender_version, error`` (``error`` is
+  null or the reason: a MeshError text from the pre-check, a Blender-side failure, a timeout or a crash);
+- ``OUT/selected.txt``: the selected ids, one per line, sorted;
+- ``OUT/curation.json``: the scoring parameters, the selection rule, counts and provenance.
+
+Re-running resumes: ids that already have a row in ``scores.jsonl`` are skipped (error rows too, unless
+``rescore_errors``), rows a killed run left in ``OUT/.work/`` are recovered first, and the selection is
+recomputed from all rows (so a new threshold needs no rescoring). Scoring parameters are fixed per OUT:
+resuming with different ones raises ValueError.
+
+interior_ratio = n_interior / n_points, the fraction of N area-weighted surface samples from which rays in
+all D directions (or ``min_hit_fraction`` of them) hit geometry; see ``blender_scripts/score_interior.py``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
+from fullformer.provenance import provenance
+
+from .shapenet import CAR_SYNSET, discover_models
+
+logger = logging.getLogger(__name__)
+
+# Default threshold, chosen on the synthetic set (data_manifests/README.md, "Choosing the threshold"):
+# hull-only cars score < 0.01 (only a few points in concave pockets such as wheel arches see geometry in
+# all 6 directions), cars with cabins >= 0.10 even with open windows, so 0.05 sits in the empty gap.
+DEFAULT_MIN_INTERIOR_RATIO = 0.05
+BACKENDS = ("blender", "open3d")
+# Parameters that change the scores: a resumed run must use the same ones.
+SCORING_KEYS = ("synset", "backend", "n_points", "directions", "min_hit_fraction", "seed", "eps", "precheck")
+
+
+def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
+    """Score one batch of {"id", "path"} in this (worker) process -> rows in batch order."""
+    from fullformer.meshio import MeshError, load_mesh
+
+    rows: dict[str, dict] = {}
+    if cfg["backend"] == "open3d":
+        from .interior_open3d import score_model_open3d
+
+        for m in batch:
+            rows[m["id"]] = score_model_open3d(m, cfg["n_points"], cfg["seed"], cfg["directions"],
+                                               cfg["min_hit_fraction"], cfg["eps"])
+    else:
+        from .blender import error_row, run_script_batch
+
+        to_blender = []
+        for m in batch:
+            if cfg["precheck"]:
+                # Blender's importer skips broken lines silently; the toolkit's loader names the problem.
+                try:
+                    load_mesh(m["path"], merge_vertices=False)
+                except MeshError as exc:
+                    rows[m["id"]] = error_row(m, str(exc))
+                    continue
+            to_blender.append(m)
+        params = {k: cfg[k] for k in ("n_points", "seed", "directions", "min_hit_fraction", "eps")}
+        params["points_dir"] = cfg.get("points_dir")
+        params["fault_injection"] = cfg.get("fault_injection")
+        for row in run_script_batch(to_blender, params, timeout_s=cfg["timeout_s"], work_dir=cfg["work_dir"]):
+            rows[row["id"]] = row
+    out = []
+    for m in batch:
+        row = {"id": m["id"], "synset": cfg["synset"], **{k: v for k, v in rows[m["id"]].items() if k != "id"}}
+        out.append(row)
+    return out
+
+
+def select_ids(rows: list[dict], min_interior_ratio: float | None = None,
+               target_count: int | None = None) -> tuple[list[str], dict]:
+    """Selected ids (sorted) and the rule used. Error rows are never selected.
+
+    ``target_count``: the N highest interior ratios, ties broken by id (ascending). Otherwise a threshold
+    ``interior_ratio >= min_interior_ratio`` (default DEFAULT_MIN_INTERIOR_RATIO).
+    """
+    if min_interior_ratio is not None and target_count is not None:
+        raise ValueError("give either min_interior_ratio or target_count, not both")
+    ok = [r for r in rows if r.get("error") is None and r.get("interior_ratio") is not None]
+    if target_count is not None:
+        if target_count < 0:
+            raise ValueError(f"target_count must be >= 0, got {target_count}")
+        ranked = sorted(ok, key=lambda r: (-r["interior_ratio"], r["id"]))
+        chosen = ranked[:target_count]
+        if len(chosen) < target_count:
+            logger.warning("target_count=%d but only %d models scored without error", target_count, len(ok))
+        rule = {"rule": "target_count", "target_count": int(target_count),
+                "min_selected_ratio": chosen[-1]["interior_ratio"] if chosen else None}
+    else:
+        threshold = DEFAULT_MIN_INTERIOR_RATIO if min_interior_ratio is None else float(min_interior_ratio)
+        chosen = [r for r in ok if r["interior_ratio"] >= threshold]
+        rule = {"rule": "min_interior_ratio", "min_interior_ratio": threshold}
+    return sorted(r["id"] for r in chosen), rule
+
+
+def _recover_work_rows(work_dir: Path, synset: str, known: set[str]) -> list[dict]:
+    """Result rows a killed run left in OUT/.work/*.results.jsonl that scores.jsonl lacks."""
+    recovered = []
+    for path in sorted(work_dir.glob("*.results.jsonl")):
+        for ev in read_jsonl(path):
+            if ev.get("event") == "result" and ev["id"] not in known:
+                row = {"id": ev["id"], "synset": synset, **{k: v for k, v in ev.items() if k not in ("id", "event")}}
+                recovered.append(row)
+                known.add(ev["id"])
+        path.unlink()
+    for path in list(work_dir.glob("*.job.json")) + list(work_dir.glob("*.log")):
+        path.unlink(missing_ok=True)
+    return recovered
+
+
+def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "blender", n_points: int = 10000,
+               workers: int = 1, min_interior_ratio: float | None = None, target_count: int | None = None,
+               directions: int = 6, min_hit_fraction: float = 1.0, seed: int = 0, timeout_s: float = 120.0,
+               eps: float = 1e-4, batch_size: int | None = None, precheck: bool = True,
+               rescore_errors: bool = False, progress: bool = True, points_dir=None,
+               fault_injection: dict | None = None) -> dict:
+    """Score ``shapenet_dir/<synset>/*`` into ``out_dir/scores.jsonl`` (resumable) and select ids.
+
+    backend: "blender" (blender_scripts/score_interior.py in child processes) or "open3d" (in-process).
+    n_points: surface samples per model; directions: 6, 14 or 26 rays per point; min_hit_fraction: share of
+    rays that must hit for a point to be interior (1.0 = all); seed: sampling seed; eps: ray origin offset
+    as a fraction of the bbox diagonal; timeout_s: per model (Blender backend); workers: parallel batches
+    (joblib); precheck: validate each file with fullformer.meshio.load_mesh before Blender sees it;
+    points_dir / fault_injection: passed to the Blender script (per-point dumps; test-only crash/hang hooks).
+
+    Returns a summary dict (counts, selection rule, paths, seconds, models_per_s).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if directions not in (6, 14, 26):
+        raise ValueError(f"directions must be 6, 14 or 26, got {directions}")
+    if not 0.0 < min_hit_fraction <= 1.0:
+        raise ValueError(f"min_hit_fraction must be in (0, 1], got {min_hit_fraction}")
+    if n_points < 1:
+        raise ValueError(f"n_points must be >= 1, got {n_points}")
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scores_path, selected_path, meta_path = out_dir / "scores.jsonl", out_dir / "selected.txt", out_dir / "curation.json"
+    work_dir = out_dir / ".work"
+    work_dir.mkdir(exist_ok=True)
+
+    scoring = {"synset": synset, "backend": backend, "n_points": int(n_points), "directions": int(directions),
+               "min_hit_fraction": float(min_hit_fraction), "seed": int(seed), "eps": float(eps),
+               "precheck": bool(precheck)}
+    previous = read_jsonl(scores_path)
+    if meta_path.exists() and previous:
+        old = json.loads(meta_path.read_text()).get("scoring", {})
+        diff = [k for k in SCORING_KEYS if old.get(k) != scoring[k]]
+        if diff:
+            changes = ", ".join(f"{k}: {old.get(k)!r} -> {scoring[k]!r}" for k in diff)
+            raise ValueError(f"{out_dir} was scored with other parameters ({changes}); "
+                             "use a new --out or the same parameters")
+    if backend == "blender":
+        from .blender import blender_version, find_blender
+
+        find_blender()  # fail early with a clear message when Blender is missing
+        scoring_version = blender_version()
+    else:
+        scoring_version = None
+
+    models = discover_models(shapenet_dir, synset)
+    known = {r["id"] for r in previous}
+    recovered = _recover_work_rows(work_dir, synset, known)
+    for row in recovered:
+        append_jsonl(scores_path, row)
+        previous.append(row)
+    if rescore_errors:
+        done = {r["id"] for r in previous if r.get("error") is None}
+    else:
+        done = {r["id"] for r in previous}
+    todo = [m.as_job() for m in models if m.id not in done]
+    logger.info("%d models in %s/%s, %d already scored, %d to score with %s", len(models), shapenet_dir, synset,
+                len(models) - len(todo), len(todo), backend)
+
+    cfg = dict(scoring, timeout_s=float(timeout_s), work_dir=str(work_dir),
+               points_dir=str(points_dir) if points_dir else None, fault_injection=fault_injection)
+    if batch_size is None:
+        batch_size = max(1, min(32, math.ceil(len(todo) / (4 * max(1, workers))))) if todo else 1
+    batches = [todo[i:i + batch_size] for i in range(0, len(todo), batch_size)]
+    new_rows: list[dict] = []
+    if batches:
+        from joblib import Parallel, delayed
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc=f"interior ({backend})", unit="model", disable=not progress)
+        jobs = Parallel(n_jobs=workers, return_as="generator_unordered")(
+            delayed(_score_batch)(batch, cfg) for batch in batches)
+        for batch_rows in jobs:
+            for row in batch_rows:
+                append_jsonl(scores_path, row)  # fsynced: a killed run keeps every finished batch
+                if row.get("error"):
+                    logger.warning("%s: %s", row["id"], row["error"])
+            new_rows.extend(batch_rows)
+            bar.update(len(batch_rows))
+        bar.close()
+    scoring_seconds = time.perf_counter() - t0
+
+    # Latest row per id wins (a rescored error row replaces the old one); only models present now count.
+    latest = {r["id"]: r for r in read_jsonl(scores_path)}
+    present = [latest[m.id] for m in models if m.id in latest]
+    selected, rule = select_ids(present, min_interior_ratio, target_count)
+    write_text_atomic(selected_path, "".join(f"{i}\n" for i in selected))
+    n_errors = sum(1 for r in present if r.get("error"))
+    summary = {
+        "shapenet_dir": str(shapenet_dir), "synset": synset, "backend": backend,
+        "n_models": len(models), "n_scored": len(new_rows), "n_skipped": len(models) - len(todo),
+        "n_recovered": len(recovered),
+        "n_errors": n_errors, "n_new_errors": sum(1 for r in new_rows if r.get("error")),
+        "n_selected": len(selected), "selection": rule,
+        "scores": str(scores_path), "selected": str(selected_path),
+        "seconds": round(time.perf_counter() - t0, 3),
+        "models_per_s": round(len(new_rows) / scoring_seconds, 3) if new_rows else None,
+        "workers": int(workers),
+    }
+    write_json_atomic(meta_path, provenance(None, scoring=scoring, blender_version=scoring_version,
+                                            selection=rule, counts={k: summary[k] for k in (
+                                                "n_models", "n_errors", "n_selected")}))
+    logger.info("filter summary: %s", summary)
+    return summary

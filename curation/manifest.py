@@ -1,0 +1,267 @@
+"""THE dataset manifest: schema, publish, load, verify.
+
+A published dataset is a folder ``data_manifests/<name>/`` with
+
+- ``manifest.json`` (schema below), ``train.txt``, ``val.txt``, ``test.txt`` (one id per line, sorted),
+- ``DATASHEET.md`` (counts, parameters, how to rebuild and verify) and ``interior_ratio_hist.png``.
+
+manifest.json, ``schema_version`` 1::
+
+    {"schema_version": 1, "name": str, "created_utc": str,
+     "source": {"dataset": "ShapeNetCore v2 layout", "synset": "02958343",
+                "path_template": "{synset}/{id}/models/model_normalized.obj"},
+     "curation": {"scoring": {backend, n_points, directions, min_hit_fraction, seed, eps, precheck, synset},
+                  "blender_version": str | null, "selection": {"rule", ...}, "split": {"seed", "rule"}},
+     "counts": {"scored", "errors", "selected", "train", "val", "test"},
+     "interior_ratio_histogram": {"bin_edges": [...], "scored": [...], "selected": [...]},
+     "provenance": {...},
+     "models": [{"id", "split", "interior_ratio", "n_points", "n_interior", "faces", "sha256"}, ...]}
+
+``models`` holds the selected models only, sorted by id; ``sha256`` is the digest of the model's
+``model_normalized.obj``, so :func:`verify` proves that a local ShapeNet copy holds exactly these files.
+Other modules read manifests through :func:`load_manifest` / :func:`manifest_split_ids` only.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from fullformer.fileio import atomic_path, read_jsonl, write_json_atomic, write_text_atomic
+from fullformer.meshio import file_sha256
+from fullformer.provenance import provenance
+
+from .shapenet import model_path
+from .split import SPLITS, read_id_list, write_id_list
+
+logger = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+PATH_TEMPLATE = "{synset}/{id}/models/model_normalized.obj"
+MODEL_KEYS = ("id", "split", "interior_ratio", "n_points", "n_interior", "faces", "sha256")
+HIST_BINS = np.linspace(0.0, 1.0, 51)
+HIST_NAME = "interior_ratio_hist.png"
+
+
+class ManifestError(ValueError):
+    """A manifest file is missing, unreadable or does not follow the schema (message names file + problem)."""
+
+
+# ----------------------------------------------------------------------------- reading
+def _manifest_file(path) -> Path:
+    path = Path(path)
+    return path / "manifest.json" if path.is_dir() else path
+
+
+def load_manifest(path) -> dict:
+    """Read and check a manifest (``manifest.json`` or its folder). Adds ``splits``: {split: [ids]}."""
+    path = _manifest_file(path)
+    if not path.is_file():
+        raise ManifestError(f"{path}: no such manifest")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ManifestError(f"{path}: not a JSON manifest ({exc})") from exc
+    version = manifest.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ManifestError(f"{path}: schema_version {version!r} not supported (this toolkit reads {SCHEMA_VERSION})")
+    for key in ("name", "source", "curation", "counts", "models"):
+        if key not in manifest:
+            raise ManifestError(f"{path}: missing key {key!r}")
+    for i, model in enumerate(manifest["models"]):
+        missing = [k for k in MODEL_KEYS if k not in model]
+        if missing:
+            raise ManifestError(f"{path}: models[{i}] lacks {missing}")
+        if model["split"] not in SPLITS:
+            raise ManifestError(f"{path}: models[{i}] ({model['id']}) has split {model['split']!r}")
+    manifest["splits"] = {s: sorted(m["id"] for m in manifest["models"] if m["split"] == s) for s in SPLITS}
+    return manifest
+
+
+def manifest_split_ids(manifest_path, split: str) -> list[str]:
+    """Sorted ids of one split: train | val | test | all."""
+    manifest = load_manifest(manifest_path)
+    if split == "all":
+        return sorted(m["id"] for m in manifest["models"])
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS + ('all',)}, got {split!r}")
+    return manifest["splits"][split]
+
+
+# ----------------------------------------------------------------------------- publishing
+def publish(curation_dir, shapenet_dir, name: str, manifests_root="data_manifests") -> Path:
+    """Write ``manifests_root/name/`` from a curation folder (filter + split outputs). Returns manifest.json.
+
+    Needs ``curation_dir/{scores.jsonl, selected.txt, curation.json, train.txt, val.txt, test.txt}``; the
+    split lists must partition selected.txt. Hashes every selected ``model_normalized.obj`` in
+    ``shapenet_dir``.
+    """
+    curation_dir = Path(curation_dir)
+    for needed in ("scores.jsonl", "selected.txt", "curation.json", "train.txt", "val.txt", "test.txt"):
+        if not (curation_dir / needed).is_file():
+            step = "split" if needed.endswith(("train.txt", "val.txt", "test.txt")) else "filter"
+            raise FileNotFoundError(f"{curation_dir / needed}: missing (run `fullformer-curate {step}` first)")
+    if not name or "/" in name or name.startswith("."):
+        raise ValueError(f"bad dataset name {name!r} (a plain folder name)")
+    meta = json.loads((curation_dir / "curation.json").read_text())
+    scoring = meta["scoring"]
+    synset = scoring["synset"]
+    latest = {r["id"]: r for r in read_jsonl(curation_dir / "scores.jsonl")}
+    selected = read_id_list(curation_dir / "selected.txt")
+    splits = {s: read_id_list(curation_dir / f"{s}.txt") for s in SPLITS}
+    split_of = {i: s for s in SPLITS for i in splits[s]}
+    if sorted(split_of) != sorted(selected) or sum(len(v) for v in splits.values()) != len(selected):
+        raise ValueError(f"{curation_dir}: train/val/test.txt do not partition selected.txt (re-run split)")
+    split_meta = {}
+    if (curation_dir / "split.json").is_file():
+        sj = json.loads((curation_dir / "split.json").read_text())
+        split_meta = {"seed": sj.get("seed"), "rule": sj.get("rule")}
+
+    models = []
+    for model_id in sorted(selected):
+        row = latest.get(model_id)
+        if row is None or row.get("error"):
+            raise ValueError(f"{curation_dir}: selected id {model_id} has no valid score row")
+        path = model_path(shapenet_dir, synset, model_id)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: selected model missing from {shapenet_dir}")
+        models.append({"id": model_id, "split": split_of[model_id], "interior_ratio": row["interior_ratio"],
+                       "n_points": row["n_points"], "n_interior": row["n_interior"], "faces": row["faces"],
+                       "sha256": file_sha256(path)})
+
+    scored = [r for r in latest.values() if r.get("error") is None and r.get("interior_ratio") is not None]
+    ratios_all = np.array([r["interior_ratio"] for r in scored], dtype=float)
+    ratios_sel = np.array([m["interior_ratio"] for m in models], dtype=float)
+    histogram = {"bin_edges": [round(float(e), 4) for e in HIST_BINS],
+                 "scored": np.histogram(ratios_all, HIST_BINS)[0].tolist(),
+                 "selected": np.histogram(ratios_sel, HIST_BINS)[0].tolist()}
+    counts = {"scored": len(latest), "errors": sum(1 for r in latest.values() if r.get("error")),
+              "selected": len(models), **{s: len(splits[s]) for s in SPLITS}}
+    manifest = {
+        "schema_version": SCHEMA_VERSION, "name": name,
+        "created_utc": None,  # filled from provenance below
+        "source": {"dataset": "ShapeNetCore v2 layout", "synset": synset, "path_template": PATH_TEMPLATE},
+        "curation": {"scoring": scoring, "blender_version": meta.get("blender_version"),
+                     "selection": meta.get("selection"), "split": split_meta},
+        "counts": counts, "interior_ratio_histogram": histogram,
+        "provenance": provenance(None, scoring_provenance={k: meta.get(k) for k in ("created_utc", "versions")}),
+        "models": models,
+    }
+    manifest["created_utc"] = manifest["provenance"]["created_utc"]
+
+    out = Path(manifests_root) / name
+    out.mkdir(parents=True, exist_ok=True)
+    for s in SPLITS:
+        write_id_list(out / f"{s}.txt", splits[s])
+    _plot_histogram(out / HIST_NAME, ratios_all, ratios_sel, meta.get("selection") or {}, name)
+    write_text_atomic(out / "DATASHEET.md", _datasheet(manifest))
+    write_json_atomic(out / "manifest.json", manifest)  # last: its presence marks a complete publish
+    logger.info("published %s: %d models (%s)", out, len(models), counts)
+    return out / "manifest.json"
+
+
+def _plot_histogram(path: Path, ratios_all, ratios_sel, selection: dict, name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=90)
+    ax.hist(ratios_all, bins=HIST_BINS, color="#bbbbbb", label=f"scored ({len(ratios_all)})")
+    ax.hist(ratios_sel, bins=HIST_BINS, color="#2a6fb0", label=f"selected ({len(ratios_sel)})")
+    threshold = selection.get("min_interior_ratio", selection.get("min_selected_ratio"))
+    if threshold is not None:
+        ax.axvline(threshold, color="#c0392b", ls="--", lw=1, label=f"threshold {threshold:.3g}")
+    ax.set_xlabel("interior_ratio (share of surface samples inside the shell)")
+    ax.set_ylabel("models")
+    ax.set_title(f"{name}: interior ratios")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+
+
+def _datasheet(m: dict) -> str:
+    sc, c = m["curation"]["scoring"], m["counts"]
+    sel = m["curation"]["selection"] or {}
+    rule = (f"top {sel['target_count']} interior ratios (ties by id)" if sel.get("rule") == "target_count"
+            else f"interior_ratio >= {sel.get('min_interior_ratio')}")
+    select_flag = (f"--target-count {sel['target_count']}" if sel.get("rule") == "target_count"
+                   else f"--min-interior-ratio {sel.get('min_interior_ratio')}")
+    split = m["curation"].get("split") or {}
+    v = m["provenance"].get("versions", {})
+    return f"""# Datasheet: {m['name']}
+
+Generated by `fullformer-curate publish` on {m['created_utc']} (schema version {m['schema_version']}).
+
+## Contents
+- Source: {m['source']['dataset']}, synset `{m['source']['synset']}`, files `{m['source']['path_template']}`.
+- Models scored: {c['scored']} ({c['errors']} error rows: unreadable or failed files, never selected).
+- Selected: **{c['selected']}** -> train **{c['train']}** / val **{c['val']}** / test **{c['test']}**.
+- `manifest.json` lists every selected model with its split, interior ratio, sample counts, face count and
+  the sha256 of its `model_normalized.obj`; `train.txt`, `val.txt`, `test.txt` hold the same split.
+
+![interior ratio histogram]({HIST_NAME})
+
+## How the models were chosen
+Each model's surface was sampled with {sc['n_points']} area-weighted points (seed {sc['seed']}). A point
+counts as *interior* when at least {sc['min_hit_fraction']:g} of its {sc['directions']} axis/diagonal rays hit
+geometry (ray origins offset {sc['eps']:g} x bbox diagonal along the ray). `interior_ratio` is the
+interior share of the samples. Backend: **{sc['backend']}** (Blender {m['curation'].get('blender_version')}).
+Selection: {rule}. Split: seeded shuffle (seed {split.get('seed')}), val = int(0.2 n), test = int(0.1 n),
+train = the rest.
+
+## Rebuild and verify
+```
+fullformer-curate filter --shapenet-dir SHAPENET --out cur --synset {sc['synset']} --backend {sc['backend']} \\
+    --points {sc['n_points']} --directions {sc['directions']} --min-hit-fraction {sc['min_hit_fraction']:g} \\
+    --seed {sc['seed']} {select_flag} --workers 2
+fullformer-curate split --selected cur/selected.txt --out cur --seed {split.get('seed')}
+fullformer-curate verify --manifest data_manifests/{m['name']}/manifest.json --shapenet-dir SHAPENET
+```
+`verify` exits non-zero and lists missing or changed files when the local copy differs.
+
+## Versions
+python {v.get('python')}, numpy {v.get('numpy')}, open3d {v.get('open3d')}, bpy {v.get('bpy')},
+fullformer {v.get('fullformer')} (git {v.get('git_commit')}).
+
+## Known limits
+- Open windows let rays from cabin parts escape, which lowers their ratio (see data_manifests/README.md).
+- The ratio measures surface area inside the shell, not the number or kind of interior parts.
+"""
+
+
+# ----------------------------------------------------------------------------- verification
+def verify(manifest_path, shapenet_dir) -> dict:
+    """Check a ShapeNet copy against a manifest.
+
+    Returns {"ok", "n_models", "n_verified", "missing": [{"id", "path"}], "changed": [{"id", "path",
+    "expected", "actual"}], "split_lists": [problems with train/val/test.txt next to the manifest]}.
+    """
+    manifest_file = _manifest_file(manifest_path)
+    manifest = load_manifest(manifest_file)
+    synset = manifest["source"]["synset"]
+    missing, changed = [], []
+    for model in manifest["models"]:
+        path = model_path(shapenet_dir, synset, model["id"])
+        if not path.is_file():
+            missing.append({"id": model["id"], "path": str(path)})
+            continue
+        actual = file_sha256(path)
+        if actual != model["sha256"]:
+            changed.append({"id": model["id"], "path": str(path), "expected": model["sha256"], "actual": actual})
+    split_problems = []
+    for s in SPLITS:
+        listed = manifest_file.parent / f"{s}.txt"
+        if listed.is_file() and sorted(read_id_list(listed)) != manifest["splits"][s]:
+            split_problems.append(f"{listed} differs from the manifest's {s} split")
+    n = len(manifest["models"])
+    report = {"ok": not (missing or changed or split_problems), "manifest": str(manifest_file),
+              "shapenet_dir": str(shapenet_dir), "n_models": n, "n_verified": n - len(missing) - len(changed),
+              "missing": missing, "changed": changed, "split_lists": split_problems}
+    logger.info("verify %s: %d ok, %d missing, %d changed", manifest_file, report["n_verified"], len(missing),
+                len(changed))
+    return report

@@ -1,0 +1,220 @@
+"""The batch job behind ``fullformer-prep sample-udf``: every model of a dataset -> ``OUT/<model_id>.npz``.
+
+Per model it calls :func:`fullformer.data.preprocess.preprocess_mesh` (load, normalise, voxel input, exact
+near-surface UDF, evaluation points) and writes the entry atomically (:func:`fullformer.data.cache.save_entry`).
+
+- **Resume**: an entry that is valid for the same source checksum, preset parameters and seed is skipped; a
+  stale one (source file changed, preset edited or overridden, other seed, unreadable file) is redone. A run
+  killed midway loses only the models in flight.
+- **Failures**: a model that cannot be processed is appended to ``OUT/errors.jsonl`` (model id, path, error)
+  and the batch goes on.
+- **Splits**: with a manifest, ``OUT/splits.json`` records each processed model's split, merged with the
+  file already there (running ``--split train`` then ``--split val`` keeps both). Without a manifest, new
+  models go to ``train`` unless splits.json already places them.
+- **Parallel**: joblib processes (``workers``); each worker gives open3d ``cores / workers`` threads.
+
+Running on a cluster (Dask or Ray)
+----------------------------------
+The per-model tasks go through ``joblib.Parallel``, so any joblib backend can run them; the function itself
+does not change. Every worker needs this package installed and must see the same paths (shared file
+system) for the ShapeNet folder and ``OUT``::
+
+    # Dask: pip install "dask[distributed]"; start a scheduler + workers (dask-scheduler / dask-worker,
+    # dask-jobqueue for SLURM/PBS, dask-kubernetes, ...)
+    import joblib
+    from dask.distributed import Client
+    client = Client("tcp://scheduler:8786")
+    with joblib.parallel_config(backend="dask"):
+        run_sample_udf(shapenet_dir, out_dir, preset="full_cars", workers=-1)
+
+    # Ray: pip install "ray[default]"; `ray start --head` on one node, `ray start --address=...` on others
+    import joblib, ray
+    from ray.util.joblib import register_ray
+    ray.init(address="auto")
+    register_ray()
+    with joblib.parallel_config(backend="ray"):
+        run_sample_udf(shapenet_dir, out_dir, preset="full_cars", workers=-1)
+
+``workers=-1`` lets the backend use every worker of the cluster. Only the main process writes
+``errors.jsonl`` and ``splits.json``; workers write their own ``.npz`` entries atomically, so a crashed
+cluster job resumes like a local one.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+from fullformer.config import config_to_dict
+from fullformer.data.cache import SPLITS_FILE, SPLIT_NAMES, entry_path, entry_status, save_entry, write_splits
+from fullformer.data.preprocess import (PrepConfig, load_prep_config, preprocess_mesh, preset_tag,
+                                        shapenet_ids_from_path)
+from fullformer.fileio import append_jsonl, write_json_atomic
+from fullformer.meshio import file_sha256, load_mesh
+from fullformer.provenance import provenance
+
+logger = logging.getLogger(__name__)
+
+ERRORS_FILE = "errors.jsonl"
+SUMMARY_FILE = "prep_summary.json"
+
+
+def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, split: str = "all",
+                   workers: int = 1, seed: int = 0, progress: bool = True, model_paths=None,
+                   overrides=None, synset: str | None = None) -> dict:
+    """Preprocess a dataset into ``out_dir`` (one ``.npz`` per model). Returns the run summary.
+
+    shapenet_dir: ShapeNetCore v2 layout ``DIR/<synset>/<id>/models/model_normalized.obj``.
+    preset: a preset name (``full_cars``, ``shapenet_cars``, ``planes``, ``chairs``, ``cpu_small``), a YAML
+        path, a dict or a :class:`PrepConfig`; ``overrides``: ``["n_boundary_per_sigma=50000", ...]``.
+    manifest: a published ``manifest.json`` (or its folder); its ``split`` ids are processed (``all``: every
+        split). Without a manifest every model of the synset (``synset`` or the preset's) under
+        ``shapenet_dir`` is processed.
+    model_paths: explicit mesh paths instead of discovery (ids from the ShapeNet layout or the file stem).
+    Returns {"done", "skipped", "failed", "total", "seconds", "seconds_per_model", "preset", "out_dir", ...};
+    ``seconds_per_model`` is the mean wall time of the models actually processed.
+    """
+    t_start = time.perf_counter()
+    cfg = preset if isinstance(preset, PrepConfig) else load_prep_config(preset, overrides=overrides)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = _collect_jobs(shapenet_dir, cfg, manifest, split, model_paths, synset)
+    tag = preset_tag(cfg)
+    n_threads = 0 if workers == 1 else max(1, (os.cpu_count() or 1) // max(1, abs(workers)))
+    logger.info("sample-udf: %d models, preset %s, seed %d, %d worker(s) -> %s", len(jobs), tag, seed, workers,
+                out_dir)
+
+    from joblib import Parallel, delayed
+    from tqdm import tqdm
+
+    counts = {"done": 0, "skipped": 0, "failed": 0}
+    processed_seconds = []
+    in_cache: dict[str, str | None] = {}  # model id -> split, for the models whose entry now exists
+    run_id = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    tasks = (delayed(_prep_one)(job, cfg, str(out_dir), seed, n_threads) for job in jobs)
+    results = Parallel(n_jobs=workers, return_as="generator_unordered")(tasks)
+    bar = tqdm(total=len(jobs), desc=f"sample-udf {cfg.name}", unit="model", disable=not progress)
+    try:
+        for result in results:
+            counts[result["status"]] += 1
+            if result["status"] == "failed":
+                append_jsonl(out_dir / ERRORS_FILE, {
+                    "model_id": result["id"], "path": result["path"], "error": result["error"],
+                    "preset": tag, "seed": seed, "run_utc": run_id})
+                logger.warning("failed %s (%s): %s", result["id"], result["path"], result["error"])
+            else:
+                in_cache[result["id"]] = result["split"]
+                if result["status"] == "done":
+                    processed_seconds.append(result["seconds"])
+            bar.update(1)
+            bar.set_postfix(done=counts["done"], skipped=counts["skipped"], failed=counts["failed"])
+    finally:
+        bar.close()
+        # Also after an interrupt: the entries written so far get their splits.
+        _merge_splits(out_dir, in_cache)
+
+    seconds = time.perf_counter() - t_start
+    summary = {
+        **counts, "total": len(jobs), "seconds": round(seconds, 3),
+        "seconds_per_model": round(sum(processed_seconds) / len(processed_seconds), 4) if processed_seconds else None,
+        "preset": cfg.name, "preset_tag": tag, "seed": seed, "workers": workers, "split": split,
+        "manifest": str(manifest) if manifest else None, "out_dir": str(out_dir),
+        "errors_file": str(out_dir / ERRORS_FILE) if counts["failed"] else None,
+    }
+    write_json_atomic(out_dir / SUMMARY_FILE, {**summary, "config": config_to_dict(cfg),
+                                               "provenance": provenance(config_to_dict(cfg), seed=seed)})
+    logger.info("sample-udf: %(done)d done, %(skipped)d skipped, %(failed)d failed in %(seconds).1f s", summary)
+    return summary
+
+
+def format_summary(summary: dict) -> str:
+    """One line for the CLI."""
+    spm = summary["seconds_per_model"]
+    per = f"{spm:.2f} s/model" if spm is not None else "no model processed"
+    line = (f"{summary['done']} done, {summary['skipped']} skipped, {summary['failed']} failed "
+            f"of {summary['total']} in {summary['seconds']:.1f} s ({per}) -> {summary['out_dir']}")
+    if summary["failed"]:
+        line += f"; errors: {summary['errors_file']}"
+    return line
+
+
+# ----------------------------------------------------------------------------- jobs
+def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_paths, synset) -> list[dict]:
+    """[{"id", "synset", "path", "split"}] sorted by id (split None without a manifest)."""
+    if split not in SPLIT_NAMES + ("all",):
+        raise ValueError(f"split must be one of {SPLIT_NAMES + ('all',)}, got {split!r}")
+    if model_paths is not None:
+        jobs = []
+        for p in model_paths:
+            model_id, path_synset = shapenet_ids_from_path(p)
+            jobs.append({"id": model_id, "synset": path_synset or synset or cfg.synset, "path": str(p),
+                         "split": None})
+        return sorted(jobs, key=lambda j: j["id"])
+
+    from .shapenet import discover_models, model_path
+
+    if manifest is None:
+        if split != "all":
+            raise ValueError(f"--split {split} needs a manifest (without one every model is processed)")
+        refs = discover_models(shapenet_dir, synset or cfg.synset)
+        return [{"id": r.id, "synset": r.synset, "path": str(r.path), "split": None} for r in refs]
+
+    from .manifest import load_manifest, manifest_split_ids
+
+    source_synset = synset or load_manifest(manifest).get("source", {}).get("synset") or cfg.synset
+    wanted = SPLIT_NAMES if split == "all" else (split,)
+    jobs = []
+    for name in wanted:
+        for model_id in manifest_split_ids(manifest, name):
+            jobs.append({"id": model_id, "synset": source_synset, "split": name,
+                         "path": str(model_path(shapenet_dir, source_synset, model_id))})
+    return sorted(jobs, key=lambda j: j["id"])
+
+
+def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: int) -> dict:
+    """Worker task: skip a valid entry, else preprocess and save. Never raises for a bad model."""
+    t = time.perf_counter()
+    result = {"id": job["id"], "path": job["path"], "split": job["split"]}
+    path = Path(job["path"])
+    try:
+        if not path.is_file():
+            load_mesh(path)  # raises MeshError naming the problem (missing, a directory, ...)
+        sha = file_sha256(path)
+        target = entry_path(out_dir, job["id"])
+        status = entry_status(target, sha, preset_tag(cfg), seed)
+        if status == "valid":
+            return {**result, "status": "skipped"}
+        if status != "missing":
+            logging.getLogger(__name__).info("redoing %s: %s", job["id"], status)
+        entry = preprocess_mesh(path, cfg, seed=seed, model_id=job["id"], synset=job["synset"],
+                                n_threads=n_threads, source_sha256=sha)
+        save_entry(target, entry)
+    except Exception as exc:  # noqa: BLE001 -- any per-model failure is recorded, the batch goes on
+        return {**result, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+    return {**result, "status": "done", "seconds": time.perf_counter() - t}
+
+
+def _merge_splits(out_dir: Path, in_cache: dict) -> None:
+    """Merge {id: split or None} into OUT/splits.json (manifest splits win; None keeps an existing place)."""
+    if not in_cache and (out_dir / SPLITS_FILE).exists():
+        return
+    existing = {}
+    if (out_dir / SPLITS_FILE).exists():
+        try:
+            existing = json.loads((out_dir / SPLITS_FILE).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            logger.warning("%s unreadable (%s); rewriting it", out_dir / SPLITS_FILE, exc)
+    splits = {name: set(existing.get(name, [])) for name in SPLIT_NAMES}
+    placed = set().union(*splits.values())
+    for model_id, name in in_cache.items():
+        if name is None:
+            if model_id not in placed:
+                splits["train"].add(model_id)
+            continue
+        for other in SPLIT_NAMES:
+            splits[other].discard(model_id)
+        splits[name].add(model_id)
+    write_splits(out_dir, {k: sorted(v) for k, v in splits.items()})

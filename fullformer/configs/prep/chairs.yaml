@@ -1,0 +1,9 @@
+# ShapeNet Chairs (paper table): input 4000 points at 32^3.
+name: chairs
+synset: "03001627"
+n_input_points: 4000
+voxel_resolution: 32
+sigmas: [0.08, 0.02, 0.003]
+n_boundary_per_sigma: 100000
+n_surface_points: 100000
+n_fps: 2048

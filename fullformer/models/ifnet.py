@@ -1,0 +1,75 @@
+"""NDF's IF-Net encoder: a 3D CNN over the voxelised input that keeps every intermediate feature volume.
+
+Stages (REFERENCE.md section 3): the input itself (1 channel, R^3), then ``conv_in`` 1->16 at R^3, then five
+stages of two 3^3 convs each (16->32,32 / 32->64,64 / 64->128,128 / 128->128,128 / 128->128,128), each at
+half the previous resolution (max-pool 2 before it). Every conv is followed by ReLU; each stage ends with a
+BatchNorm (ReLU then BatchNorm, as NDF). With all 7 volumes kept: 1+16+32+64+128+128+128 = 497 channels.
+
+Volumes are laid out ``(B, C, X, Y, Z)`` (the frame's ``[ix, iy, iz]`` order, see :mod:`fullformer.frame`).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+NDF_CHANNELS = (16, 32, 64, 128, 128, 128)  # conv_in, then the five double-conv stages
+ALL_SCALES = (0, 1, 2, 3, 4, 5, 6)          # 0 = the input voxels, 1 = conv_in, 2..6 = the stages
+
+
+class IFNetEncoder(nn.Module):
+    """voxels (B, R, R, R) float -> list of feature volumes [(B, C_s, R_s, R_s, R_s)] for the kept scales.
+
+    channels: output channels of conv_in and of the five stages (NDF: 16, 32, 64, 128, 128, 128; scale it
+    down for CPU). scales: which of the 7 volumes to return (0 = input, 1 = conv_in, 2..6 = stages).
+    Resolutions: scale 0 and 1 at R, scale s >= 2 at R / 2^(s-1) (floor; at least 1).
+    """
+
+    def __init__(self, channels: Sequence[int] = NDF_CHANNELS, scales: Sequence[int] = ALL_SCALES):
+        super().__init__()
+        channels = tuple(int(c) for c in channels)
+        if len(channels) != 6:
+            raise ValueError(f"IF-Net needs 6 channel counts (conv_in + 5 stages), got {channels}")
+        scales = tuple(sorted(set(int(s) for s in scales)))
+        if not scales or scales[0] < 0 or scales[-1] > 6:
+            raise ValueError(f"IF-Net scales must be a non-empty subset of 0..6, got {scales}")
+        self.channels, self.scales = channels, scales
+        self.n_stages = max(scales) - 1  # stages actually needed (no compute past the last kept scale)
+        self.conv_in = nn.Conv3d(1, channels[0], 3, padding=1)
+        self.bn_in = nn.BatchNorm3d(channels[0])
+        self.stages = nn.ModuleList()
+        c_prev = channels[0]
+        for c in channels[1:1 + max(self.n_stages, 0)]:
+            self.stages.append(nn.ModuleDict({
+                "conv_a": nn.Conv3d(c_prev, c, 3, padding=1),
+                "conv_b": nn.Conv3d(c, c, 3, padding=1),
+                "bn": nn.BatchNorm3d(c),
+            }))
+            c_prev = c
+
+    @property
+    def feature_channels(self) -> list[int]:
+        """Channels of each returned volume, in order."""
+        all_c = (1,) + self.channels
+        return [all_c[s] for s in self.scales]
+
+    @property
+    def out_channels(self) -> int:
+        return sum(self.feature_channels)
+
+    def forward(self, voxels: torch.Tensor) -> list[torch.Tensor]:
+        x = voxels.unsqueeze(1) if voxels.dim() == 4 else voxels  # (B, 1, R, R, R)
+        feats = {0: x}
+        if max(self.scales) >= 1:
+            net = self.bn_in(F.relu(self.conv_in(x)))
+            feats[1] = net
+            for i, stage in enumerate(self.stages):
+                if min(net.shape[-3:]) >= 2:
+                    net = F.max_pool3d(net, 2)
+                net = F.relu(stage["conv_a"](net))
+                net = F.relu(stage["conv_b"](net))
+                net = stage["bn"](net)
+                feats[i + 2] = net
+        return [feats[s] for s in self.scales]

@@ -1,0 +1,251 @@
+"""Per-cell vector quantizer with the usual guards against codebook collapse (REFERENCE.md section 4).
+
+``z_e`` vectors (one per grid cell) are replaced by their nearest code (squared Euclidean distance, or cosine
+when ``l2_normalize``); the gradient passes straight through to the encoder. Loss (VQ-VAE, with beta on the
+*encoder* term -- taming's default puts it on the codebook term, a known bug)::
+
+    vq_loss = ||sg[z_e] - e||^2  +  beta * ||z_e - sg[e]||^2          (EMA mode: only the second term)
+
+Options against collapse: ``init="kmeans"`` (k-means on the first training batch's encoder outputs) or
+``"data"`` (random encoder outputs) instead of ``"random"`` (uniform +-1/V, taming's init); dead-code restart
+(every ``restart_every`` training calls, codes used fewer than ``dead_threshold`` times since the last check
+are replaced by random recent encoder outputs); EMA codebook updates (decay 0.99, Laplace smoothing) instead
+of the codebook loss; l2-normalised codes. Usage is counted over training calls until :meth:`reset_usage`
+(the VQUDF task resets it every epoch) and reported by :meth:`usage` (fraction of codes used, perplexity).
+
+Randomness (k-means seeds, restarts) draws from torch's global RNG, which checkpoints save and restore.
+Under DDP, statistics are all-reduced and the codebook is broadcast from rank 0 after init/restart.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+INIT_MODES = ("kmeans", "data", "random")
+
+
+def _dist_ready() -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized()
+
+
+def _nearest(z: torch.Tensor, codes: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
+    """(N, D), (V, D) -> (N,) long index of the nearest code (squared distance), in row chunks (memory)."""
+    out = torch.empty(z.shape[0], dtype=torch.long, device=z.device)
+    c2 = (codes * codes).sum(1)
+    for i in range(0, z.shape[0], chunk):
+        zi = z[i:i + chunk]
+        d = c2[None, :] - 2.0 * zi @ codes.t()  # ||z||^2 is constant per row
+        out[i:i + chunk] = d.argmin(1)
+    return out
+
+
+def kmeans(x: torch.Tensor, k: int, iters: int = 10) -> torch.Tensor:
+    """(N, D) samples -> (k, D) centroids (k-means++-free: seeded from random samples, with replacement
+    and a small jitter when N < k; empty clusters are re-seeded from random samples)."""
+    n = x.shape[0]
+    idx = torch.randperm(n, device=x.device)[:k] if n >= k else torch.randint(n, (k,), device=x.device)
+    centroids = x[idx].clone()
+    if n < k:
+        centroids += 1e-3 * x.std().clamp_min(1e-6) * torch.randn_like(centroids)
+    for _ in range(iters):
+        assign = _nearest(x, centroids)
+        counts = torch.bincount(assign, minlength=k).to(x.dtype)
+        sums = torch.zeros_like(centroids).index_add_(0, assign, x)
+        empty = counts == 0
+        centroids = torch.where(empty[:, None], centroids, sums / counts.clamp_min(1)[:, None])
+        if empty.any() and n >= k:
+            centroids[empty] = x[torch.randint(n, (int(empty.sum()),), device=x.device)]
+    return centroids
+
+
+class VectorQuantizer(nn.Module):
+    """z_e (B, D, *grid) -> (z_q (B, D, *grid), indices (B, *grid) long, vq_loss scalar, stats dict).
+
+    stats (floats): codebook_loss, commitment_loss, perplexity (this batch), batch_usage (fraction of codes
+    used in this batch), restarted (codes restarted in this call).
+    """
+
+    def __init__(self, codebook_size: int, dim: int, beta: float = 0.25, init: str = "kmeans",
+                 kmeans_iters: int = 10, ema: bool = False, ema_decay: float = 0.99, eps: float = 1e-5,
+                 restart_dead: bool = True, restart_every: int = 20, dead_threshold: float = 1.0,
+                 buffer_size: int = 16384, l2_normalize: bool = False):
+        super().__init__()
+        if init not in INIT_MODES:
+            raise ValueError(f"quantizer init must be one of {INIT_MODES}, got {init!r}")
+        self.codebook_size, self.dim, self.beta = int(codebook_size), int(dim), float(beta)
+        self.init_mode, self.kmeans_iters = init, int(kmeans_iters)
+        self.ema, self.ema_decay, self.eps = bool(ema), float(ema_decay), float(eps)
+        self.restart_dead, self.restart_every = bool(restart_dead), int(restart_every)
+        self.dead_threshold, self.l2_normalize = float(dead_threshold), bool(l2_normalize)
+        v, d = self.codebook_size, self.dim
+        weight = torch.empty(v, d).uniform_(-1.0 / v, 1.0 / v)
+        if self.ema:
+            self.register_buffer("codebook", weight)
+            self.register_buffer("ema_cluster_size", torch.ones(v))
+            self.register_buffer("ema_embed_sum", weight.clone())
+        else:
+            self.codebook = nn.Parameter(weight)
+        # Everything below lives in the state dict so a resumed run continues exactly.
+        self.register_buffer("initialized", torch.tensor(init == "random"))
+        self.register_buffer("window_counts", torch.zeros(v))          # uses since the last restart check
+        self.register_buffer("calls_since_check", torch.zeros((), dtype=torch.long))
+        self.register_buffer("usage_counts", torch.zeros(v, dtype=torch.long))  # uses since reset_usage()
+        self.register_buffer("recent", torch.zeros(int(buffer_size), d))  # ring buffer of encoder outputs
+        self.register_buffer("recent_ptr", torch.zeros((), dtype=torch.long))
+        self.register_buffer("recent_filled", torch.zeros((), dtype=torch.long))
+
+    # --- lookups ------------------------------------------------------------------------------------
+
+    def codes(self) -> torch.Tensor:
+        """(V, D) the codebook as used for lookup (l2-normalised when configured)."""
+        cb = self.codebook.float()
+        return F.normalize(cb, dim=1) if self.l2_normalize else cb
+
+    def lookup(self, indices: torch.Tensor) -> torch.Tensor:
+        """indices (B, *grid) long -> z_q (B, D, *grid)."""
+        if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.codebook_size):
+            raise ValueError(f"code index out of range [0, {self.codebook_size}): "
+                             f"min {int(indices.min())}, max {int(indices.max())}")
+        e = self.codes()[indices]                                  # (B, *grid, D)
+        return e.movedim(-1, 1).contiguous()
+
+    # --- forward ------------------------------------------------------------------------------------
+
+    def forward(self, z_e: torch.Tensor):
+        shape = z_e.shape                                          # (B, D, *grid)
+        if shape[1] != self.dim:
+            raise ValueError(f"quantizer expects {self.dim} channels, got {shape[1]}")
+        with torch.autocast(device_type=z_e.device.type, enabled=False):
+            z = z_e.float().movedim(1, -1).reshape(-1, self.dim)   # (N, D), fp32 for distances
+            if self.l2_normalize:
+                z = F.normalize(z, dim=1)
+            restarted = 0
+            if self.training:
+                with torch.no_grad():
+                    if not bool(self.initialized):
+                        self._data_init(z.detach())
+                    restarted = self._maybe_restart()
+            codes = self.codes()
+            with torch.no_grad():
+                indices = _nearest(z.detach(), codes.detach())
+            e = codes[indices]                                     # (N, D), grad reaches the codebook
+            commitment = self.beta * F.mse_loss(z, e.detach())
+            if self.ema:
+                codebook_loss = torch.zeros((), device=z.device)
+            else:
+                codebook_loss = F.mse_loss(z.detach(), e)
+            vq_loss = codebook_loss + commitment
+            z_q = z + (e - z).detach()                             # straight-through estimator
+            counts = torch.bincount(indices, minlength=self.codebook_size)
+            if self.training:
+                with torch.no_grad():
+                    self._track(z.detach(), indices, counts)
+            probs = counts.float() / max(indices.numel(), 1)
+            perplexity = torch.exp(-(probs * torch.log(probs.clamp_min(1e-12))).sum())
+        z_q = z_q.reshape(shape[0], *shape[2:], self.dim).movedim(-1, 1).to(z_e.dtype)
+        stats = {
+            "codebook_loss": float(codebook_loss.detach()),
+            "commitment_loss": float(commitment.detach()),
+            "perplexity": float(perplexity),
+            "batch_usage": float((counts > 0).float().mean()),
+            "restarted": float(restarted),
+        }
+        return z_q, indices.reshape(shape[0], *shape[2:]), vq_loss, stats
+
+    # --- codebook health ----------------------------------------------------------------------------
+
+    def _data_init(self, z: torch.Tensor) -> None:
+        if self.init_mode == "kmeans":
+            new = kmeans(z, self.codebook_size, self.kmeans_iters)
+        else:  # "data": random encoder outputs
+            n = z.shape[0]
+            idx = torch.randperm(n, device=z.device)[:self.codebook_size] if n >= self.codebook_size \
+                else torch.randint(n, (self.codebook_size,), device=z.device)
+            new = z[idx] + (0 if n >= self.codebook_size else 1e-3 * z.std() * torch.randn_like(z[idx]))
+        self.codebook.data.copy_(new)
+        if self.ema:
+            self.ema_embed_sum.copy_(new)
+            self.ema_cluster_size.fill_(1.0)
+        self._broadcast_codebook()
+        self.initialized.fill_(True)
+
+    def _maybe_restart(self) -> int:
+        """Replace codes unused for ``restart_every`` calls by random recent encoder outputs."""
+        if not self.restart_dead or self.restart_every <= 0:
+            return 0
+        self.calls_since_check += 1
+        if int(self.calls_since_check) < self.restart_every:
+            return 0
+        counts = self.window_counts.clone()
+        if _dist_ready():
+            torch.distributed.all_reduce(counts)
+        self.calls_since_check.zero_()
+        self.window_counts.zero_()
+        dead = counts < self.dead_threshold
+        n_dead, filled = int(dead.sum()), int(self.recent_filled)
+        if n_dead == 0 or filled == 0:
+            return 0
+        pick = self.recent[torch.randint(filled, (n_dead,), device=self.recent.device)]
+        self.codebook.data[dead] = pick.to(self.codebook.dtype)
+        if self.ema:
+            self.ema_embed_sum[dead] = pick
+            self.ema_cluster_size[dead] = 1.0
+        self._broadcast_codebook()
+        return n_dead
+
+    def _track(self, z: torch.Tensor, indices: torch.Tensor, counts: torch.Tensor) -> None:
+        self.usage_counts += counts
+        self.window_counts += counts.float()
+        # ring buffer of recent encoder outputs (restart candidates)
+        size = self.recent.shape[0]
+        take = z[torch.randperm(z.shape[0], device=z.device)[:size]] if z.shape[0] > size else z
+        pos = (int(self.recent_ptr) + torch.arange(take.shape[0], device=z.device)) % size
+        self.recent[pos] = take
+        self.recent_ptr.fill_((int(self.recent_ptr) + take.shape[0]) % size)
+        self.recent_filled.fill_(min(size, int(self.recent_filled) + take.shape[0]))
+        if self.ema:
+            n = counts.float()
+            sums = torch.zeros_like(self.ema_embed_sum).index_add_(0, indices, z)
+            if _dist_ready():
+                torch.distributed.all_reduce(n)
+                torch.distributed.all_reduce(sums)
+            d = self.ema_decay
+            self.ema_cluster_size.mul_(d).add_(n, alpha=1 - d)
+            self.ema_embed_sum.mul_(d).add_(sums, alpha=1 - d)
+            total = self.ema_cluster_size.sum()
+            smoothed = (self.ema_cluster_size + self.eps) / (total + self.codebook_size * self.eps) * total
+            self.codebook.copy_(self.ema_embed_sum / smoothed[:, None])
+
+    def _broadcast_codebook(self) -> None:
+        if _dist_ready():
+            torch.distributed.broadcast(self.codebook.data, src=0)
+            if self.ema:
+                torch.distributed.broadcast(self.ema_embed_sum, src=0)
+                torch.distributed.broadcast(self.ema_cluster_size, src=0)
+
+    # --- usage reporting ----------------------------------------------------------------------------
+
+    def usage(self) -> dict:
+        """Usage since the last :meth:`reset_usage`: fraction of codes used, codes used, perplexity."""
+        counts = self.usage_counts.clone()
+        if _dist_ready():
+            torch.distributed.all_reduce(counts)
+        return usage_stats(counts)
+
+    def reset_usage(self) -> None:
+        self.usage_counts.zero_()
+
+
+def usage_stats(counts: torch.Tensor) -> dict:
+    """(V,) code counts -> {codebook_usage: fraction used, codes_used, perplexity (exp of the entropy)}."""
+    counts = counts.double()
+    total = float(counts.sum())
+    if total <= 0:
+        return {"codebook_usage": 0.0, "codes_used": 0, "perplexity": 0.0}
+    p = counts / total
+    entropy = float(-(p[p > 0] * torch.log(p[p > 0])).sum())
+    return {"codebook_usage": float((counts > 0).double().mean()), "codes_used": int((counts > 0).sum()),
+            "perplexity": math.exp(entropy)}

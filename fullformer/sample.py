@@ -1,0 +1,182 @@
+"""`fullformer sample`: new shapes from a trained transformer + VQUDF.
+
+Per sample ``i``: the transformer draws K^3 codes (random stream ``(seed, i)``, see :mod:`fullformer.generate`)
+-> :meth:`VQUDF.decode_indices` (codebook lookup) -> :meth:`VQUDF.udf` (implicit decoder) -> a dense point
+cloud (:func:`fullformer.extract.dense_point_cloud`, NDF's algorithm) in the toolkit frame. Outputs in ``OUT``::
+
+    sample_000.ply        the dense cloud (frame units)
+    sample_000.npz        points (P, 3) float32, points_2048 (2048, 3) farthest-point subset (metrics),
+                          tokens (K^3,) int32 code sequence, index, seed, end_prob
+    sample_000.png        preview: front / side / top / iso views + a cut-away showing the interior
+    samples.json          settings, seeds, checkpoint paths + sha256s, per-sample stats, provenance
+
+Resume: samples whose ``.npz``, ``.ply`` and ``.png`` exist are skipped; a folder made with other checkpoints
+or settings is refused (choose another ``--out``).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .fileio import atomic_path, write_json_atomic
+
+logger = logging.getLogger(__name__)
+
+SAMPLES_FILE = "samples.json"
+N_FPS = 2048
+
+
+class SampleError(ValueError):
+    """The checkpoints do not fit together, or the output folder belongs to another sampling run."""
+
+
+def sample_name(i: int) -> str:
+    return f"sample_{i:03d}"
+
+
+def _sample_done(out_dir: Path, i: int) -> bool:
+    stem = out_dir / sample_name(i)
+    if not all((stem.with_suffix(s)).is_file() for s in (".npz", ".ply", ".png")):
+        return False
+    try:
+        with np.load(stem.with_suffix(".npz"), allow_pickle=False) as d:
+            return "points" in d.files and d["points"].ndim == 2
+    except Exception:  # a torn file from a killed run: redo it
+        return False
+
+
+def check_compatible(vqudf, gpt_cfg, gpt_task_state: dict, vqudf_sha: str, gpt_path: str, vqudf_path: str) -> None:
+    """Raise SampleError when the transformer was not trained on this VQUDF's tokens."""
+    m = gpt_cfg.model
+    if m.codebook_size != vqudf.codebook_size or m.grid_size != vqudf.grid_size:
+        raise SampleError(f"{gpt_path}: vocabulary mismatch: transformer has codebook_size {m.codebook_size}, "
+                          f"K={m.grid_size}; VQUDF {vqudf_path} has codebook_size {vqudf.codebook_size}, "
+                          f"K={vqudf.grid_size}")
+    trained_on = gpt_task_state.get("vqudf_sha256")
+    if trained_on and trained_on != vqudf_sha:
+        raise SampleError(f"{gpt_path}: stale pairing: the transformer was trained on tokens of VQUDF sha256 "
+                          f"{trained_on[:16]}..., but {vqudf_path} has sha256 {vqudf_sha[:16]}...")
+
+
+def _fps_subset(points: np.ndarray, k: int = N_FPS) -> np.ndarray:
+    """Farthest-point subset of ``points`` (P, 3) -> (k, 3) (repeats points when P < k)."""
+    from .geometry.sampling import farthest_point_sample
+
+    if len(points) == 0:
+        return np.zeros((0, 3), dtype=np.float32)
+    if len(points) < k:
+        extra = np.random.default_rng(0).choice(len(points), k - len(points))
+        return np.concatenate([points, points[extra]]).astype(np.float32)
+    return np.asarray(points[farthest_point_sample(points, k)], dtype=np.float32)
+
+
+def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
+                  batch_size: int = 8, temperature: float = 1.0, top_k: int | None = None,
+                  top_p: float | None = None, device: str = "auto", progress: bool = True,
+                  extract_options: dict | None = None) -> dict:
+    """Generate ``n`` shapes into ``out_dir`` (see the module docstring); returns the samples.json dict."""
+    import torch
+    from tqdm import tqdm
+
+    from .data.tokens import sequence_to_grid
+    from .device import select_device
+    from .extract import dense_point_cloud, vqudf_udf_fn
+    from .generate import SamplingSettings, generate
+    from .meshio import write_ply_points
+    from .models.gpt import load_gpt
+    from .models.vqudf import load_vqudf
+    from .provenance import provenance
+    from .render import render_views
+    from .train.checkpoint import load_checkpoint, resolve_checkpoint
+
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    settings = SamplingSettings(temperature=temperature, top_k=top_k or None, top_p=top_p)
+    settings.check()
+    dev = select_device(device)
+    vqudf_path, gpt_path = str(resolve_checkpoint(vqudf_run)), str(resolve_checkpoint(transformer_run))
+    vqudf, vqudf_cfg, vqudf_sha = load_vqudf(vqudf_run, dev)
+    gpt, gpt_cfg, gpt_sha = load_gpt(transformer_run, dev)
+    task_state = load_checkpoint(gpt_path, kind="gpt").get("task_state", {})
+    check_compatible(vqudf, gpt_cfg, task_state, vqudf_sha, gpt_path, vqudf_path)
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run_settings = {"seed": int(seed), "n_points": int(n_points), "temperature": float(temperature),
+                    "top_k": settings.top_k, "top_p": top_p, "extract_options": extract_options or {},
+                    "vqudf_sha256": vqudf_sha, "transformer_sha256": gpt_sha}
+    record_path = out_dir / SAMPLES_FILE
+    old = json.loads(record_path.read_text()) if record_path.exists() else None
+    if old is not None:
+        diff = {k: (old.get("settings", {}).get(k), v) for k, v in run_settings.items()
+                if old.get("settings", {}).get(k) != v}
+        if diff:
+            raise SampleError(f"{record_path}: folder holds samples made with other settings/checkpoints "
+                              f"{diff}; choose another --out")
+    per_sample = {int(s["index"]): s for s in (old or {}).get("samples", [])}
+    todo = [i for i in range(n) if not _sample_done(out_dir, i)]
+    logger.info("sampling %d of %d shapes into %s (%d already done)", len(todo), n, out_dir, n - len(todo))
+
+    def record(done: bool) -> dict:
+        rec = provenance(None, settings=run_settings, n=n, batch_size=batch_size, device=str(dev),
+                         vqudf_run=str(vqudf_run), vqudf_checkpoint=vqudf_path,
+                         transformer_run=str(transformer_run), transformer_checkpoint=gpt_path,
+                         vqudf_config=_as_dict(vqudf_cfg), transformer_config=_as_dict(gpt_cfg),
+                         codebook_size=int(vqudf.codebook_size), grid_size=int(vqudf.grid_size),
+                         frame="toolkit frame: bbox-centred, longest side 1, [-0.5, 0.5]^3",
+                         complete=done, samples=[per_sample[i] for i in sorted(per_sample) if i < n])
+        write_json_atomic(record_path, rec)
+        return rec
+
+    record(False)
+    bar = tqdm(total=len(todo), disable=not progress, desc="sample", unit="shape")
+    for start in range(0, len(todo), batch_size):
+        batch = todo[start:start + batch_size]
+        t0 = time.time()
+        codes, stats = generate(gpt, len(batch), seed=seed, settings=settings, batch_size=batch_size,
+                                indices=batch, return_stats=True)
+        t_tokens = (time.time() - t0) / len(batch)
+        with torch.no_grad():
+            z_q = vqudf.decode_indices(sequence_to_grid(codes, vqudf.grid_size).to(dev))
+        for j, i in enumerate(batch):
+            t1 = time.time()
+            points = np.asarray(dense_point_cloud(vqudf_udf_fn(vqudf, z_q[j:j + 1]), n_points=n_points, seed=_extract_seed(seed, i),
+                                                  device=dev, **(extract_options or {})), dtype=np.float32)
+            t_extract = time.time() - t1
+            stem = out_dir / sample_name(i)
+            fps = _fps_subset(points)
+            tokens = codes[j].numpy().astype(np.int32)
+            with atomic_path(stem.with_suffix(".npz"), suffix=".npz") as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, points=points, points_2048=fps, tokens=tokens, index=np.int64(i),
+                             seed=np.int64(seed), end_prob=np.float32(stats["end_prob"][j]))
+            write_ply_points(stem.with_suffix(".ply"), points)
+            render_views(points, stem.with_suffix(".png"), title=f"{sample_name(i)} ({len(points)} points)")
+            from .frame import inside_frame
+
+            per_sample[i] = {"index": i, "name": sample_name(i), "n_points": int(len(points)),
+                             "inside_frame_fraction": float(inside_frame(points).mean()) if len(points) else 0.0,
+                             "end_prob": float(stats["end_prob"][j]), "distinct_codes": int(len(np.unique(tokens))),
+                             "seconds_tokens": round(t_tokens, 3), "seconds_extract": round(t_extract, 3)}
+            if len(points) == 0:
+                logger.warning("%s: extraction found no surface points", sample_name(i))
+            bar.update(1)
+        record(False)
+    bar.close()
+    rec = record(True)
+    logger.info("wrote %d samples to %s", n, out_dir)
+    return rec
+
+
+def _extract_seed(seed: int, i: int) -> int:
+    return int(np.random.SeedSequence([int(seed), int(i), 1]).generate_state(1)[0])
+
+
+def _as_dict(cfg):
+    import dataclasses
+
+    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else cfg

@@ -1,0 +1,120 @@
+"""The latent-transformer task on the shared training loop (:mod:`fullformer.train.loop`).
+
+Data: the ``train`` / ``val`` splits of a token set (:mod:`fullformer.data.tokens`); each item is one shape's
+(K^3,) code sequence. Loss: next-token cross-entropy over ``[START] codes -> codes [END]`` (nats per token),
+with the optional input corruption of :func:`fullformer.models.gpt.make_inputs` in training only.
+
+Checks before anything is written: the token set loads and validates, its vocabulary (codebook size) and
+grid size match the GPT config, and -- where the VQUDF checkpoint recorded in the token set still exists --
+that checkpoint is unchanged (else the token set is stale). The token set's VQUDF sha256 is stored in the
+checkpoint's ``task_state`` so ``fullformer sample`` can refuse a VQUDF that does not match.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import torch
+from torch.utils.data import Dataset
+
+from ..config import ConfigError, config_to_dict, load_config
+from ..data.tokens import TokenError, TokenSet, check_recorded_checkpoint, load_tokens
+from ..models.gpt import CHECKPOINT_KIND, GPT, GPTConfig, sequence_loss
+from .loop import TrainTask, run_training, seed_everything
+
+logger = logging.getLogger(__name__)
+
+
+class TokenDataset(Dataset):
+    """Items: {"codes": (K^3,) long} of one split."""
+
+    def __init__(self, ts: TokenSet):
+        self.codes = torch.as_tensor(ts.sequences, dtype=torch.long)
+
+    def __len__(self) -> int:
+        return self.codes.shape[0]
+
+    def __getitem__(self, i):
+        return {"codes": self.codes[i]}
+
+
+class TransformerTask(TrainTask):
+    kind = CHECKPOINT_KIND
+    curve_keys = ("perplexity",)
+
+    def __init__(self, cfg: GPTConfig, tokens: dict[str, TokenSet], tokens_dir):
+        seed_everything(cfg.train.seed)  # before building the model: the same init every run
+        self.cfg, self.tokens, self.tokens_dir = cfg, tokens, Path(tokens_dir)
+        self.model = GPT(cfg.model)
+        logger.info("GPT: %.2fM parameters, vocab %d, context %d", self.model.num_parameters() / 1e6,
+                    cfg.model.vocab_size, cfg.model.block_size)
+
+    def train_dataset(self):
+        return TokenDataset(self.tokens["train"])
+
+    def val_dataset(self):
+        val = self.tokens.get("val")
+        return TokenDataset(val) if val is not None and len(val) else None
+
+    def loss(self, model, batch):
+        training = getattr(model, "module", model).training
+        keep = self.cfg.model.keep if training else 1.0  # corruption only while training
+        loss = sequence_loss(model, batch["codes"], keep=keep, cfg=self.cfg.model)
+        return loss, {"perplexity": math.exp(min(float(loss.detach()), 50.0))}
+
+    def config_dict(self) -> dict:
+        return config_to_dict(self.cfg)
+
+    def state_dict(self) -> dict:
+        ts = self.tokens["train"]
+        return {"tokens_dir": str(self.tokens_dir.resolve()), "vqudf_sha256": ts.vqudf_sha256,
+                "vqudf_checkpoint": ts.vqudf_checkpoint, "codebook_size": ts.codebook_size,
+                "grid_size": ts.grid_size, "n_train": len(ts)}
+
+    def load_state_dict(self, state: dict) -> None:
+        sha = state.get("vqudf_sha256")
+        if sha and sha != self.tokens["train"].vqudf_sha256:
+            raise TokenError(f"{self.tokens['train'].path}: cannot resume: the run was trained on tokens of VQUDF "
+                             f"{sha[:16]}..., this token set is from {self.tokens['train'].vqudf_sha256[:16]}...")
+
+
+def check_vocabulary(cfg: GPTConfig, ts: TokenSet, config_name: str = "config") -> None:
+    """Raise TokenError when the token set's codebook size or grid size differ from the GPT config's."""
+    m = cfg.model
+    if ts.codebook_size != m.codebook_size:
+        raise TokenError(f"{ts.path}: vocabulary mismatch: token set has codebook_size {ts.codebook_size}, "
+                         f"{config_name} has model.codebook_size {m.codebook_size} "
+                         f"(set --set model.codebook_size={ts.codebook_size})")
+    if ts.grid_size != m.grid_size:
+        raise TokenError(f"{ts.path}: grid mismatch: token set has K={ts.grid_size} ({ts.sequence_length} tokens), "
+                         f"{config_name} has model.grid_size {m.grid_size} (set --set model.grid_size={ts.grid_size}"
+                         f" model.block_size={ts.sequence_length + 2})")
+
+
+def train_transformer(config, tokens_dir, out_dir, max_steps=None, resume=False, max_minutes=None,
+                      overrides=None) -> dict:
+    """Train the latent transformer on ``tokens_dir`` into the run folder ``out_dir``; returns the loop summary.
+
+    config: a preset name ("paper", "cpu-small"), a YAML path, a dict, a GPTConfig, or None when resuming
+    (then ``RUN/config.yaml``). overrides: ["a.b=v", ...]. The token set is validated (readable, vocabulary
+    and K match the config, not stale) before anything is written.
+    """
+    if config is None:  # resuming: reuse the run's own config
+        if not (resume and (Path(out_dir) / "config.yaml").exists()):
+            raise ConfigError("no config given (and no RUN/config.yaml to resume from)")
+        config = Path(out_dir) / "config.yaml"
+    cfg = load_config(GPTConfig, config_to_dict(config) if isinstance(config, GPTConfig) else config, overrides)
+    tokens = load_tokens(tokens_dir, splits=("train", "val"))
+    name = config if isinstance(config, (str, Path)) else "the config"
+    for ts in tokens.values():
+        check_vocabulary(cfg, ts, str(name))
+    check_recorded_checkpoint(tokens["train"])
+    if len(tokens["train"]) == 0:
+        raise TokenError(f"{tokens['train'].path}: the train split holds no sequences")
+    task = TransformerTask(cfg, tokens, tokens_dir)
+    summary = run_training(task, cfg.train, out_dir, max_steps=max_steps, resume=resume, max_minutes=max_minutes)
+    summary["tokens_dir"] = str(tokens_dir)
+    summary["vqudf_sha256"] = tokens["train"].vqudf_sha256
+    summary["parameters"] = task.model.num_parameters()
+    return summary

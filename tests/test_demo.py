@@ -1,0 +1,92 @@
+"""The strongest integration test: a shortened `fullformer demo` (preset `ci`) end to end on CPU, then
+every artefact of its report, then resume (a second run redoes nothing)."""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+STAGES = ["synth", "filter", "split", "publish", "prep", "train_vqudf", "reconstruct", "encode",
+          "train_transformer", "sample", "evaluate"]
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    from fullformer.cli import main
+
+    out = tmp_path_factory.mktemp("demo") / "run"
+    result = CliRunner().invoke(main, ["demo", "--out", str(out), "--config", "ci"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def test_every_stage_ran_and_left_a_marker(demo_run):
+    out, output = demo_run
+    for stage in STAGES:
+        marker = out / "stages" / f"{stage}.json"
+        assert marker.exists(), f"missing marker for {stage}"
+        assert f"{stage}: done" in output
+
+
+def test_report_links_existing_pictures_and_the_metric_table(demo_run):
+    out, _ = demo_run
+    report = (out / "REPORT.md").read_text()
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(images) >= 5
+    for rel in images:
+        png = out / rel
+        assert png.exists() and png.stat().st_size > 1000, rel
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the histogram, curves of both models, a reconstruction, samples with cut-aways
+    assert any("histogram" in r or "interior" in r for r in images)
+    assert sum("curve" in r for r in images) >= 2
+    assert "MMD-CD" in report and "COV" in report and "1-NNA" in report and "JSD" in report
+
+
+def test_metrics_and_samples_are_real(demo_run):
+    from fullformer.meshio import read_points
+
+    out, _ = demo_run
+    metrics = json.loads((out / "report" / "metrics.json").read_text())["metrics"]
+    for key in ("MMD-CD", "COV-CD", "1-NNA-CD", "JSD"):
+        assert np.isfinite(metrics[key]), key
+    assert 0.0 <= metrics["COV-CD"] <= 1.0 and 0.0 <= metrics["1-NNA-CD"] <= 1.0
+    clouds = sorted((out / "samples").glob("*.ply"))
+    assert len(clouds) == 2
+    for ply in clouds:
+        pts = read_points(ply)
+        assert len(pts) > 100 and np.all(np.abs(pts) <= 0.5 + 0.05)
+    manifest = json.loads((out / "manifests" / "demo-full-cars" / "manifest.json").read_text())
+    assert manifest["models"], "the demo manifest lists the curated cars"
+
+
+def test_rerun_resumes_without_redoing_stages(demo_run):
+    from fullformer.demo import run_demo
+
+    out, _ = demo_run
+    before = {s: (out / "stages" / f"{s}.json").stat().st_mtime_ns for s in STAGES}
+    run_demo(out, "ci", progress=False)
+    after = {s: (out / "stages" / f"{s}.json").stat().st_mtime_ns for s in STAGES}
+    assert before == after
+
+
+def test_failure_names_the_stage_and_keeps_earlier_outputs(demo_run, tmp_path):
+    import shutil
+
+    from fullformer.demo import StageError, run_demo
+
+    out, _ = demo_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    for stage in STAGES[STAGES.index("train_transformer"):]:
+        (copy / "stages" / f"{stage}.json").unlink()
+    with pytest.raises(StageError) as info:
+        run_demo(copy, "ci", overrides=["gpt_preset=no-such-preset"], progress=False)
+    assert info.value.stage == "train_transformer"
+    assert "train_transformer" in str(info.value)
+    assert (copy / "stages" / "train_transformer.failed.txt").exists()
+    assert (copy / "stages" / "encode.json").exists() and any((copy / "cache").glob("*.npz"))
