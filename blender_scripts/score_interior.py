@@ -9,7 +9,7 @@ JOB.json::
 
     {"models": [{"id": "...", "path": ".../model_normalized.obj"}, ...],
      "params": {"n_points": 10000, "seed": 0, "directions": 6, "min_hit_fraction": 1.0,
-                "eps": 1e-4, "points_dir": null, "fault_injection": null}}
+                "eps": 1e-4, "min_cavity": 0.04, "points_dir": null, "fault_injection": null}}
 
 For every model, in order, the script appends to RESULTS.jsonl (flushed + fsynced, so a crash loses nothing
 finished) first ``{"event": "start", "id": ...}`` and then one result row::
@@ -24,11 +24,14 @@ Method. The OBJ is imported with ``bpy.ops.wm.obj_import`` without axis conversi
 file's own), all mesh objects are joined into one triangle list (world transforms applied), N points are
 sampled area-weighted with a seeded numpy generator, and a point is *interior* when at least
 ``ceil(min_hit_fraction * D)`` of the D rays cast from it (D = 6 axis directions, or 14 / 26 with the cube
-diagonals / edge diagonals) hit geometry. A ray starting exactly on the surface would hit its own face, so
+diagonals / edge diagonals) hit geometry, and the mean distance to those hits is at least
+``min_cavity * bbox_diagonal`` (0 disables it; it keeps small enclosed pockets such as a rim inside a tyre
+from counting as interior). A ray starting exactly on the surface would hit its own face, so
 the ray origin is moved ``eps * bbox_diagonal`` along the ray direction (not along the normal: that needs no
 normals and is what the open3d backend does too, so both backends classify a given point the same way).
 
-``params.points_dir``: when set, the sample points (N, 3) float32, the per-point hit counts and interior flags
+``params.points_dir``: when set, the sample points (N, 3) float32, per-point hit counts, summed hit distances
+and interior flags
 are also written to ``points_dir/<id>.npz`` (the backend-agreement test scores the same points with open3d).
 ``params.fault_injection``: ``{"crash": [ids], "hang": [ids]}`` -- test-only hooks that make the process die
 (os._exit) or sleep forever on those ids, to exercise the parent's crash/timeout recovery.
@@ -64,6 +67,14 @@ def direction_set(count):
 def required_hits(n_directions, min_hit_fraction):
     """Smallest number of hitting rays that makes a point interior."""
     return max(1, min(n_directions, int(math.ceil(min_hit_fraction * n_directions - 1e-9))))
+
+
+def is_interior(hits, dist_sum, need, min_cavity):
+    """Interior flags (N,) bool: enough rays hit AND the mean hit distance (the size of the enclosing
+    cavity, in mesh units) is at least ``min_cavity``; that second test keeps small enclosed pockets
+    (a rim inside a tyre, a wheel arch) from counting as cabin interior."""
+    mean_dist = dist_sum / np.maximum(hits, 1)
+    return (hits >= need) & (mean_dist >= min_cavity)
 
 
 # ----------------------------------------------------------------------------- scene handling
@@ -132,7 +143,7 @@ def sample_surface(vertices, triangles, n_points, seed):
 
 
 def count_hits(tree, points, normals, directions, eps, need):
-    """Per-point number of directions whose ray hits geometry (N,) int32, with early exit.
+    """Per-point ray hits (N,) int32 and summed hit distances (N,) float64, with early exit.
 
     Every point casts first along the directions closest to its face normal (both signs: ShapeNet normals
     are not reliably oriented), because an outer-hull point's outward ray is the one that misses. A point
@@ -144,6 +155,7 @@ def count_hits(tree, points, normals, directions, eps, need):
 
     n_points, n_dirs = len(points), len(directions)
     hits = np.zeros(n_points, dtype=np.int32)
+    dist_sum = np.zeros(n_points, dtype=np.float64)
     misses = np.zeros(n_points, dtype=np.int32)
     allowed_misses = n_dirs - need
     if normals is None:
@@ -161,11 +173,15 @@ def count_hits(tree, points, normals, directions, eps, need):
             d = directions[k]
             dv = Vector(d)
             origins = (points[idx] + eps * d).tolist()
-            hit = np.fromiter((ray_cast(o, dv)[0] is not None for o in origins), dtype=bool, count=len(idx))
+            # ray_cast -> (location, normal, index, distance); a miss gives distance None -> nan.
+            dist = np.fromiter(((ray_cast(o, dv)[3] or np.nan) for o in origins), dtype=np.float64,
+                               count=len(idx))
+            hit = np.isfinite(dist)
             hits[idx[hit]] += 1
+            dist_sum[idx[hit]] += dist[hit]
             misses[idx[~hit]] += 1
         alive = alive[misses[alive] <= allowed_misses]
-    return hits
+    return hits, dist_sum
 
 
 def score_model(model, params, directions, version):
@@ -186,15 +202,16 @@ def score_model(model, params, directions, version):
         points, normals = sample_surface(vertices, triangles, n_points, int(params.get("seed", 0)))
         tree = BVHTree.FromPolygons(vertices.tolist(), triangles.tolist(), all_triangles=True, epsilon=0.0)
         need = required_hits(len(directions), float(params.get("min_hit_fraction", 1.0)))
-        hits = count_hits(tree, points, normals, directions, float(params.get("eps", 1e-4)) * diag, need)
-        interior = hits >= need
+        hits, dist_sum = count_hits(tree, points, normals, directions, float(params.get("eps", 1e-4)) * diag,
+                                    need)
+        interior = is_interior(hits, dist_sum, need, float(params.get("min_cavity", 0.0)) * diag)
         n_interior = int(interior.sum())
         row.update(n_points=n_points, n_interior=n_interior, interior_ratio=n_interior / n_points,
                    faces=int(len(triangles)), parts=int(parts), bbox=[lo.tolist(), hi.tolist()])
         if params.get("points_dir"):
             os.makedirs(params["points_dir"], exist_ok=True)
             np.savez(os.path.join(params["points_dir"], model["id"] + ".npz"),
-                     points=points.astype(np.float32), hits=hits, interior=interior)
+                     points=points.astype(np.float32), hits=hits, dist_sum=dist_sum, interior=interior)
     except Exception as exc:  # one bad model must not stop the batch
         row["error"] = f"{model['path']}: blender: {type(exc).__name__}: {str(exc).strip()}"
     row["seconds"] = round(time.perf_counter() - t0, 4)

@@ -14,17 +14,19 @@ import click
 @click.option("--points", "n_points", default=10000, show_default=True, help="Surface samples per model.")
 @click.option("--workers", default=1, show_default=True, help="Parallel worker processes.")
 @click.option("--min-interior-ratio", type=float, default=None,
-              help="Keep models with interior_ratio >= R (default 0.05 when no --target-count).")
+              help="Keep models with interior_ratio >= R (default 0.08 when no --target-count).")
 @click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
 @click.option("--directions", type=click.Choice(["6", "14", "26"]), default="6", show_default=True,
               help="Rays per point: axes, + cube corners, + cube edges.")
 @click.option("--min-hit-fraction", type=float, default=1.0, show_default=True,
               help="Share of a point's rays that must hit geometry for it to be interior.")
+@click.option("--min-cavity", type=float, default=0.04, show_default=True,
+              help="Minimum mean ray-hit distance of an interior point (fraction of the bbox diagonal; 0 = off).")
 @click.option("--seed", default=0, show_default=True, help="Sampling seed.")
 @click.option("--timeout", "timeout_s", default=120.0, show_default=True, help="Per-model timeout (s), Blender.")
 @click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
 def filter_cmd(shapenet_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
-               directions, min_hit_fraction, seed, timeout_s, rescore_errors):
+               directions, min_hit_fraction, min_cavity, seed, timeout_s, rescore_errors):
     """Score every model's interior_ratio (Blender or open3d) and select cars with interiors."""
     import logging
 
@@ -36,7 +38,8 @@ def filter_cmd(shapenet_dir, out_dir, synset, backend, n_points, workers, min_in
     try:
         summary = run_filter(shapenet_dir, out_dir, synset=synset, backend=backend, n_points=n_points,
                              workers=workers, min_interior_ratio=min_interior_ratio, target_count=target_count,
-                             directions=int(directions), min_hit_fraction=min_hit_fraction, seed=seed,
+                             directions=int(directions), min_hit_fraction=min_hit_fraction,
+                             min_cavity=min_cavity, seed=seed,
                              timeout_s=timeout_s, rescore_errors=rescore_errors)
     except (ValueError, FileNotFoundError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from exc

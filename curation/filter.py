@@ -31,13 +31,17 @@ from .shapenet import CAR_SYNSET, discover_models
 
 logger = logging.getLogger(__name__)
 
-# Default threshold, chosen on the synthetic set (data_manifests/README.md, "Choosing the threshold"):
-# hull-only cars score < 0.01 (only a few points in concave pockets such as wheel arches see geometry in
-# all 6 directions), cars with cabins >= 0.10 even with open windows, so 0.05 sits in the empty gap.
-DEFAULT_MIN_INTERIOR_RATIO = 0.05
+# Default threshold, chosen on the synthetic set (data_manifests/README.md, "Choosing the parameters"): with
+# the default ray test, hull-only cars score <= 0.055 (pockets around the wheels) and cars with cabins
+# >= 0.11 even with open windows; 0.08 sits in the middle of that empty gap.
+DEFAULT_MIN_INTERIOR_RATIO = 0.08
 BACKENDS = ("blender", "open3d")
 # Parameters that change the scores: a resumed run must use the same ones.
-SCORING_KEYS = ("synset", "backend", "n_points", "directions", "min_hit_fraction", "seed", "eps", "precheck")
+SCORING_KEYS = ("synset", "backend", "n_points", "directions", "min_hit_fraction", "min_cavity", "seed", "eps",
+                "precheck")
+# Minimum mean ray-hit distance (fraction of the bbox diagonal) for an interior point; chosen on the
+# synthetic set (README): it drops rims enclosed by their tyres (~0.05 of a hull-only car's surface).
+DEFAULT_MIN_CAVITY = 0.04
 
 
 def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
@@ -50,7 +54,7 @@ def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
 
         for m in batch:
             rows[m["id"]] = score_model_open3d(m, cfg["n_points"], cfg["seed"], cfg["directions"],
-                                               cfg["min_hit_fraction"], cfg["eps"])
+                                               cfg["min_hit_fraction"], cfg["eps"], cfg["min_cavity"])
     else:
         from .blender import error_row, run_script_batch
 
@@ -64,7 +68,7 @@ def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
                     rows[m["id"]] = error_row(m, str(exc))
                     continue
             to_blender.append(m)
-        params = {k: cfg[k] for k in ("n_points", "seed", "directions", "min_hit_fraction", "eps")}
+        params = {k: cfg[k] for k in ("n_points", "seed", "directions", "min_hit_fraction", "eps", "min_cavity")}
         params["points_dir"] = cfg.get("points_dir")
         params["fault_injection"] = cfg.get("fault_injection")
         for row in run_script_batch(to_blender, params, timeout_s=cfg["timeout_s"], work_dir=cfg["work_dir"]):
@@ -119,7 +123,8 @@ def _recover_work_rows(work_dir: Path, synset: str, known: set[str]) -> list[dic
 
 def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "blender", n_points: int = 10000,
                workers: int = 1, min_interior_ratio: float | None = None, target_count: int | None = None,
-               directions: int = 6, min_hit_fraction: float = 1.0, seed: int = 0, timeout_s: float = 120.0,
+               directions: int = 6, min_hit_fraction: float = 1.0, min_cavity: float = DEFAULT_MIN_CAVITY,
+               seed: int = 0, timeout_s: float = 120.0,
                eps: float = 1e-4, batch_size: int | None = None, precheck: bool = True,
                rescore_errors: bool = False, progress: bool = True, points_dir=None,
                fault_injection: dict | None = None) -> dict:
@@ -127,7 +132,8 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
 
     backend: "blender" (blender_scripts/score_interior.py in child processes) or "open3d" (in-process).
     n_points: surface samples per model; directions: 6, 14 or 26 rays per point; min_hit_fraction: share of
-    rays that must hit for a point to be interior (1.0 = all); seed: sampling seed; eps: ray origin offset
+    rays that must hit for a point to be interior (1.0 = all); min_cavity: minimum mean hit distance of an
+    interior point, as a fraction of the bbox diagonal (0 = off); seed: sampling seed; eps: ray origin offset
     as a fraction of the bbox diagonal; timeout_s: per model (Blender backend); workers: parallel batches
     (joblib); precheck: validate each file with fullformer.meshio.load_mesh before Blender sees it;
     points_dir / fault_injection: passed to the Blender script (per-point dumps; test-only crash/hang hooks).
@@ -150,7 +156,8 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     work_dir.mkdir(exist_ok=True)
 
     scoring = {"synset": synset, "backend": backend, "n_points": int(n_points), "directions": int(directions),
-               "min_hit_fraction": float(min_hit_fraction), "seed": int(seed), "eps": float(eps),
+               "min_hit_fraction": float(min_hit_fraction), "min_cavity": float(min_cavity), "seed": int(seed),
+               "eps": float(eps),
                "precheck": bool(precheck)}
     previous = read_jsonl(scores_path)
     if meta_path.exists() and previous:

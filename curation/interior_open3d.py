@@ -3,7 +3,8 @@
 For users without Blender and as a cross-check. The two backends share their definitions: the direction
 sets, the hit threshold and the seeded area-weighted sampler are imported from the Blender script (those
 helpers are pure numpy; the script imports bpy only inside the functions that need it). A point is
-*interior* when at least ``ceil(min_hit_fraction * D)`` of its D rays hit geometry; every ray starts
+*interior* when at least ``ceil(min_hit_fraction * D)`` of its D rays hit geometry and their mean hit
+distance is at least ``min_cavity`` x bbox diagonal; every ray starts
 ``eps * bbox_diagonal`` along its own direction from the point, so it cannot hit the face it lies on.
 
 :func:`classify_points` takes explicit points, which is how the agreement test scores exactly the samples
@@ -15,7 +16,7 @@ import time
 
 import numpy as np
 
-from blender_scripts.score_interior import direction_set, required_hits, sample_surface
+from blender_scripts.score_interior import direction_set, is_interior, required_hits, sample_surface
 from fullformer.meshio import MeshError, load_mesh
 
 __all__ = ["classify_points", "score_mesh_arrays", "score_model_open3d", "direction_set", "required_hits",
@@ -23,12 +24,12 @@ __all__ = ["classify_points", "score_mesh_arrays", "score_model_open3d", "direct
 
 
 def classify_points(vertices, triangles, points, directions: int = 6, min_hit_fraction: float = 1.0,
-                    eps: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+                    eps: float = 1e-4, min_cavity: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Ray-hit counts and interior flags for surface points.
 
-    vertices (V, 3), triangles (F, 3) int, points (N, 3), all in the mesh's own units; ``eps`` is relative
-    to the bbox diagonal of ``vertices``. Returns hits (N,) int32 (exact counts, no early exit) and
-    interior (N,) bool.
+    vertices (V, 3), triangles (F, 3) int, points (N, 3), all in the mesh's own units; ``eps`` and
+    ``min_cavity`` (minimum mean hit distance) are relative to the bbox diagonal of ``vertices``. Returns
+    hits (N,) int32 (exact counts, no early exit) and interior (N,) bool.
     """
     import open3d as o3d
 
@@ -42,25 +43,28 @@ def classify_points(vertices, triangles, points, directions: int = 6, min_hit_fr
     # rays laid out (N, D, 6): origin offset along its own direction, then the direction.
     origins = points[:, None, :] + (eps * diag) * dirs[None, :, :]
     rays = np.concatenate([origins, np.broadcast_to(dirs, origins.shape)], axis=2).reshape(-1, 6)
-    t_hit = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
-    hits = np.isfinite(t_hit).reshape(len(points), len(dirs)).sum(axis=1).astype(np.int32)
-    return hits, hits >= required_hits(len(dirs), min_hit_fraction)
+    t_hit = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy().reshape(len(points), -1)
+    hit = np.isfinite(t_hit)
+    hits = hit.sum(axis=1).astype(np.int32)
+    dist_sum = np.where(hit, t_hit, 0.0).sum(axis=1, dtype=np.float64)
+    need = required_hits(len(dirs), min_hit_fraction)
+    return hits, is_interior(hits, dist_sum, need, min_cavity * diag)
 
 
 def score_mesh_arrays(vertices, triangles, n_points: int = 10000, seed: int = 0, directions: int = 6,
-                      min_hit_fraction: float = 1.0, eps: float = 1e-4) -> dict:
+                      min_hit_fraction: float = 1.0, eps: float = 1e-4, min_cavity: float = 0.0) -> dict:
     """Sample ``n_points`` (same sampler and seed as the Blender script) and classify them."""
     vertices = np.asarray(vertices, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
     points, _ = sample_surface(vertices, triangles, n_points, seed)
-    hits, interior = classify_points(vertices, triangles, points, directions, min_hit_fraction, eps)
+    hits, interior = classify_points(vertices, triangles, points, directions, min_hit_fraction, eps, min_cavity)
     n_interior = int(interior.sum())
     return {"n_points": int(n_points), "n_interior": n_interior, "interior_ratio": n_interior / n_points,
             "points": points, "hits": hits, "interior": interior}
 
 
 def score_model_open3d(model: dict, n_points: int = 10000, seed: int = 0, directions: int = 6,
-                       min_hit_fraction: float = 1.0, eps: float = 1e-4) -> dict:
+                       min_hit_fraction: float = 1.0, eps: float = 1e-4, min_cavity: float = 0.0) -> dict:
     """Score one model ``{"id", "path"}`` -> a result row with the same fields as the Blender script's.
 
     A file that ``load_mesh`` rejects becomes a row with ``error`` set to the MeshError text.
@@ -71,7 +75,8 @@ def score_model_open3d(model: dict, n_points: int = 10000, seed: int = 0, direct
     try:
         mesh = load_mesh(model["path"])
         vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-        scored = score_mesh_arrays(vertices, triangles, n_points, seed, directions, min_hit_fraction, eps)
+        scored = score_mesh_arrays(vertices, triangles, n_points, seed, directions, min_hit_fraction, eps,
+                                   min_cavity)
         row.update(n_points=scored["n_points"], n_interior=scored["n_interior"],
                    interior_ratio=scored["interior_ratio"], faces=int(len(triangles)),
                    parts=int(mesh.metadata.get("parts", 1)),

@@ -75,7 +75,7 @@ def ray_hits(origins, dirs, V, F) -> np.ndarray:
         q = np.cross(s, e1)
         v = (q @ d) * inv
         t = np.einsum("ij,ij->i", e2, q) * inv
-        out.append(bool(np.any(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9))))
+        out.append(bool(np.any(ok & (u >= -1e-12) & (v >= -1e-12) & (u + v <= 1 + 1e-12) & (t > 1e-9))))
     return np.array(out)
 
 

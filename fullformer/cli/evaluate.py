@@ -1,8 +1,39 @@
-"""`fullformer evaluate` (placeholder until its issue lands)."""
+"""`fullformer evaluate`: MMD / COV / 1-NNA (CD, optional EMD), JSD and interior metrics -> REPORT_DIR."""
 import click
 
 
 @click.command(name="evaluate")
-def evaluate():
-    """(not yet implemented)"""
-    raise click.ClickException("not implemented yet")
+@click.option("--generated", "-g", required=True, type=click.Path(exists=True, file_okay=False),
+              help="Folder of generated clouds (.ply / .npz) or a preprocessing cache.")
+@click.option("--reference", "-r", required=True, type=click.Path(exists=True, file_okay=False),
+              help="Folder of reference clouds (.ply / .npz) or a preprocessing cache (uses surface_fps).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="REPORT_DIR.")
+@click.option("--frame", type=click.Choice(["none", "bbox_pm1", "bbox_unit"]), default="none", show_default=True,
+              help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]).")
+@click.option("--points", "n_points", type=int, default=2048, show_default=True,
+              help="Points per cloud (others are resampled, seeded).")
+@click.option("--emd", is_flag=True, help="Also MMD/COV/1-NNA with EMD (approximate Sinkhorn above 256 points).")
+@click.option("--seeds", type=int, default=None, help="Mean ± std over K generated subsets of the reference size.")
+@click.option("--split", default=None, help="Cache split to use (train / val / test).")
+@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1, ...")
+@click.option("--no-interior", is_flag=True, help="Skip the interior split and interior metrics.")
+@click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
+              help="Where reference-reference distance blocks are cached (default REPORT_DIR/../.metric_cache).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed for resampling and subsets.")
+def evaluate(generated, reference, out_dir, frame, n_points, emd, seeds, split, device, no_interior, cache_dir,
+             seed):
+    """Compare generated point clouds with a reference set; writes REPORT_DIR/metrics.json and metrics.md."""
+    import logging
+
+    from ..metrics.evaluate import evaluate as run_evaluate
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        result = run_evaluate(generated, reference, out_dir, frame=frame, n_points=n_points, emd=emd, seeds=seeds,
+                              device=device, interior=not no_interior, split=split, cache_dir=cache_dir, seed=seed)
+    except ValueError as exc:
+        raise click.ClickException(str(exc)) from exc
+    m = result["metrics"]
+    click.echo(f"MMD-CD {m['MMD-CD']:.6g}  COV-CD {m['COV-CD']:.4f}  1-NNA-CD {m['1-NNA-CD']:.4f}  "
+               f"JSD {m['JSD']:.6g}  (frame {result['frame']}, raw values)")
+    click.echo(f"wrote {out_dir}/metrics.json and {out_dir}/metrics.md")

@@ -1,8 +1,28 @@
-"""`fullformer reconstruct` (placeholder until its issue lands)."""
+"""`fullformer reconstruct`: encode, quantize, decode and extract one shape with a trained VQUDF."""
 import click
 
 
 @click.command(name="reconstruct")
-def reconstruct():
-    """(not yet implemented)"""
-    raise click.ClickException("not implemented yet")
+@click.option("--run", "run", required=True, type=click.Path(exists=True), help="VQUDF run folder or checkpoint.")
+@click.option("--input", "input_path", required=True, type=click.Path(exists=True, dir_okay=False),
+              help="Mesh file (OBJ/OFF/PLY/STL/GLB) or cache entry .npz.")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Output point cloud .ply.")
+@click.option("--points", "n_points", type=int, default=100_000, show_default=True, help="Points to extract.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True)
+def reconstruct(run, input_path, out, n_points, seed, device):
+    """Write the reconstructed dense point cloud (in the input's frame) and print its Chamfer distance."""
+    import json
+
+    from ..data.cache import CacheError
+    from ..meshio import MeshError
+    from ..reconstruct import reconstruct as run_reconstruct
+    from ..train.checkpoint import CheckpointError
+
+    try:
+        result = run_reconstruct(run, input_path, out, n_points=n_points, device=device, seed=seed)
+    except (CacheError, MeshError, CheckpointError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(f"chamfer distance (squared, sum of means, toolkit frame, {result['chamfer_points']} pts): "
+               f"{result['chamfer']:.6g}")
+    click.echo(json.dumps(result, indent=2, default=str))

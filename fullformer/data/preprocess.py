@@ -27,7 +27,7 @@ import numpy as np
 
 from ..config import config_to_dict, load_config
 from ..frame import normalize_mesh
-from ..geometry.sampling import farthest_point_sample, sample_surface
+from ..geometry.sampling import SurfaceSampler, farthest_point_sample
 from ..geometry.udf import MeshDistance
 from ..geometry.voxel import voxelize_points
 from ..meshio import file_sha256, load_mesh
@@ -81,16 +81,39 @@ def preset_tag(cfg: PrepConfig) -> str:
 
 
 def shapenet_ids_from_path(mesh_path) -> tuple[str, str | None]:
-    """(model_id, synset or None) from ``.../<synset>/<id>/models/model_normalized.obj``; else (stem, None)."""
+    """(model_id, synset or None) from ``.../<synset>/<id>/models/model_normalized.obj``.
+
+    Other layouts: ``.../<id>/model_normalized.obj`` -> (<id>, None); anything else -> (file stem, None).
+    """
     p = Path(mesh_path)
     if p.parent.name == "models" and len(p.parents) >= 3:
         return p.parents[1].name, p.parents[2].name
+    if p.stem == "model_normalized" and p.parent.name:
+        return p.parent.name, None
     return p.stem, None
 
 
 def model_seed_sequence(seed: int, model_id: str) -> np.random.SeedSequence:
     """The root of all randomness for one model (stable across runs, machines and worker order)."""
     return np.random.SeedSequence([int(seed), zlib.crc32(model_id.encode("utf-8"))])
+
+
+class _StageClock:
+    """Wall and CPU (process) seconds per named stage; CPU time is the honest figure on a busy machine."""
+
+    def __init__(self):
+        self.wall, self.cpu = {}, {}
+        self._t0 = self._t = time.perf_counter()
+        self._c0 = self._c = time.process_time()
+
+    def lap(self, name: str) -> None:
+        t, c = time.perf_counter(), time.process_time()
+        self.wall[name], self.cpu[name] = round(t - self._t, 4), round(c - self._c, 4)
+        self._t, self._c = t, c
+
+    def finish(self) -> None:
+        self.wall["total"] = round(time.perf_counter() - self._t0, 4)
+        self.cpu["total"] = round(time.process_time() - self._c0, 4)
 
 
 def preprocess_mesh(mesh_path, cfg: PrepConfig, seed: int = 0, model_id: str | None = None,
@@ -102,50 +125,46 @@ def preprocess_mesh(mesh_path, cfg: PrepConfig, seed: int = 0, model_id: str | N
     source_sha256: the file's checksum when the caller already has it (saves a second read).
     Raises :class:`fullformer.meshio.MeshError` for unusable files (message names the file).
     """
-    t_start = time.perf_counter()
+    clock = _StageClock()
     mesh_path = Path(mesh_path)
     path_id, path_synset = shapenet_ids_from_path(mesh_path)
     model_id = model_id or path_id
     synset = synset or path_synset or cfg.synset
-    seconds = {}
 
     sha = source_sha256 or file_sha256(mesh_path)
     source_mesh = load_mesh(mesh_path)
     mesh, transform = normalize_mesh(source_mesh)
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
-    seconds["load"] = time.perf_counter() - t_start
+    clock.lap("load")
 
     rng_input, rng_boundary, rng_surface, rng_fps = (
         np.random.default_rng(s) for s in model_seed_sequence(seed, model_id).spawn(4))
 
     # Voxel input from the float32 points we store, so the grid is exactly reproducible from the entry.
-    t = time.perf_counter()
-    input_points = sample_surface(vertices, faces, cfg.n_input_points, rng_input).astype(np.float32)
+    sampler = SurfaceSampler(vertices, faces)
+    input_points = sampler.sample(cfg.n_input_points, rng_input).astype(np.float32)
     occupancy = voxelize_points(input_points, cfg.voxel_resolution)
-    seconds["input_voxels"] = time.perf_counter() - t
+    clock.lap("input_voxels")
 
-    t = time.perf_counter()
     n_q = cfg.n_boundary_per_sigma
     boundary = np.empty((len(cfg.sigmas), n_q, 3), dtype=np.float32)
     for i, sigma in enumerate(cfg.sigmas):
-        surface = sample_surface(vertices, faces, n_q, rng_boundary)
+        surface = sampler.sample(n_q, rng_boundary)
         boundary[i] = surface + rng_boundary.normal(0.0, sigma, size=surface.shape)
-    seconds["boundary_sampling"] = time.perf_counter() - t
+    clock.lap("boundary_sampling")
 
     # Distances of the stored (float32-rounded) query points, so every (point, udf) pair is consistent.
-    t = time.perf_counter()
     distance = MeshDistance(vertices, faces, n_threads=n_threads)
     boundary_udf = distance.distance(boundary.reshape(-1, 3).astype(np.float64)).reshape(len(cfg.sigmas), n_q)
-    seconds["udf"] = time.perf_counter() - t
+    clock.lap("udf")
 
-    t = time.perf_counter()
-    surface_points = sample_surface(vertices, faces, cfg.n_surface_points, rng_surface).astype(np.float32)
+    surface_points = sampler.sample(cfg.n_surface_points, rng_surface).astype(np.float32)
     n_fps = min(cfg.n_fps, len(surface_points))
     fps_idx = farthest_point_sample(surface_points, n_fps, start_index=int(rng_fps.integers(len(surface_points))))
     surface_fps = surface_points[fps_idx]
-    seconds["surface_fps"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t_start
+    clock.lap("surface_fps")
+    clock.finish()
 
     meta = {
         "preset": config_to_dict(cfg),
@@ -156,10 +175,11 @@ def preprocess_mesh(mesh_path, cfg: PrepConfig, seed: int = 0, model_id: str | N
         "parts": int(source_mesh.metadata.get("parts", 1)),
         "frame": transform.as_dict(),
         "udf_method": UDF_METHOD,
-        "seconds": {k: round(v, 4) for k, v in seconds.items()},
+        "seconds": clock.wall,          # wall seconds per stage + total
+        "cpu_seconds": clock.cpu,       # CPU seconds of this process per stage + total
         "provenance": provenance(config_to_dict(cfg), seed=int(seed)),
     }
-    logger.debug("preprocessed %s (%d faces) in %.2f s", mesh_path, len(faces), seconds["total"])
+    logger.debug("preprocessed %s (%d faces) in %.2f s", mesh_path, len(faces), clock.wall["total"])
     return CacheEntry(
         model_id=model_id, synset=synset, preset=preset_tag(cfg), seed=int(seed), source_sha256=sha,
         frame_center=transform.center, frame_scale=transform.scale,

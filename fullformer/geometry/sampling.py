@@ -18,33 +18,46 @@ def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
+class SurfaceSampler:
+    """Area-weighted sampler for one mesh; precomputes the area CDF once for repeated draws.
+
+    vertices: (V, 3) float, faces: (F, 3) int. Raises ValueError when the mesh has zero total area.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.cumulative_area = np.cumsum(triangle_areas(self.vertices, self.faces))
+        self.total_area = float(self.cumulative_area[-1]) if len(self.cumulative_area) else 0.0
+        if not np.isfinite(self.total_area) or self.total_area <= 0:
+            raise ValueError(f"cannot sample a surface of total area {self.total_area}")
+
+    def sample(self, n: int, rng: np.random.Generator, return_faces: bool = False):
+        """(n, 3) float64 points uniform by area (and with ``return_faces`` their (n,) int64 triangles)."""
+        # Pick triangles with probability proportional to area (inverse CDF), then a uniform point inside
+        # each: the square-root trick maps two uniforms to uniform barycentric coordinates.
+        face_index = np.searchsorted(self.cumulative_area, rng.random(n) * self.total_area, side="right")
+        face_index = np.minimum(face_index, len(self.faces) - 1)  # guards the u -> 1.0 rounding edge
+        r1 = np.sqrt(rng.random(n))
+        r2 = rng.random(n)
+        tri = self.vertices[self.faces[face_index]]  # (n, 3, 3)
+        points = ((1.0 - r1)[:, None] * tri[:, 0] + (r1 * (1.0 - r2))[:, None] * tri[:, 1]
+                  + (r1 * r2)[:, None] * tri[:, 2])
+        if return_faces:
+            return points, face_index
+        return points
+
+
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator,
                    return_faces: bool = False):
     """``n`` points drawn uniformly by area on the mesh surface.
 
     vertices: (V, 3) float, faces: (F, 3) int; rng: a numpy Generator (the only source of randomness).
     Returns (n, 3) float64 points, and with ``return_faces`` also the (n,) int64 index of the triangle each
-    point lies on. Raises ValueError when the mesh has zero total area.
+    point lies on. Raises ValueError when the mesh has zero total area. For several draws on one mesh use
+    :class:`SurfaceSampler` (same results, the area CDF computed once).
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    areas = triangle_areas(vertices, faces)
-    cumulative = np.cumsum(areas)
-    total = cumulative[-1] if len(cumulative) else 0.0
-    if not np.isfinite(total) or total <= 0:
-        raise ValueError(f"cannot sample a surface of total area {total}")
-    # Pick triangles with probability proportional to area (inverse CDF), then a uniform point inside each:
-    # the square-root trick maps two uniforms to uniform barycentric coordinates.
-    face_index = np.searchsorted(cumulative, rng.random(n) * total, side="right")
-    face_index = np.minimum(face_index, len(faces) - 1)  # guards the u == 1.0 - eps rounding edge
-    r1 = np.sqrt(rng.random(n))
-    r2 = rng.random(n)
-    tri = vertices[faces[face_index]]  # (n, 3, 3)
-    points = ((1.0 - r1)[:, None] * tri[:, 0] + (r1 * (1.0 - r2))[:, None] * tri[:, 1]
-              + (r1 * r2)[:, None] * tri[:, 2])
-    if return_faces:
-        return points, face_index
-    return points
+    return SurfaceSampler(vertices, faces).sample(n, rng, return_faces=return_faces)
 
 
 def farthest_point_sample(points: np.ndarray, k: int, start_index: int = 0,

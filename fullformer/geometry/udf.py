@@ -50,15 +50,20 @@ class MeshDistance:
         ``refine=False`` returns open3d's float32 distances (faster, error up to ~1e-6 of the mesh size).
         """
         queries = np.asarray(queries, dtype=np.float64).reshape(-1, 3)
-        out = np.empty(len(queries), dtype=np.float64)
-        for s in range(0, len(queries), chunk):
-            q = queries[s:s + chunk]
+        # Why sort: neighbouring queries then walk the same BVH nodes (~25% less time); undone below.
+        order = spatial_order(queries)
+        ordered = queries[order]
+        dist = np.empty(len(queries), dtype=np.float64)
+        for s in range(0, len(ordered), chunk):
+            q = ordered[s:s + chunk]
             if refine:
                 tri = self.vertices[self.faces[self.closest_triangle(q)]]
-                out[s:s + chunk] = point_triangle_distance(q, tri)
+                dist[s:s + chunk] = point_triangle_distance(q, tri)
             else:
                 qt = self._o3c.Tensor(np.ascontiguousarray(q, dtype=np.float32))
-                out[s:s + chunk] = self._scene.compute_distance(qt, nthreads=self.n_threads).numpy()
+                dist[s:s + chunk] = self._scene.compute_distance(qt, nthreads=self.n_threads).numpy()
+        out = np.empty_like(dist)
+        out[order] = dist
         return out
 
 
@@ -66,6 +71,25 @@ def unsigned_distance(vertices: np.ndarray, faces: np.ndarray, queries: np.ndarr
                       chunk: int = DEFAULT_CHUNK, n_threads: int = 0, refine: bool = True) -> np.ndarray:
     """Exact unsigned distance (Q,) float64 of queries (Q, 3) to the mesh (vertices (V, 3), faces (F, 3))."""
     return MeshDistance(vertices, faces, n_threads=n_threads).distance(queries, chunk=chunk, refine=refine)
+
+
+def spatial_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
+    """(N,) permutation sorting points (N, 3) along a Morton (Z-order) curve over their bbox."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    cells = (1 << bits) - 1
+    g = np.clip(((p - lo) / np.maximum(hi - lo, 1e-12) * cells).astype(np.int64), 0, cells)
+    code = np.zeros(len(p), dtype=np.int64)
+    for axis in range(3):  # spread the 10 bits of each axis to every third bit ("magic numbers")
+        x = g[:, axis]
+        x = (x | (x << 16)) & 0x030000FF
+        x = (x | (x << 8)) & 0x0300F00F
+        x = (x | (x << 4)) & 0x030C30C3
+        x = (x | (x << 2)) & 0x09249249
+        code |= x << axis
+    return np.argsort(code)
 
 
 def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -4,7 +4,8 @@ For every query point p (frame units) the grid is sampled trilinearly (``grid_sa
 border padding, coordinates from :func:`fullformer.frame.to_grid_coords`) at p and at the 6 points
 p +- d along each axis, d = 0.0722 grid_sample units (NDF's number; = 0.0361 frame units, converted with
 :func:`fullformer.frame.grid_to_frame_units`). The 7 feature vectors (plus p itself, optionally) go through
-an MLP (NDF: 512-256-256-1, ReLU); a ReLU on the output keeps the UDF >= 0 (frame units).
+an MLP (NDF: 512-256-256-1, ReLU); a ReLU on the output keeps the UDF >= 0 (frame units). In training the
+output ReLU passes gradients straight through (``relu_passthrough_grad``) so it cannot die.
 
 The K^3 grid's node (i, j, k) sits at frame position ``grid_node_coords(K)[[i, j, k]]`` (nodes span
 [-0.5, 0.5] including both ends), which is what align_corners=True sampling assumes.
@@ -47,8 +48,9 @@ class ImplicitUDFDecoder(nn.Module):
 
     def __init__(self, in_channels: int, hidden: Sequence[int] = (512, 256, 256),
                  offset_grid_units: float = NDF_OFFSET_GRID_UNITS, use_point_coords: bool = True,
-                 output_bias: float = 0.05):
+                 output_bias: float = 0.05, relu_passthrough_grad: bool = True):
         super().__init__()
+        self.relu_passthrough_grad = bool(relu_passthrough_grad)
         self.register_buffer("offsets", neighbour_offsets(offset_grid_units), persistent=False)
         self.use_point_coords = bool(use_point_coords)
         n_in = in_channels * self.offsets.shape[0] + (3 if self.use_point_coords else 0)
@@ -67,4 +69,10 @@ class ImplicitUDFDecoder(nn.Module):
         feats = sample_grid(grid, p).reshape(b, m, -1)             # (B, M, 7 C)
         if self.use_point_coords:
             feats = torch.cat([feats, points.to(feats.dtype)], dim=-1)
-        return F.relu(self.out(self.mlp(feats))).squeeze(-1)
+        raw = self.out(self.mlp(feats)).squeeze(-1)
+        udf = F.relu(raw)
+        if self.relu_passthrough_grad and self.training:
+            # Forward: ReLU (UDF >= 0). Backward: identity, so a unit pushed below 0 still feels the targets
+            # that want it larger -- without this the output ReLU can die on small nets (all outputs 0).
+            udf = raw + (udf - raw).detach()
+        return udf

@@ -60,6 +60,7 @@ class DecoderConfig:
     hidden: list[int] = field(default_factory=lambda: [512, 256, 256])
     offset_grid_units: float = NDF_OFFSET_GRID_UNITS
     use_point_coords: bool = True
+    relu_passthrough_grad: bool = True  # train-time straight-through gradient of the output ReLU
 
 
 @dataclass
@@ -75,7 +76,7 @@ class ModelConfig:
 class LossConfig:
     kind: str = "l2"              # l2 (paper) | l1 (NDF / the authors' code)
     clamp: float = 0.1            # clamp predictions and targets at this distance (frame units); 0 = off
-    reduction: str = "mean"       # mean | sum over query points (then mean over the batch)
+    reduction: str = "sum"        # sum (the paper's ||.||^2, NDF) | mean over query points; then batch mean
     vq_weight: float = 1.0
 
 
@@ -130,7 +131,8 @@ class VQUDF(nn.Module):
             ema_decay=q.ema_decay, restart_dead=q.restart_dead, restart_every=q.restart_every,
             dead_threshold=q.dead_threshold, buffer_size=q.buffer_size, l2_normalize=q.l2_normalize)
         self.decoder = ImplicitUDFDecoder(q.code_dim, cfg.decoder.hidden, cfg.decoder.offset_grid_units,
-                                          cfg.decoder.use_point_coords)
+                                          cfg.decoder.use_point_coords,
+                                          relu_passthrough_grad=cfg.decoder.relu_passthrough_grad)
 
     @property
     def codebook_size(self) -> int:

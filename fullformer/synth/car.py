@@ -70,7 +70,7 @@ _DIMS = {  # length, height, width (metres), wheel radius, ground clearance, whe
     "van": ((4.6, 5.4), (1.85, 2.10), (1.85, 2.05), (0.34, 0.38), (0.16, 0.20), (0.58, 0.64)),
 }
 _ROW_P = {"sedan": (0.3, 0.7, 0.0), "hatchback": (0.3, 0.7, 0.0), "pickup": (0.5, 0.5, 0.0),
-          "van": (0.2, 0.35, 0.45)}
+          "van": (0.15, 0.3, 0.55)}
 
 _PAINTS = [(0.8, 0.1, 0.1), (0.1, 0.2, 0.6), (0.85, 0.85, 0.85), (0.1, 0.1, 0.1), (0.6, 0.6, 0.62),
            (0.9, 0.8, 0.2), (0.2, 0.45, 0.25), (0.95, 0.95, 0.95), (0.45, 0.25, 0.15)]
@@ -370,12 +370,14 @@ def make_car(rng: np.random.Generator, target_faces: int | None = None, **overri
         if windows == "glazed":
             pb.add(f"glass_{name}", (hv[used], inv.reshape(-1, 3)), "glass")
         cen = hv[used].mean(axis=0)
+        if not name.startswith("side"):
+            cen[0] += 0.031  # off the centre line, where the mesh has an edge
         points[f"window_{name}"] = cen[None]
         # a point inside the cabin on the ray through the window centre
         if name.startswith("side"):
             origin = np.array([0.0, cen[1], cen[2]])
         else:
-            origin = np.array([0.0, cen[1] - 0.25 * gmax, cen[2] + (-0.3 if name == "windscreen" else 0.3)])
+            origin = np.array([cen[0], cen[1] - 0.25 * gmax, cen[2] + (-0.3 if name == "windscreen" else 0.3)])
         points[f"window_origin_{name}"] = origin[None]
 
     # ---- wheels (below the arches, outside the hull)

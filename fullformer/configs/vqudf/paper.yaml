@@ -28,10 +28,11 @@ model:
     hidden: [512, 256, 256]
     offset_grid_units: 0.0722
     use_point_coords: true
+    relu_passthrough_grad: true
 loss:
   kind: l2
   clamp: 0.1
-  reduction: mean
+  reduction: sum          # ||UDF_pred - UDF_gt||^2 summed over the query points (paper, NDF)
   vq_weight: 1.0
 data:
   n_points: 10000

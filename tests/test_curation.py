@@ -1,0 +1,259 @@
+"""Curation: interior scoring (Blender and open3d backends), filter/resume/errors, split, publish/verify."""
+from __future__ import annotations
+
+import json
+import random
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from corrupt import GOOD_OBJ, write_corrupt_corpus
+from curation.filter import run_filter, select_ids
+from curation.manifest import load_manifest, manifest_split_ids, publish, verify
+from curation.split import run_split, split_ids
+from fullformer.fileio import read_jsonl
+
+CARS = "02958343"
+# The recommended accuracy setting (data_manifests/README.md): 26 directions, 90% of rays, cavity 0.03.
+ACCURATE = dict(directions=26, min_hit_fraction=0.9, min_cavity=0.03)
+
+
+def _auc(pos, neg) -> float:
+    pairs = [(1.0 if p > n else 0.5 if p == n else 0.0) for p in pos for n in neg]
+    return float(np.mean(pairs))
+
+
+def _scores(out_dir) -> dict[str, dict]:
+    return {r["id"]: r for r in read_jsonl(Path(out_dir) / "scores.jsonl")}
+
+
+def _labels_by_id(synth_labels):
+    return {r["id"]: r for r in synth_labels if r["synset"] == CARS}
+
+
+def _check_separation(rows, labels):
+    pos = [rows[i]["interior_ratio"] for i, lab in labels.items() if lab["has_interior"] == "1"]
+    neg = [rows[i]["interior_ratio"] for i, lab in labels.items() if lab["has_interior"] == "0"]
+    assert pos and neg
+    assert _auc(pos, neg) >= 0.98, (sorted(pos), sorted(neg))
+    # open and glazed alike: every class/window combination present scores on the right side
+    for windows in ("open", "glazed"):
+        p = [rows[i]["interior_ratio"] for i, lab in labels.items()
+             if lab["has_interior"] == "1" and lab["windows"] == windows]
+        n = [rows[i]["interior_ratio"] for i, lab in labels.items()
+             if lab["has_interior"] == "0" and lab["windows"] == windows]
+        if p and n:
+            assert _auc(p, n) >= 0.98, (windows, p, n)
+
+
+# ----------------------------------------------------------------------------- scoring quality
+def test_open3d_interior_ratio_separates_and_matches_true_fraction(synth_root, synth_labels, tmp_path):
+    labels = _labels_by_id(synth_labels)
+    summary = run_filter(synth_root, tmp_path / "fast", backend="open3d", n_points=4000, workers=2,
+                         progress=False)
+    assert summary["n_models"] == len(labels) and summary["n_errors"] == 0
+    rows = _scores(tmp_path / "fast")
+    _check_separation(rows, labels)
+    selected = (tmp_path / "fast" / "selected.txt").read_text().split()
+    assert sorted(selected) == sorted(i for i, lab in labels.items() if lab["has_interior"] == "1")
+
+    run_filter(synth_root, tmp_path / "acc", backend="open3d", n_points=10000, workers=2, progress=False,
+               **ACCURATE)
+    rows = _scores(tmp_path / "acc")
+    _check_separation(rows, labels)
+    glazed = [(rows[i]["interior_ratio"], float(lab["interior_area_fraction"])) for i, lab in labels.items()
+              if lab["has_interior"] == "1" and lab["windows"] == "glazed"]
+    assert glazed
+    errors = [abs(r - t) for r, t in glazed]
+    assert max(errors) <= 0.03, glazed
+
+
+def test_blender_backend_separates_and_agrees_with_open3d_on_same_points(synth_root, synth_labels, tmp_path):
+    from curation.interior_open3d import classify_points
+    from fullformer.meshio import load_mesh
+
+    labels = _labels_by_id(synth_labels)
+    points_dir = tmp_path / "points"
+    summary = run_filter(synth_root, tmp_path / "bl", backend="blender", n_points=3000, workers=2,
+                         progress=False, points_dir=points_dir)
+    assert summary["n_errors"] == 0 and summary["n_scored"] == len(labels)
+    rows = _scores(tmp_path / "bl")
+    assert all(r["backend"] == "blender" and r["blender_version"] for r in rows.values())
+    _check_separation(rows, labels)
+
+    agree, total = 0, 0
+    for model_id in labels:
+        dump = np.load(points_dir / f"{model_id}.npz")
+        mesh = load_mesh(synth_root / CARS / model_id / "models" / "model_normalized.obj")
+        # same points, same rule (6 directions, all hits, default cavity) -> open3d's verdict
+        _, interior = classify_points(mesh.vertices, mesh.faces, dump["points"], 6, 1.0, 1e-4, 0.04)
+        agree += int((interior == dump["interior"]).sum())
+        total += len(interior)
+        assert dump["interior"].sum() == rows[model_id]["n_interior"]
+    assert agree / total >= 0.99, agree / total
+
+
+def test_real_meshes_hull_only_and_with_inner_copy(pymeshlab_meshes, tmp_path):
+    import trimesh
+
+    from curation.blender import run_script_batch
+    from curation.interior_open3d import score_model_open3d
+    from fullformer.meshio import load_mesh
+
+    bunny = load_mesh(pymeshlab_meshes / "bunny.obj")
+    inner = bunny.copy()
+    inner.apply_translation(-bunny.bounds.mean(axis=0))
+    inner.apply_scale(0.4)
+    inner.apply_translation(bunny.bounds.mean(axis=0))
+    assert bunny.contains(inner.vertices).all()  # the inner copy really is inside the hull
+    nested = trimesh.util.concatenate([bunny, inner])
+    nested_path = tmp_path / "bunny_nested.obj"
+    nested.export(nested_path)
+    expected = inner.area / nested.area  # ~0.14: the inner copy's share of the surface
+
+    models = [{"id": "nested", "path": str(nested_path)},
+              {"id": "bunny", "path": str(pymeshlab_meshes / "bunny.obj")},
+              {"id": "cow", "path": str(pymeshlab_meshes / "cow.obj")}]
+    params = {"n_points": 3000, "seed": 0, "directions": 6, "min_hit_fraction": 1.0, "min_cavity": 0.04}
+    blender_rows = {r["id"]: r for r in run_script_batch(models, params, timeout_s=120)}
+    for rows in (blender_rows, {m["id"]: score_model_open3d(m, 3000, 0, 6, 1.0, 1e-4, 0.04) for m in models}):
+        assert all(r["error"] is None for r in rows.values()), rows
+        assert abs(rows["nested"]["interior_ratio"] - expected) <= 0.03, (rows["nested"], expected)
+        assert rows["bunny"]["interior_ratio"] <= 0.02
+        assert rows["cow"]["interior_ratio"] <= 0.02
+
+
+# ----------------------------------------------------------------------------- failures and resume
+def _shapenet_with(tmp_path, files: dict[str, Path | str]) -> Path:
+    """A ShapeNet-style folder DIR/02958343/<id>/models/model_normalized.obj from files or OBJ text."""
+    root = tmp_path / "shapenet"
+    for model_id, src in files.items():
+        dst = root / CARS / model_id / "models" / "model_normalized.obj"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(src, Path) and src.is_dir():
+            dst.mkdir()
+        elif isinstance(src, Path):
+            shutil.copyfile(src, dst)
+        else:
+            dst.write_text(src)
+    return root
+
+
+def _box_obj(inner: bool) -> str:
+    """A closed box hull, optionally with a small closed box inside (an 'interior')."""
+    import trimesh
+
+    meshes = [trimesh.creation.box((2, 1, 1))]
+    if inner:
+        meshes.append(trimesh.creation.box((0.6, 0.3, 0.3)))
+    mesh = trimesh.util.concatenate(meshes)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
+    return "\n".join(lines) + "\n"
+
+
+def test_corrupt_files_blender_crash_and_timeout_become_error_rows(tmp_path):
+    corpus = write_corrupt_corpus(tmp_path / "corpus")
+    files = {f"bad_{kind}": path for kind, path in corpus.items()}
+    files.update(good_inner=_box_obj(True), good_hull=_box_obj(False), tetra=GOOD_OBJ,
+                 crashes=_box_obj(True), hangs=_box_obj(False))
+    root = _shapenet_with(tmp_path, files)
+    summary = run_filter(root, tmp_path / "out", backend="blender", n_points=500, workers=2, timeout_s=10,
+                         progress=False, batch_size=4,
+                         fault_injection={"crash": ["crashes"], "hang": ["hangs"]})
+    rows = _scores(tmp_path / "out")
+    assert sorted(rows) == sorted(files)  # every model has exactly one row: nothing lost, run finished
+    for kind in corpus:
+        err = rows[f"bad_{kind}"]["error"]
+        assert err and "model_normalized.obj" in err, (kind, err)
+    assert "crashed" in rows["crashes"]["error"]
+    assert "timed out" in rows["hangs"]["error"]
+    for ok in ("good_inner", "good_hull", "tetra"):
+        assert rows[ok]["error"] is None, rows[ok]
+    assert rows["good_inner"]["interior_ratio"] > 0.05 and rows["good_hull"]["interior_ratio"] == 0.0
+    assert summary["n_errors"] == len(corpus) + 2
+    assert (tmp_path / "out" / "selected.txt").read_text().split() == ["good_inner"]
+
+
+def test_resume_scores_only_missing_models_and_checks_parameters(tmp_path):
+    root = _shapenet_with(tmp_path, {f"m{i}": _box_obj(i % 2 == 0) for i in range(4)})
+    out = tmp_path / "out"
+    first = run_filter(root, out, backend="open3d", n_points=300, progress=False)
+    assert first["n_scored"] == 4
+    # drop one finished line and add two new models
+    lines = (out / "scores.jsonl").read_text().splitlines()
+    dropped = json.loads(lines[1])["id"]
+    (out / "scores.jsonl").write_text("\n".join(lines[:1] + lines[2:]) + "\n")
+    _shapenet_with(tmp_path, {"m4": _box_obj(True), "m5": _box_obj(False)})
+    second = run_filter(root, out, backend="open3d", n_points=300, progress=False)
+    assert second["n_scored"] == 3 and second["n_skipped"] == 3
+    new_ids = [json.loads(line)["id"] for line in (out / "scores.jsonl").read_text().splitlines()[3:]]
+    assert sorted(new_ids) == sorted([dropped, "m4", "m5"])
+    third = run_filter(root, out, backend="open3d", n_points=300, progress=False, target_count=2)
+    assert third["n_scored"] == 0 and third["n_selected"] == 2
+    with pytest.raises(ValueError, match="n_points"):
+        run_filter(root, out, backend="open3d", n_points=400, progress=False)
+
+
+def test_selection_threshold_and_top_n_ties_by_id():
+    rows = [{"id": "c", "interior_ratio": 0.2, "error": None}, {"id": "a", "interior_ratio": 0.2, "error": None},
+            {"id": "b", "interior_ratio": 0.5, "error": None}, {"id": "d", "interior_ratio": 0.01, "error": None},
+            {"id": "e", "interior_ratio": None, "error": "broken"}]
+    assert select_ids(rows, target_count=2)[0] == ["a", "b"]  # tie at 0.2: 'a' before 'c'
+    assert select_ids(rows, min_interior_ratio=0.2)[0] == ["a", "b", "c"]
+    assert select_ids(rows)[0] == ["a", "b", "c"]  # default threshold 0.08
+    with pytest.raises(ValueError):
+        select_ids(rows, min_interior_ratio=0.1, target_count=1)
+
+
+# ----------------------------------------------------------------------------- split
+def test_split_counts_seeded_and_order_independent(tmp_path):
+    ids = [f"{i:032x}" for i in range(1602)]
+    split = split_ids(ids, seed=0)
+    assert [len(split[s]) for s in ("train", "val", "test")] == [1122, 320, 160]
+    assert sorted(split["train"] + split["val"] + split["test"]) == sorted(ids)
+    shuffled = ids[:]
+    random.Random(3).shuffle(shuffled)
+    assert split_ids(shuffled, seed=0) == split
+    assert split_ids(ids, seed=1) != split
+    (tmp_path / "selected.txt").write_text("\n".join(shuffled) + "\n")
+    summary = run_split(tmp_path / "selected.txt", tmp_path, seed=0)
+    assert (summary["train"], summary["val"], summary["test"]) == (1122, 320, 160)
+    assert (tmp_path / "val.txt").read_text().split() == split["val"]
+
+
+# ----------------------------------------------------------------------------- publish / verify
+def test_publish_manifest_and_verify_cli(tmp_path):
+    from curation.cli import curate
+
+    root = _shapenet_with(tmp_path, {f"m{i:02d}": _box_obj(i % 3 != 0) for i in range(12)})
+    cur = tmp_path / "cur"
+    run_filter(root, cur, backend="open3d", n_points=300, progress=False)
+    runner = CliRunner()
+    res = runner.invoke(curate, ["split", "--selected", str(cur / "selected.txt"), "--out", str(cur)])
+    assert res.exit_code == 0, res.output
+    manifest_path = publish(cur, root, "demo", manifests_root=tmp_path / "manifests")
+    m = load_manifest(manifest_path)
+    assert m["schema_version"] == 1 and m["name"] == "demo" and m["source"]["synset"] == CARS
+    assert m["curation"]["scoring"]["backend"] == "open3d" and m["counts"]["selected"] == 8
+    assert {k for k in m["models"][0]} >= {"id", "split", "interior_ratio", "n_points", "faces", "sha256"}
+    folder = manifest_path.parent
+    for name in ("train.txt", "val.txt", "test.txt", "DATASHEET.md", "interior_ratio_hist.png"):
+        assert (folder / name).is_file(), name
+    assert (folder / "interior_ratio_hist.png").read_bytes()[:4] == b"\x89PNG"
+    assert manifest_split_ids(manifest_path, "val") == (cur / "val.txt").read_text().split()
+    assert len(manifest_split_ids(manifest_path, "all")) == 8
+
+    res = runner.invoke(curate, ["verify", "--manifest", str(manifest_path), "--shapenet-dir", str(root)])
+    assert res.exit_code == 0, res.output
+    assert verify(manifest_path, root)["ok"]
+    changed_id, missing_id = m["models"][0]["id"], m["models"][1]["id"]
+    with open(root / CARS / changed_id / "models" / "model_normalized.obj", "a") as fh:
+        fh.write("# edited\n")
+    shutil.rmtree(root / CARS / missing_id)
+    res = runner.invoke(curate, ["verify", "--manifest", str(manifest_path), "--shapenet-dir", str(root)])
+    assert res.exit_code == 1
+    assert f"CHANGED {changed_id}" in res.output and f"MISSING {missing_id}" in res.output

@@ -1,0 +1,286 @@
+"""Generation metrics: known answers for CD / MMD / COV / 1-NNA / JSD / EMD, frames, the interior split on
+synthetic cars with known interiors, and `fullformer evaluate` end to end (library + CLI)."""
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fullformer.metrics import (chamfer_distance, coverage, jsd_between_sets, mmd, one_nna, paper_table,
+                                pairwise_chamfer, self_pairwise_chamfer)
+from fullformer.metrics.emd import emd_exact, emd_sinkhorn, pairwise_emd
+from fullformer.metrics.evaluate import evaluate, load_cloud_set, resample_cloud
+from fullformer.metrics.frames import apply_frame, normalize_cloud
+from fullformer.metrics.interior import interior_mask
+
+
+def _clouds(n, p, seed, spread=0.4):
+    rng = np.random.default_rng(seed)
+    # Shapes that differ: anisotropic blobs with per-cloud scales and offsets.
+    scales = rng.uniform(0.3, 1.0, (n, 1, 3)) * spread
+    return (rng.normal(size=(n, p, 3)) * scales * 0.5 + rng.uniform(-0.05, 0.05, (n, 1, 3))).astype(np.float32)
+
+
+def _all_blocks(gen, ref):
+    return self_pairwise_chamfer(gen), self_pairwise_chamfer(ref), pairwise_chamfer(gen, ref)
+
+
+# --- Chamfer ---------------------------------------------------------------------------------------------
+
+def test_chamfer_of_two_single_points_is_twice_squared_distance():
+    a, b = np.array([[0.1, -0.2, 0.3]]), np.array([[0.4, 0.2, -0.1]])
+    expected = 2 * np.sum((a - b) ** 2)
+    assert chamfer_distance(a, b) == pytest.approx(expected, rel=1e-12)
+    assert chamfer_distance(torch.tensor(a), torch.tensor(b)) == pytest.approx(expected, rel=1e-12)
+    assert pairwise_chamfer(a[None], b[None])[0, 0] == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["torch", "kdtree"])
+def test_pairwise_chamfer_matches_one_pair_at_a_time_and_is_oriented(backend):
+    gen, ref = _clouds(5, 64, 0), _clouds(3, 80, 1)  # different point counts across sets
+    dense = np.array([[chamfer_distance(g, r) for r in ref] for g in gen])
+    for chunk in (1, 4, None):
+        np.testing.assert_allclose(pairwise_chamfer(gen, ref, chunk=chunk, backend=backend), dense, rtol=1e-4,
+                                   atol=1e-7)
+    assert pairwise_chamfer(gen, ref, backend=backend).shape == (5, 3)
+    self_block = self_pairwise_chamfer(gen, chunk=3, backend=backend)
+    np.testing.assert_allclose(self_block, [[chamfer_distance(a, b) for b in gen] for a in gen], rtol=1e-4,
+                               atol=1e-7)
+    assert np.all(np.diag(self_block) == 0) and np.allclose(self_block, self_block.T)
+
+
+# --- MMD / COV / 1-NNA -----------------------------------------------------------------------------------
+
+def test_gen_equal_ref_gives_mmd_0_cov_1_nna_0():
+    ref = _clouds(8, 128, 2)
+    d_gg, d_rr, d_gr = _all_blocks(ref.copy(), ref)
+    assert mmd(d_gr) == pytest.approx(0.0, abs=1e-7)
+    assert coverage(d_gr) == 1.0
+    nna = one_nna(d_gg, d_rr, d_gr)
+    assert nna == {"accuracy": 0.0, "acc_generated": 0.0, "acc_reference": 0.0}
+
+
+def test_far_shifted_gen_gives_nna_1():
+    ref, gen = _clouds(6, 128, 3), _clouds(7, 128, 4) + np.float32(10.0)
+    nna = one_nna(*_all_blocks(gen, ref))
+    assert nna["accuracy"] == 1.0 and nna["acc_generated"] == 1.0 and nna["acc_reference"] == 1.0
+
+
+def test_scaling_both_sets_scales_mmd_by_s_squared_only():
+    gen, ref = _clouds(6, 128, 5), _clouds(5, 128, 6)
+    s = 3.0
+    base, scaled = _all_blocks(gen, ref), _all_blocks(gen * s, ref * s)
+    assert mmd(scaled[2]) == pytest.approx(s ** 2 * mmd(base[2]), rel=1e-4)
+    assert coverage(scaled[2]) == coverage(base[2])
+    assert one_nna(*scaled) == one_nna(*base)
+
+
+def test_hand_built_matrix_catches_swapped_roles():
+    # rows = 3 generated clouds, columns = 2 reference clouds
+    d_gr = np.array([[1.0, 9.0],
+                     [2.0, 8.0],
+                     [3.0, 7.0]])
+    # MMD: mean over reference of the closest generated = (1 + 7) / 2; swapped roles would give (1+2+3)/3.
+    assert mmd(d_gr) == pytest.approx(4.0)
+    assert mmd(d_gr.T) == pytest.approx(2.0)
+    # COV: nearest reference of every generated cloud is reference 0 -> 1 of 2 covered; swapped would be 2/3.
+    assert coverage(d_gr) == pytest.approx(0.5)
+    assert coverage(d_gr.T) == pytest.approx(2 / 3)
+    # 1-NNA per-set accuracies come out on the right side.
+    d_gg = np.array([[0, 0.5, 0.5], [0.5, 0, 0.5], [0.5, 0.5, 0]])  # generated clouds are close to each other
+    d_rr = np.array([[0, 100.0], [100.0, 0]])  # reference clouds are far from each other
+    nna = one_nna(d_gg, d_rr, d_gr)
+    assert nna["acc_generated"] == 1.0 and nna["acc_reference"] == 0.0
+    assert nna["accuracy"] == pytest.approx(3 / 5)
+    with pytest.raises(ValueError):
+        one_nna(d_gg, d_rr, d_gr.T)
+
+
+# --- JSD -------------------------------------------------------------------------------------------------
+
+def test_jsd_identity_symmetry_and_bound():
+    a, b = _clouds(4, 256, 7, spread=0.3), _clouds(5, 256, 8, spread=0.6)
+    assert jsd_between_sets(a, a) == pytest.approx(0.0, abs=1e-12)
+    assert jsd_between_sets(a, b) == pytest.approx(jsd_between_sets(b, a), rel=1e-12)
+    assert 0 < jsd_between_sets(a, b) <= 1
+    # Disjoint supports (opposite corners of the sphere grid) -> JSD = 1 (base 2).
+    left = np.full((1, 50, 3), -0.2, np.float32)
+    right = np.full((1, 50, 3), 0.2, np.float32)
+    assert jsd_between_sets(left, right) == pytest.approx(1.0)
+
+
+# --- EMD -------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cost", ["euclidean", "squared"])
+def test_exact_emd_matches_brute_force_permutations(cost):
+    rng = np.random.default_rng(9)
+    a, b = rng.random((6, 3)), rng.random((6, 3))
+    d = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    c = d if cost == "euclidean" else d ** 2
+    brute = min(c[np.arange(6), list(p)].mean() for p in itertools.permutations(range(6)))
+    assert emd_exact(a, b, cost) == pytest.approx(brute, rel=1e-12)
+    assert emd_exact(a, a, cost) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_sinkhorn_emd_is_a_close_upper_bound():
+    rng = np.random.default_rng(10)
+    a, b = rng.random((64, 3)), rng.random((64, 3)) * 0.8 + 0.1
+    exact = emd_exact(a, b)
+    approx = emd_sinkhorn(a, b)
+    assert exact - 1e-9 <= approx <= 1.05 * exact
+    m = pairwise_emd(a[None].repeat(2, 0), b[None].repeat(3, 0), method="sinkhorn")
+    assert m.shape == (2, 3) and np.allclose(m, approx, rtol=1e-3)
+
+
+# --- frames ----------------------------------------------------------------------------------------------
+
+def test_frames_bbox_pm1_is_twice_bbox_unit_and_mmd_4x():
+    rng = np.random.default_rng(11)
+    cloud = rng.random((100, 3)) * [2.0, 1.0, 0.5] + 7.0
+    pm1, unit = normalize_cloud(cloud, "bbox_pm1"), normalize_cloud(cloud, "bbox_unit")
+    assert pm1[:, 0].min() == pytest.approx(-1.0) and pm1[:, 0].max() == pytest.approx(1.0)
+    assert np.allclose(pm1, 2 * unit)
+    assert np.allclose((unit.max(0) + unit.min(0)) / 2, 0, atol=1e-6)
+    np.testing.assert_array_equal(normalize_cloud(cloud, "none"), cloud.astype(np.float32))
+    gen, ref = _clouds(4, 64, 12), _clouds(4, 64, 13)
+    m_unit = mmd(pairwise_chamfer(apply_frame(gen, "bbox_unit"), apply_frame(ref, "bbox_unit")))
+    m_pm1 = mmd(pairwise_chamfer(apply_frame(gen, "bbox_pm1"), apply_frame(ref, "bbox_pm1")))
+    assert m_pm1 == pytest.approx(4 * m_unit, rel=1e-4)
+    with pytest.raises(ValueError, match="unknown frame"):
+        normalize_cloud(cloud, "unit_sphere")
+
+
+# --- interior split on synthetic cars with known interiors ----------------------------------------------
+
+def _labelled_car_cloud(seed, n=2048, **overrides):
+    import trimesh
+
+    from fullformer.synth import make_car
+
+    car = make_car(np.random.default_rng([seed, 3]), **overrides)
+    mesh = trimesh.Trimesh(car.vertices, car.faces, process=False)
+    pts, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    return pts, car.interior_face_mask()[face], car.interior_area_fraction()
+
+
+@pytest.mark.parametrize("windows", ["glazed", "open"])
+def test_interior_split_on_synthetic_cars_with_interiors(windows):
+    for seed in (0, 1):
+        pts, labels, area_fraction = _labelled_car_cloud(seed, has_interior=True, windows=windows)
+        pred = interior_mask(pts)
+        accuracy = (pred == labels).mean()
+        assert accuracy >= 0.8, (windows, seed, accuracy)
+        # per-cloud interior fraction close to the generator's label (area-weighted samples)
+        assert abs(pred.mean() - area_fraction) <= 0.1, (windows, seed, pred.mean(), area_fraction)
+        # seats / dashboard / steering are found; open windows let some rays out (measured recall 0.6-0.8)
+        assert pred[labels].mean() >= (0.75 if windows == "glazed" else 0.55), (windows, seed, pred[labels].mean())
+
+
+def test_interior_split_on_hull_only_car_finds_little():
+    pts, labels, area_fraction = _labelled_car_cloud(2, has_interior=False, windows="glazed")
+    assert area_fraction == 0 and not labels.any()
+    assert interior_mask(pts).mean() <= 0.15  # residual: wheels in deep arches
+
+
+# --- evaluate (library and CLI) --------------------------------------------------------------------------
+
+def _write_set(folder, clouds, fmt):
+    from fullformer.meshio import write_ply_points
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, c in enumerate(clouds):
+        if fmt == "ply":
+            write_ply_points(folder / f"{i:03d}.ply", c)
+        else:
+            np.savez(folder / f"{i:03d}.npz", points=c)
+
+
+def test_resample_cloud_is_seeded_and_sized():
+    pts = _clouds(1, 300, 14)[0]
+    a = resample_cloud(pts, 128, np.random.default_rng(0))
+    b = resample_cloud(pts, 128, np.random.default_rng(0))
+    np.testing.assert_array_equal(a, b)
+    assert len(np.unique(a, axis=0)) == 128
+    up = resample_cloud(pts[:50], 128, np.random.default_rng(0))
+    assert up.shape == (128, 3) and np.array_equal(up[:50], pts[:50])
+
+
+def test_evaluate_folders_known_answers_and_reference_cache(tmp_path):
+    ref = _clouds(6, 200, 15)
+    _write_set(tmp_path / "ref", ref, "ply")
+    _write_set(tmp_path / "same", ref, "npz")
+    (tmp_path / "same" / "broken.npz").write_bytes(b"not a zip")  # recorded and skipped
+    out = tmp_path / "rep" / "a"
+    res = evaluate(tmp_path / "same", tmp_path / "ref", out, n_points=200, interior=False, device="cpu",
+                   progress=False)
+    m = res["metrics"]
+    assert m["MMD-CD"] == pytest.approx(0.0, abs=1e-6) and m["COV-CD"] == 1.0 and m["1-NNA-CD"] == 0.0
+    assert m["JSD"] == pytest.approx(0.0, abs=1e-12)
+    assert res["frame"] == "none" and res["cd_variant"] == "squared, sum of means"
+    assert res["n_generated"] == 6 and res["n_reference"] == 6
+    assert len(res["generated"]["failures"]) == 1 and "broken.npz" in res["generated"]["failures"][0]["file"]
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["metrics"]["COV-CD"] == 1.0
+    assert "| this run |" in (out / "metrics.md").read_text()
+    cache_file = res["reference_block_cache"]
+    assert cache_file and cache_file.startswith(str((tmp_path / "rep" / ".metric_cache").resolve()))
+    # Far-shifted generated set of 12 clouds, 3 seeded subsets of the reference size; reference block reused.
+    _write_set(tmp_path / "far", np.concatenate([_clouds(12, 300, 16) + np.float32(5.0)]), "npz")
+    res2 = evaluate(tmp_path / "far", tmp_path / "ref", tmp_path / "rep" / "b", n_points=200, seeds=3,
+                    interior=False, device="cpu", progress=False, emd=True)
+    assert res2["reference_block_cache"] == cache_file  # same reference, frame and variant -> same block
+    assert res2["metrics"]["1-NNA-CD"] == 1.0 and res2["metrics_std"]["1-NNA-CD"] == 0.0
+    assert res2["metrics"]["1-NNA-EMD"] == 1.0 and "exact" in res2["emd_variant"]
+    assert res2["subset_size"] == 6 and len(res2["per_seed"]) == 3 and res2["generated"]["resampled"] == 12
+    assert " ± " in (tmp_path / "rep" / "b" / "metrics.md").read_text()
+
+
+def test_evaluate_reads_a_preprocessing_cache_split(tmp_path):
+    from fullformer.data.cache import CacheEntry, entry_path, save_entry, write_splits
+
+    clouds = _clouds(6, 2048, 17)
+    ids = [f"{i:032x}" for i in range(6)]
+    for mid, c in zip(ids, clouds):
+        save_entry(entry_path(tmp_path / "cache", mid), CacheEntry(
+            model_id=mid, synset="02958343", preset="test", seed=0, source_sha256="0" * 64,
+            frame_center=np.zeros(3), frame_scale=1.0, input_points=c[:10], voxel_resolution=2,
+            voxels_packed=np.zeros(1, np.uint8), sigmas=np.array([0.01], np.float32),
+            boundary_points=c[None, :5], boundary_udf=np.zeros((1, 5), np.float32), surface_points=c,
+            surface_fps=c))
+    write_splits(tmp_path / "cache", {"train": ids[:3], "test": ids[3:]})
+    loaded = load_cloud_set(tmp_path / "cache", split="test")
+    assert loaded["kind"] == "cache" and loaded["names"] == ids[3:]
+    np.testing.assert_array_equal(loaded["clouds"], clouds[3:])
+
+
+def test_cli_evaluate_with_interior_on_synthetic_cars(tmp_path):
+    from click.testing import CliRunner
+
+    from fullformer.cli import main
+
+    gen = np.stack([_labelled_car_cloud(s, has_interior=s % 2 == 0)[0] for s in range(3)])
+    ref = np.stack([_labelled_car_cloud(s + 10, has_interior=s % 2 == 0)[0] for s in range(3)])
+    _write_set(tmp_path / "g", gen, "npz")
+    _write_set(tmp_path / "r", ref, "ply")
+    out = tmp_path / "report"
+    result = CliRunner().invoke(main, ["evaluate", "--generated", str(tmp_path / "g"), "--reference",
+                                       str(tmp_path / "r"), "--frame", "bbox_pm1", "--device", "cpu",
+                                       "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    res = json.loads((out / "metrics.json").read_text())
+    m = res["metrics"]
+    assert res["frame"] == "bbox_pm1" and 0 <= m["COV-CD"] <= 1 and 0 <= m["1-NNA-CD"] <= 1
+    assert m["n_reference_with_interior"] >= 2 and m["MMD-CD-interior"] > 0
+    assert 0.05 < m["interior_fraction_generated"] < 0.4 and 0.05 < m["interior_fraction_reference"] < 0.4
+    bad = CliRunner().invoke(main, ["evaluate", "-g", str(tmp_path), "-r", str(tmp_path / "r"),
+                                    "--out", str(tmp_path / "x")])
+    assert bad.exit_code != 0 and "no usable point clouds" in bad.output
+
+
+def test_paper_table_rows():
+    rows = {r["dataset"]: r for r in paper_table()}
+    assert rows["Full Cars"]["MMD-CD x1e3"] == 0.93 and rows["ShapeNet Cars"]["COV-CD %"] == 29.72
+    assert rows["ShapeNet Planes"]["JSD (paper scale)"] == 0.83 and len(paper_table(include_baselines=True)) == 16

@@ -1,0 +1,266 @@
+"""VQUDF: model wiring, quantizer, extraction, training loop (resume, errors), overfit + reconstruction.
+
+Budget: ~200 s on 2 cores (the overfit run dominates). Data: four synthetic cars from the session's
+``synth_root`` (three with seats), preprocessed with the ``cpu_small`` prep preset.
+"""
+from __future__ import annotations
+
+import csv
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from fullformer.config import ConfigError, load_config
+from fullformer.data.cache import CacheError, entry_path, load_entry, save_entry, write_splits
+from fullformer.models.quantizer import VectorQuantizer
+from fullformer.models.vqudf import VQUDF, VQUDFConfig
+
+FAST = ["train.progress=false", "train.val_every=0", "train.log_every=1"]
+
+
+def _car_mesh(synth_root, row):
+    return synth_root / row["synset"] / row["id"] / "models" / "model_normalized.obj"
+
+
+@pytest.fixture(scope="module")
+def cars(synth_root, synth_labels):
+    """Four cars: three with seats, one hull-only."""
+    cars = [r for r in synth_labels if r["family"] == "car"]
+    seated = [r for r in cars if r["has_interior"] == "1" and int(r["seat_rows"]) >= 1][:3]
+    hull = [r for r in cars if r["has_interior"] == "0"][:1]
+    assert len(seated) == 3 and len(hull) == 1, "synthetic set lacks cars with/without seats"
+    return seated + hull
+
+
+@pytest.fixture(scope="module")
+def cache(cars, synth_root, tmp_path_factory):
+    from fullformer.data.preprocess import load_prep_config, preprocess_mesh
+
+    cache_dir = tmp_path_factory.mktemp("vqudf_cache")
+    prep = load_prep_config("cpu_small")
+    ids = []
+    for row in cars:
+        entry = preprocess_mesh(_car_mesh(synth_root, row), prep, seed=0)
+        save_entry(entry_path(cache_dir, entry.model_id), entry)
+        ids.append(entry.model_id)
+    write_splits(cache_dir, {"train": ids, "val": ids[:1]})
+    return cache_dir
+
+
+# --- model wiring --------------------------------------------------------------------------------------
+
+def test_shapes_straight_through_and_nonnegative():
+    cfg = load_config(VQUDFConfig, "cpu-small")
+    torch.manual_seed(0)
+    model = VQUDF(cfg.model).train()
+    r, k, c = cfg.model.input_resolution, cfg.model.grid_size, cfg.model.quantizer.code_dim
+    vox = (torch.rand(2, r, r, r) < 0.05).float()
+    pts = torch.rand(2, 300, 3) - 0.5
+    out = model(vox, pts)
+    assert out["z_e"].shape == (2, c, k, k, k) and out["z_q"].shape == (2, c, k, k, k)
+    assert out["indices"].shape == (2, k, k, k) and out["indices"].dtype == torch.long
+    assert out["udf"].shape == (2, 300) and bool((out["udf"] >= 0).all())
+    # the UDF term alone reaches the encoder's first conv: the straight-through path is connected
+    out["udf"].sum().backward()
+    g = model.encoder.conv_in.weight.grad
+    assert g is not None and float(g.abs().sum()) > 0
+    model.eval()
+    with torch.no_grad():
+        z_q, idx, _, _ = model.quantize(model.encode(vox))
+        assert torch.allclose(model.decode_indices(idx), z_q)
+        far = torch.rand(2, 500, 3) * 4 - 2  # also outside the box
+        assert bool((model.udf(z_q, far) >= 0).all())
+    assert model.codebook_size == cfg.model.quantizer.codebook_size and model.grid_size == k
+    assert model.input_resolution == r
+    with pytest.raises(ValueError, match="voxels of shape"):
+        model.encode(torch.zeros(1, r + 1, r + 1, r + 1))
+
+
+def test_commitment_weight_is_on_the_encoder_term():
+    vq = VectorQuantizer(8, 4, beta=0.25, init="random", restart_dead=False).train()
+    z = torch.randn(1, 4, 3, 3, 3, requires_grad=True)
+    z_q, idx, loss, _ = vq(z)
+    loss.backward()
+    e = vq.codes()[idx.flatten()].detach()
+    zf = z.detach().movedim(1, -1).reshape(-1, 4)
+    n = zf.numel()
+    expected_z = (2 * 0.25 * (zf - e) / n).reshape(1, 3, 3, 3, 4).movedim(-1, 1)
+    assert torch.allclose(z.grad, expected_z, atol=1e-6)  # encoder: beta * ||z_e - sg[e]||^2
+    expected_cb = torch.zeros(8, 4).index_add_(0, idx.flatten(), 2 * (e - zf) / n)
+    assert torch.allclose(vq.codebook.grad, expected_cb, atol=1e-6)  # codebook: ||sg[z_e] - e||^2
+    # straight-through: z_q carries code values forward
+    assert torch.allclose(z_q.detach().movedim(1, -1).reshape(-1, 4), e)
+
+
+def test_kmeans_init_and_dead_code_restart():
+    torch.manual_seed(0)
+    centres = torch.randn(16, 8) * 5
+    data = (centres[torch.randint(16, (4096,))] + 0.05 * torch.randn(4096, 8)).t().reshape(1, 8, 16, 16, 16)
+    vq = VectorQuantizer(16, 8, init="kmeans", restart_dead=False).train()
+    vq(data)
+    assert vq.usage()["codebook_usage"] >= 0.75
+    # a codebook far from the data collapses onto few codes; restarts bring the dead ones back
+    vq = VectorQuantizer(16, 8, init="random", restart_dead=True, restart_every=2).train()
+    vq.codebook.data += 100.0
+    for _ in range(3):
+        _, _, _, stats = vq(data)
+    vq.reset_usage()
+    vq(data)
+    assert vq.usage()["codebook_usage"] >= 0.5
+
+
+def test_ema_quantizer_moves_codes_to_data():
+    torch.manual_seed(0)
+    data = (torch.randn(1, 4, 8, 8, 8) + 3.0)
+    vq = VectorQuantizer(4, 4, init="random", ema=True, ema_decay=0.5, restart_dead=False).train()
+    for _ in range(20):
+        _, _, loss, stats = vq(data)
+    assert stats["codebook_loss"] == 0.0
+    used = vq.codebook[torch.unique(vq(data)[1])]
+    assert float((used.mean(0) - 3.0).abs().max()) < 0.5
+
+
+# --- extraction ----------------------------------------------------------------------------------------
+
+def test_dense_point_cloud_on_a_sphere_is_seeded_and_handles_no_surface():
+    from fullformer.extract import dense_point_cloud
+
+    def sphere(x):
+        return (x.norm(dim=-1) - 0.3).abs()
+
+    pts = dense_point_cloud(sphere, n_points=5000, batch_size=4096, seed=1)
+    assert pts.shape == (5000, 3) and pts.dtype == np.float32
+    assert np.abs(np.linalg.norm(pts, axis=1) - 0.3).max() < 0.009
+    # covers the sphere: every octant gets points
+    octants = {tuple(s) for s in (pts > 0).astype(int)}
+    assert len(octants) == 8
+    assert np.array_equal(pts, dense_point_cloud(sphere, n_points=5000, batch_size=4096, seed=1))
+    with pytest.warns(RuntimeWarning, match="no point"):
+        empty = dense_point_cloud(lambda x: x.sum(-1) * 0 + 0.5, n_points=100, batch_size=100)
+    assert empty.shape == (0, 3)
+
+
+# --- training: errors before training, paper wiring, resume -------------------------------------------
+
+def test_unknown_key_and_bad_cache_fail_before_training(cache, tmp_path):
+    from fullformer.train.vqudf_task import train_vqudf
+
+    out = tmp_path / "run"
+    with pytest.raises(ConfigError, match="quantiser"):
+        train_vqudf("cpu-small", cache, out, max_steps=1, overrides=["model.quantiser.beta=0.5"])
+    assert not out.exists()
+    bad = tmp_path / "bad_cache"
+    shutil.copytree(cache, bad)
+    victim = sorted(bad.glob("*.npz"))[1]
+    victim.write_bytes(victim.read_bytes()[:1000])  # a torn write
+    with pytest.raises(CacheError, match=victim.name):
+        train_vqudf("cpu-small", bad, out, max_steps=1, overrides=FAST)
+    assert not out.exists()
+    with pytest.raises(CacheError, match="voxel resolution 32"):
+        train_vqudf("cpu-small", cache, out, max_steps=1, overrides=FAST + ["model.input_resolution=64"])
+    assert not out.exists()
+
+
+def test_paper_preset_one_training_step_at_reduced_resolution(cache, tmp_path):
+    from fullformer.train.vqudf_task import train_vqudf
+
+    summary = train_vqudf("paper", cache, tmp_path / "paper", max_steps=1, overrides=FAST + [
+        "model.input_resolution=32", "data.n_points=256", "data.val_n_points=256", "train.num_workers=0",
+        "model.quantizer.kmeans_iters=1"])
+    assert summary["steps"] == 1 and np.isfinite(summary["final_train_loss"])
+    from fullformer.models.vqudf import load_vqudf
+
+    model, cfg, sha = load_vqudf(tmp_path / "paper")
+    assert model.encoder.out_channels == 497 and model.grid_size == 16
+    assert tuple(model.quantizer.codebook.shape) == (8192, 512) and len(sha) == 64
+    assert cfg.train.lr == 1e-6 and cfg.train.batch_size == 1
+
+
+def _train_losses(run_dir):
+    with open(run_dir / "log.csv") as fh:
+        return [(int(r["step"]), float(r["loss"])) for r in csv.DictReader(fh) if r["split"] == "train"]
+
+
+def test_resume_continues_the_same_trajectory(cache, tmp_path):
+    from click.testing import CliRunner
+
+    from fullformer.cli import main
+    from fullformer.train.vqudf_task import train_vqudf
+
+    small = FAST + ["data.n_points=256", "train.batch_size=2", "train.checkpoint_every=3",
+                    "model.quantizer.restart_every=2"]  # restarts draw random numbers: RNG state matters
+    full = train_vqudf("cpu-small", cache, tmp_path / "a", max_steps=8, overrides=small)
+    assert full["steps"] == 8
+    train_vqudf("cpu-small", cache, tmp_path / "b", max_steps=5, overrides=small)  # "interrupted" mid-epoch
+    args = ["train", "vqudf", "--cache", str(cache), "--out", str(tmp_path / "b"), "--max-steps", "8",
+            "--resume"]
+    for s in small:
+        args += ["--set", s]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    a, b = _train_losses(tmp_path / "a"), _train_losses(tmp_path / "b")
+    assert [s for s, _ in a] == list(range(1, 9)) and [s for s, _ in b] == list(range(1, 9))
+    np.testing.assert_allclose([l for _, l in b], [l for _, l in a], rtol=1e-5)
+    # without --resume the CLI refuses to overwrite a run, with a clear message
+    res = CliRunner().invoke(main, args[:-1])
+    assert res.exit_code != 0 and "--resume" in res.output
+
+
+# --- overfit: reconstruction quality, interior, codebook usage ------------------------------------------
+
+OVERFIT_STEPS = 300
+CD_BAR = 2.0e-3        # frame units^2; measured ~? after OVERFIT_STEPS (see the report)
+SEAT_RECALL_BAR = 0.5  # fraction of seat surface samples with a reconstructed point within 0.02
+
+
+def _seat_points(mesh_path, entry, n=2000):
+    import trimesh
+
+    scene = trimesh.load(mesh_path, process=False)
+    seats = [g for name, g in scene.geometry.items() if name.startswith("seat")]
+    assert seats, f"{mesh_path}: no seat groups"
+    mesh = trimesh.util.concatenate(seats)
+    return entry.transform.to_frame(trimesh.sample.sample_surface(mesh, n, seed=0)[0])
+
+
+def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache, cars, synth_root, tmp_path):
+    from scipy.spatial import cKDTree
+
+    from fullformer.meshio import load_mesh, read_points
+    from fullformer.models.vqudf import load_vqudf
+    from fullformer.reconstruct import reconstruct
+    from fullformer.train.vqudf_task import train_vqudf
+
+    run = tmp_path / "overfit"
+    summary = train_vqudf("cpu-small", cache, run, max_steps=OVERFIT_STEPS,
+                          overrides=["train.progress=false", "train.val_every=100", "train.log_every=10"])
+    assert summary["steps"] == OVERFIT_STEPS
+    assert (run / "curves.png").stat().st_size > 0 and (run / "config.yaml").exists()
+    # codebook usage over the whole synthetic set (eval-mode encoding of every shape)
+    model, _, _ = load_vqudf(run)
+    used = set()
+    for p in cache.glob("*.npz"):
+        vox = torch.from_numpy(load_entry(p).voxels().astype(np.float32))[None]
+        with torch.no_grad():
+            used |= set(model.quantize(model.encode(vox))[1].flatten().tolist())
+    assert len(used) / model.codebook_size > 0.5, f"codebook collapsed: {len(used)} codes used"
+
+    seated = cars[0]
+    entry = load_entry(entry_path(cache, seated["id"]))
+    res = reconstruct(run, entry_path(cache, seated["id"]), tmp_path / "rec.ply", n_points=20000)
+    assert res["n_points"] == 20000 and res["chamfer"] < CD_BAR, res
+    pts = read_points(tmp_path / "rec.ply")
+    seats = _seat_points(_car_mesh(synth_root, seated), entry)
+    d_seat, _ = cKDTree(pts).query(seats)
+    assert np.mean(d_seat < 0.02) > SEAT_RECALL_BAR, f"seat recall {np.mean(d_seat < 0.02):.3f}"
+
+    # a mesh input comes back in the mesh's own (source) frame
+    mesh_path = _car_mesh(synth_root, seated)
+    res_mesh = reconstruct(run, mesh_path, tmp_path / "rec_mesh.ply", n_points=5000)
+    src = read_points(tmp_path / "rec_mesh.ply")
+    mesh = load_mesh(mesh_path)
+    assert res_mesh["frame"] == "source" and res_mesh["chamfer"] < 2 * CD_BAR
+    np.testing.assert_allclose(src.min(0), mesh.bounds[0], atol=0.05)
+    np.testing.assert_allclose(src.max(0), mesh.bounds[1], atol=0.05)
