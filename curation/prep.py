@@ -83,7 +83,10 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = _collect_jobs(shapenet_dir, cfg, manifest, split, model_paths, synset)
     tag = preset_tag(cfg)
-    n_threads = 0 if workers == 1 else max(1, (os.cpu_count() or 1) // max(1, abs(workers)))
+    # open3d threads per worker: all cores for one worker, else an equal share (no oversubscription).
+    cores = os.cpu_count() or 1
+    n_workers = workers if workers > 0 else max(1, cores + 1 + workers)  # joblib: -1 = all cores
+    n_threads = 0 if n_workers == 1 else max(1, cores // n_workers)
     logger.info("sample-udf: %d models, preset %s, seed %d, %d worker(s) -> %s", len(jobs), tag, seed, workers,
                 out_dir)
 

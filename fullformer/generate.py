@@ -71,12 +71,16 @@ def sample_uniforms(n_tokens: int, seed: int, indices, device) -> torch.Tensor:
 
 @torch.no_grad()
 def generate(model: GPT, n: int, seed: int = 0, settings: SamplingSettings | None = None, batch_size: int = 8,
-             use_cache: bool = True, progress: bool = False, return_stats: bool = False, indices=None):
+             use_cache: bool = True, progress: bool = False, return_stats: bool = False, indices=None,
+             amp=None):
     """Sample ``n`` shapes' code sequences: -> (n, K^3) long tensor on CPU (codes in [0, V)).
 
     indices: the sample numbers to draw (default ``range(n)``; ``n`` is then ignored); sample ``i`` uses the
     random stream ``(seed, i)``. With ``return_stats`` also returns {"end_prob": (n,) P([END] | all codes)}.
+    amp: an autocast dtype (``fullformer.device.amp_dtype``) for the forward passes on CUDA, or None (fp32).
     """
+    from .device import autocast
+
     from tqdm import tqdm
 
     settings = settings or SamplingSettings()
@@ -91,7 +95,8 @@ def generate(model: GPT, n: int, seed: int = 0, settings: SamplingSettings | Non
     bar.total = len(indices) * cfg.sequence_length
     for start in range(0, len(indices), batch_size):
         u = sample_uniforms(cfg.sequence_length, seed, indices[start:start + batch_size], device)
-        codes, end_p = _generate_batch(model, u, settings, use_cache, device, bar)
+        with autocast(device, amp):
+            codes, end_p = _generate_batch(model, u, settings, use_cache, device, bar)
         out.append(codes.cpu())
         end_probs.append(end_p.cpu())
     bar.close()

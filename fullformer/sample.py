@@ -77,13 +77,16 @@ def _fps_subset(points: np.ndarray, k: int = N_FPS) -> np.ndarray:
 def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
                   batch_size: int = 8, temperature: float = 1.0, top_k: int | None = None,
                   top_p: float | None = None, device: str = "auto", progress: bool = True,
-                  extract_options: dict | None = None) -> dict:
-    """Generate ``n`` shapes into ``out_dir`` (see the module docstring); returns the samples.json dict."""
+                  extract_options: dict | None = None, amp: str = "auto") -> dict:
+    """Generate ``n`` shapes into ``out_dir`` (see the module docstring); returns the samples.json dict.
+
+    amp: mixed precision of the token sampling on CUDA (auto | off | bf16 | fp16; CPU always runs fp32).
+    extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud`."""
     import torch
     from tqdm import tqdm
 
     from .data.tokens import sequence_to_grid
-    from .device import select_device
+    from .device import amp_dtype, select_device
     from .extract import dense_point_cloud, vqudf_udf_fn
     from .generate import SamplingSettings, generate
     from .meshio import write_ply_points
@@ -107,7 +110,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     run_settings = {"seed": int(seed), "n_points": int(n_points), "temperature": float(temperature),
-                    "top_k": settings.top_k, "top_p": top_p, "extract_options": extract_options or {},
+                    "top_k": settings.top_k, "top_p": top_p, "amp": str(amp_dtype(dev, amp)), "extract_options": extract_options or {},
                     "vqudf_sha256": vqudf_sha, "transformer_sha256": gpt_sha}
     record_path = out_dir / SAMPLES_FILE
     old = json.loads(record_path.read_text()) if record_path.exists() else None
@@ -138,7 +141,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
         batch = todo[start:start + batch_size]
         t0 = time.time()
         codes, stats = generate(gpt, len(batch), seed=seed, settings=settings, batch_size=batch_size,
-                                indices=batch, return_stats=True)
+                                indices=batch, return_stats=True, amp=amp_dtype(dev, amp))
         t_tokens = (time.time() - t0) / len(batch)
         with torch.no_grad():
             z_q = vqudf.decode_indices(sequence_to_grid(codes, vqudf.grid_size).to(dev))

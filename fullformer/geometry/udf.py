@@ -3,9 +3,12 @@
 open3d's ``RaycastingScene`` (Embree BVH) finds the closest triangle of each query fast, but computes in
 float32. :func:`unsigned_distance` therefore takes the closest *triangle* from open3d and recomputes the
 distance to it exactly in float64 (:func:`point_triangle_distance`), so results agree with an exact float64
-closest-point search (e.g. ``trimesh.proximity.closest_point``) to ~1e-7 frame units. A float32 pick can only
-differ from the true closest triangle when two triangles are equally close to within float32 rounding, and
-then both distances agree to that rounding anyway.
+closest-point search to ~1e-8 frame units. Why refine: open3d's own float32 distances were off by up to
+2.7e-5 frame units (near sliver triangles of a 47k-face synthetic car; ~1e-6 typical worst case), above the
+1e-5 tolerance; its triangle *choice* matched a brute-force float64 search on every query checked (9k
+queries on 7 meshes, worst case 5e-9). Also note that ``trimesh.proximity.closest_point`` is not exact either:
+it misses the closest triangle for some queries (errors ~1e-5 on pymeshlab's airplane.obj), so tests compare
+against a pruned brute-force reference.
 
 Units: whatever the mesh and queries are in (frame units in the toolkit).
 """

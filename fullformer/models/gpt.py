@@ -98,8 +98,8 @@ class CausalSelfAttention(nn.Module):
             past = cache.length
             cache.k[self.layer_index, :, :, past:past + t] = k
             cache.v[self.layer_index, :, :, past:past + t] = v
-            k = cache.k[self.layer_index, :, :, :past + t]
-            v = cache.v[self.layer_index, :, :, :past + t]
+            k = cache.k[self.layer_index, :, :, :past + t].to(q.dtype)  # no-op when the dtypes agree
+            v = cache.v[self.layer_index, :, :, :past + t].to(q.dtype)
             if past > 0:
                 causal = False
                 if t > 1:  # new token i (absolute past + i) sees keys 0 .. past + i
@@ -160,8 +160,12 @@ class GPT(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
     def new_cache(self, batch_size: int, max_len: int | None = None, device=None, dtype=None) -> KVCache:
+        """An empty cache; dtype defaults to the autocast dtype when autocast is on (keys come out in it)."""
         p = self.tok_emb.weight
-        return KVCache(self.cfg, batch_size, max_len or self.cfg.block_size, device or p.device, dtype or p.dtype)
+        device = torch.device(device or p.device)
+        if dtype is None:
+            dtype = (torch.get_autocast_dtype(device.type) if torch.is_autocast_enabled(device.type) else p.dtype)
+        return KVCache(self.cfg, batch_size, max_len or self.cfg.block_size, device, dtype)
 
     def forward(self, idx: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
         """idx: (B, T) token ids -> logits (B, T, vocab_size). With ``cache``, idx continues the cached prefix

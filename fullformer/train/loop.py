@@ -435,7 +435,10 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
     if dist.enabled:
         from torch.nn.parallel import DistributedDataParallel
 
-        train_model = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        # broadcast_buffers=False: models sync the buffers that matter themselves (the quantizer all-reduces
+        # its statistics); re-broadcasting e.g. a codebook's restart buffer every step would be costly.
+        train_model = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None,
+                                              broadcast_buffers=False)
 
     def save(tag_step: int):
         if not is_main:

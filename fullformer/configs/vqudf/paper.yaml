@@ -22,7 +22,7 @@ model:
     restart_dead: true
     restart_every: 100
     dead_threshold: 1.0
-    buffer_size: 65536
+    buffer_size: 16384
     l2_normalize: false
   decoder:
     hidden: [512, 256, 256]
