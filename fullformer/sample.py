@@ -110,7 +110,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     run_settings = {"seed": int(seed), "n_points": int(n_points), "temperature": float(temperature),
-                    "top_k": settings.top_k, "top_p": top_p, "amp": str(amp_dtype(dev, amp)), "extract_options": extract_options or {},
+                    "top_k": settings.top_k, "top_p": top_p, "amp": str(amp_dtype(dev, amp)),
+                    "extract_options": extract_options or {},
                     "vqudf_sha256": vqudf_sha, "transformer_sha256": gpt_sha}
     record_path = out_dir / SAMPLES_FILE
     old = json.loads(record_path.read_text()) if record_path.exists() else None

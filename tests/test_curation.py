@@ -97,6 +97,7 @@ def test_blender_backend_separates_and_agrees_with_open3d_on_same_points(synth_r
 
 
 def test_real_meshes_hull_only_and_with_inner_copy(pymeshlab_meshes, tmp_path):
+    import open3d as o3d
     import trimesh
 
     from curation.blender import run_script_batch
@@ -105,14 +106,17 @@ def test_real_meshes_hull_only_and_with_inner_copy(pymeshlab_meshes, tmp_path):
 
     bunny = load_mesh(pymeshlab_meshes / "bunny.obj")
     inner = bunny.copy()
-    inner.apply_translation(-bunny.bounds.mean(axis=0))
-    inner.apply_scale(0.4)
-    inner.apply_translation(bunny.bounds.mean(axis=0))
-    assert bunny.contains(inner.vertices).all()  # the inner copy really is inside the hull
+    inner.apply_translation(-bunny.center_mass)
+    inner.apply_scale(0.3)
+    inner.apply_translation(bunny.center_mass)
+    scene = o3d.t.geometry.RaycastingScene()  # the inner copy really is inside the (watertight) hull
+    scene.add_triangles(o3d.core.Tensor(bunny.vertices.astype(np.float32)),
+                        o3d.core.Tensor(bunny.faces.astype(np.uint32)))
+    assert scene.compute_occupancy(o3d.core.Tensor(inner.vertices.astype(np.float32))).numpy().all()
     nested = trimesh.util.concatenate([bunny, inner])
     nested_path = tmp_path / "bunny_nested.obj"
     nested.export(nested_path)
-    expected = inner.area / nested.area  # ~0.14: the inner copy's share of the surface
+    expected = inner.area / nested.area  # ~0.08: the inner copy's share of the surface
 
     models = [{"id": "nested", "path": str(nested_path)},
               {"id": "bunny", "path": str(pymeshlab_meshes / "bunny.obj")},

@@ -50,6 +50,9 @@ def test_pairwise_chamfer_matches_one_pair_at_a_time_and_is_oriented(backend):
     np.testing.assert_allclose(self_block, [[chamfer_distance(a, b) for b in gen] for a in gen], rtol=1e-4,
                                atol=1e-7)
     assert np.all(np.diag(self_block) == 0) and np.allclose(self_block, self_block.T)
+    # Far from the origin the float32 expansion would cancel; pairs are centred first.
+    far = np.float32(50.0)
+    np.testing.assert_allclose(pairwise_chamfer(gen + far, ref + far, backend=backend), dense, rtol=1e-3)
 
 
 # --- MMD / COV / 1-NNA -----------------------------------------------------------------------------------
@@ -236,6 +239,18 @@ def test_evaluate_folders_known_answers_and_reference_cache(tmp_path):
     assert res2["metrics"]["1-NNA-EMD"] == 1.0 and "exact" in res2["emd_variant"]
     assert res2["subset_size"] == 6 and len(res2["per_seed"]) == 3 and res2["generated"]["resampled"] == 12
     assert " ± " in (tmp_path / "rep" / "b" / "metrics.md").read_text()
+
+
+def test_sample_folder_with_ply_and_npz_per_stem_counts_each_cloud_once(tmp_path):
+    from fullformer.meshio import write_ply_points
+
+    dense, subset = _clouds(2, 3000, 18), _clouds(2, 2048, 19)
+    for i in range(2):  # the layout `fullformer sample` writes
+        write_ply_points(tmp_path / f"sample_{i:03d}.ply", dense[i])
+        np.savez(tmp_path / f"sample_{i:03d}.npz", points=dense[i], points_2048=subset[i])
+    loaded = load_cloud_set(tmp_path)
+    assert loaded["names"] == ["sample_000", "sample_001"] and loaded["resampled"] == 0
+    np.testing.assert_array_equal(loaded["clouds"], subset)
 
 
 def test_evaluate_reads_a_preprocessing_cache_split(tmp_path):

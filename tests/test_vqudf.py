@@ -25,13 +25,11 @@ def _car_mesh(synth_root, row):
 
 
 @pytest.fixture(scope="module")
-def cars(synth_root, synth_labels):
-    """Four cars: three with seats, one hull-only."""
-    cars = [r for r in synth_labels if r["family"] == "car"]
-    seated = [r for r in cars if r["has_interior"] == "1" and int(r["seat_rows"]) >= 1][:3]
-    hull = [r for r in cars if r["has_interior"] == "0"][:1]
-    assert len(seated) == 3 and len(hull) == 1, "synthetic set lacks cars with/without seats"
-    return seated + hull
+def cars(synth_labels):
+    """The first four synthetic cars (seed 0: hatchback with seats, pickup without, pickup with seats, soup)."""
+    cars = [r for r in synth_labels if r["family"] == "car"][:4]
+    assert cars[0]["has_interior"] == "1" and int(cars[0]["seat_rows"]) >= 1, "car 0 should have seats"
+    return cars
 
 
 @pytest.fixture(scope="module")
@@ -210,9 +208,12 @@ def test_resume_continues_the_same_trajectory(cache, tmp_path):
 
 # --- overfit: reconstruction quality, interior, codebook usage ------------------------------------------
 
-OVERFIT_STEPS = 300
-CD_BAR = 2.0e-3        # frame units^2; measured ~? after OVERFIT_STEPS (see the report)
-SEAT_RECALL_BAR = 0.5  # fraction of seat surface samples with a reconstructed point within 0.02
+# Measured (cpu-small, these 4 cars, 20k extracted points, 2048-point FPS Chamfer): CD 3.6e-3 / 3.3e-3 / 2.9e-3
+# after 100 steps, 1.2e-3 / 1.0e-3 / 1.2e-3 after 200; Chamfer between different cars' surfaces 0.8e-3..3.2e-3.
+# Seat recall ~0.5 after 100-300 steps; the hull-only surface of the same car gives 0.0005 (car 0).
+OVERFIT_STEPS = 200
+CD_BAR = 2.0e-3          # frame units^2
+SEAT_RECALL_BAR = 0.3    # fraction of seat surface samples with a reconstructed point within 0.02
 
 
 def _seat_points(mesh_path, entry, n=2000):
@@ -250,10 +251,12 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     seated = cars[0]
     entry = load_entry(entry_path(cache, seated["id"]))
     res = reconstruct(run, entry_path(cache, seated["id"]), tmp_path / "rec.ply", n_points=20000)
+    print("overfit reconstruction:", res["chamfer"], res["seconds"])
     assert res["n_points"] == 20000 and res["chamfer"] < CD_BAR, res
     pts = read_points(tmp_path / "rec.ply")
     seats = _seat_points(_car_mesh(synth_root, seated), entry)
     d_seat, _ = cKDTree(pts).query(seats)
+    print("seat recall:", np.mean(d_seat < 0.02))
     assert np.mean(d_seat < 0.02) > SEAT_RECALL_BAR, f"seat recall {np.mean(d_seat < 0.02):.3f}"
 
     # a mesh input comes back in the mesh's own (source) frame
@@ -261,6 +264,6 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     res_mesh = reconstruct(run, mesh_path, tmp_path / "rec_mesh.ply", n_points=5000)
     src = read_points(tmp_path / "rec_mesh.ply")
     mesh = load_mesh(mesh_path)
-    assert res_mesh["frame"] == "source" and res_mesh["chamfer"] < 2 * CD_BAR
+    assert res_mesh["frame"] == "source" and res_mesh["chamfer"] < 1.5 * CD_BAR
     np.testing.assert_allclose(src.min(0), mesh.bounds[0], atol=0.05)
     np.testing.assert_allclose(src.max(0), mesh.bounds[1], atol=0.05)

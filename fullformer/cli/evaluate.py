@@ -12,7 +12,8 @@ import click
               help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]).")
 @click.option("--points", "n_points", type=int, default=2048, show_default=True,
               help="Points per cloud (others are resampled, seeded).")
-@click.option("--emd", is_flag=True, help="Also MMD/COV/1-NNA with EMD (approximate Sinkhorn above 256 points).")
+@click.option("--emd", is_flag=True,
+              help="Also MMD/COV/1-NNA with EMD (Euclidean cost; exact on CPU, approximate Sinkhorn on CUDA; slow).")
 @click.option("--seeds", type=int, default=None, help="Mean ± std over K generated subsets of the reference size.")
 @click.option("--split", default=None, help="Cache split to use (train / val / test).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1, ...")

@@ -2,9 +2,12 @@
 
 **Order.** VQUDF quantizes a shape into a ``(K, K, K)`` grid of code indices laid out ``[ix, iy, iz]`` (the
 layout of :mod:`fullformer.frame`). The sequence is that grid flattened **row-major over (ix, iy, iz)**:
-``position = (ix * K + iy) * K + iz`` -- x varies slowest, z fastest. Cell ``position`` has its centre at
-``fullformer.frame.cell_centers(K)[position]``. :func:`grid_to_sequence`, :func:`sequence_to_grid` and
-:func:`token_cell` are the only places that know this.
+``position = (ix * K + iy) * K + iz`` -- x varies slowest, z fastest: the order of
+``fullformer.frame.cell_centers(K)`` (and of ``grid_node_coords(K)`` meshed ``indexing="ij"``).
+:func:`grid_to_sequence`, :func:`sequence_to_grid`, :func:`token_cell` and :func:`cell_position` are the only
+places that know this. Where a code sits in space depends on how VQUDF resamples its features: the current
+VQUDF (trilinear, ``align_corners=True``) places grid index ``(ix, iy, iz)`` at the *node*
+``grid_node_coords(K)[[ix, iy, iz]]``; ``cell_centers(K)[position]`` is the same index read as a cell.
 
 **Token set.** ``TOKENS/<split>.npz`` for each split in ``train/val/test`` (empty splits are written too),
 plus ``TOKENS/tokens.json`` (a readable summary). Keys of each ``.npz``:

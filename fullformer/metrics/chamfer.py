@@ -46,7 +46,7 @@ def chamfer_distance(a, b) -> float:
     if len(ta) == 0 or len(tb) == 0:
         raise ValueError("chamfer_distance needs two non-empty clouds")
     d = torch.cdist(ta, tb).pow_(2)  # (N, M); cdist in float64 is exact enough and avoids cancellation
-    return float(d.min(dim=1).values.mean() + d.min(dim=0).values.mean())
+    return float(d.amin(dim=1).mean() + d.amin(dim=0).mean())
 
 
 def _augment(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,11 +77,12 @@ def _default_chunk(device: torch.device, p: int, q: int) -> int:
     return max(1, budget // (4 * p * q))
 
 
-def _chamfer_of_pairs(left: torch.Tensor, right: torch.Tensor, gi: torch.Tensor, rj: torch.Tensor,
+def _chamfer_of_pairs(xs: torch.Tensor, ys: torch.Tensor, gi: torch.Tensor, rj: torch.Tensor,
                       chunk: int, progress: bool, desc: str) -> torch.Tensor:
-    """CD of the pairs (left-cloud gi[k], right-cloud rj[k]); left/right are augmented (n, P, 5)/(m, Q, 5)."""
+    """CD of the pairs (xs[gi[k]], ys[rj[k]]) for clouds xs (n, P, 3), ys (m, Q, 3) -> (len(gi),) float64."""
     n_pairs = len(gi)
     out = torch.empty(n_pairs, dtype=torch.float64)
+    cx, cy = xs.mean(dim=1), ys.mean(dim=1)  # (n, 3), (m, 3) centroids
     starts = range(0, n_pairs, chunk)
     if progress:
         from tqdm import tqdm
@@ -90,7 +91,12 @@ def _chamfer_of_pairs(left: torch.Tensor, right: torch.Tensor, gi: torch.Tensor,
     with torch.no_grad():
         for s in starts:
             a, b = gi[s:s + chunk], rj[s:s + chunk]
-            d = torch.bmm(left[a], right[b].transpose(1, 2))  # (C, P, Q) squared distances
+            # Centre each pair on the midpoint of its centroids: CD is translation invariant, and small norms
+            # keep the float32 expansion ||x||^2 + ||y||^2 - 2 x.y from cancelling (clouds far from the origin).
+            c = 0.5 * (cx[a] + cy[b])[:, None, :]
+            left, _ = _augment(xs[a] - c)
+            _, right = _augment(ys[b] - c)
+            d = torch.bmm(left, right.transpose(1, 2))  # (C, P, Q) squared distances
             # amin (no indices) is far faster than min(dim) on CPU; clamp after the reduction (monotone).
             cd = d.amin(dim=2).clamp_min_(0.0).mean(dim=1) + d.amin(dim=1).clamp_min_(0.0).mean(dim=1)
             out[s:s + len(a)] = cd.to("cpu", torch.float64)
@@ -155,10 +161,8 @@ def pairwise_chamfer(gen, ref, device="cpu", chunk: int | None = None, progress:
     G, P, _ = tg.shape
     R, Q, _ = tr.shape
     chunk = chunk or _default_chunk(device, P, Q)
-    left, _ = _augment(tg)
-    _, right = _augment(tr)
     idx = torch.arange(G * R, device=device)
-    out = _chamfer_of_pairs(left, right, idx // R, idx % R, chunk, progress, "chamfer")
+    out = _chamfer_of_pairs(tg, tr, idx // R, idx % R, chunk, progress, "chamfer")
     return out.reshape(G, R).numpy()
 
 
@@ -177,9 +181,8 @@ def self_pairwise_chamfer(clouds, device="cpu", chunk: int | None = None, progre
     _check_sets(t)
     n, p, _ = t.shape
     chunk = chunk or _default_chunk(device, p, p)
-    left, right = _augment(t)
     iu = torch.triu_indices(n, n, offset=1, device=device)
-    vals = _chamfer_of_pairs(left, right, iu[0], iu[1], chunk, progress, "chamfer (self)")
+    vals = _chamfer_of_pairs(t, t, iu[0], iu[1], chunk, progress, "chamfer (self)")
     out = np.zeros((n, n), dtype=np.float64)
     iu_np = iu.cpu().numpy()
     out[iu_np[0], iu_np[1]] = vals.numpy()

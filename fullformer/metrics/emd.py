@@ -6,12 +6,12 @@ convention) by default, or ``cost = ||a - b||^2`` (**squared**) with ``cost="squ
 (Euclidean) or squared input units (squared). The two variants are not comparable.
 
 * :func:`emd_exact` solves the assignment problem exactly (scipy's ``linear_sum_assignment``, O(N^3)): for
-  tests and small clouds (a 2048-point pair takes ~1 s).
+  tests and CPU runs (a 2048-point pair took ~8 s on a loaded 2-core machine).
 * :func:`emd_sinkhorn` is an **approximation**: batched log-domain Sinkhorn with epsilon scaling (entropic
   optimal transport, uniform weights), whose plan is rounded to an exactly feasible transport plan; its cost
-  is therefore an upper bound of the exact EMD (measured +1% on 64-point, +6% on 256-point random clouds at the
-  defaults). Runs on
-  CPU or CUDA; on 2 CPU cores a 2048-point pair takes seconds, so EMD on large sets wants a GPU.
+  is therefore an upper bound of the exact EMD (measured at the defaults: +1% on 64-point, +6% on 256-point
+  random clouds, +10% on 2048-point shape-like clouds). Batched over pairs on CPU or CUDA; meant for CUDA --
+  on 2 CPU cores a 2048-point pair took ~70 s, slower than the exact assignment.
 """
 from __future__ import annotations
 

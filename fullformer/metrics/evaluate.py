@@ -1,7 +1,8 @@
 """`fullformer evaluate`: compare a generated set of point clouds with a reference set.
 
 Inputs (``generated`` and ``reference``): a folder of ``.ply`` / ``.npz`` clouds (npz key ``points_2048`` when
-present, else ``points``), or a preprocessing cache folder (:mod:`fullformer.data.cache`; detected by
+present, else ``points``; when both ``x.ply`` and ``x.npz`` exist, as `fullformer sample` writes them, only
+``x.npz`` is used), or a preprocessing cache folder (:mod:`fullformer.data.cache`; detected by
 ``<id>.npz`` entries holding ``surface_fps``; their 2048-point farthest-point subsets are used, restricted to
 ``split`` from ``splits.json`` when given). Clouds whose point count differs from ``n_points`` are resampled:
 a seeded subsample without replacement when they have more points, all points plus a seeded draw with
@@ -94,8 +95,15 @@ def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None 
             files = sorted(folder.glob("*.npz"))
     else:
         if split is not None:
-            logger.warning("%s is not a preprocessing cache; --split %s ignored", folder, split)
-        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in CLOUD_SUFFIXES and p.is_file())
+            logger.debug("%s is not a preprocessing cache; split %s does not apply to it", folder, split)
+        # One cloud per stem: `fullformer sample` writes sample_000.ply (dense) next to sample_000.npz (with
+        # its points_2048 subset); the .npz wins.
+        by_stem: dict[str, Path] = {}
+        for p in sorted(folder.iterdir()):
+            if p.is_file() and p.suffix.lower() in CLOUD_SUFFIXES:
+                if p.stem not in by_stem or p.suffix.lower() == ".npz":
+                    by_stem[p.stem] = p
+        files = [by_stem[k] for k in sorted(by_stem)]
     names, clouds, failures, resampled = [], [], [], 0
     for index, f in enumerate(files):
         try:
@@ -265,7 +273,9 @@ def evaluate(generated, reference, out_dir, frame: str = "none", n_points: int =
                                                    lambda: self_pairwise_chamfer(ref, **cd_kw), (frame, CD_VARIANT))
     emd_label = None
     if emd:
-        method = ("exact" if n_points <= 256 else "sinkhorn") if emd_method == "auto" else emd_method
+        # On CPU the exact assignment is both faster and exact (2048 points: ~8 s vs ~70 s per pair measured
+        # on a loaded 2-core box); the batched Sinkhorn approximation is for CUDA.
+        method = ("sinkhorn" if dev.type == "cuda" else "exact") if emd_method == "auto" else emd_method
         emd_label = emd_variant(method, "euclidean", 0.002 if method == "sinkhorn" else None,
                                 100 if method == "sinkhorn" else None)
         kw = dict(method=method, cost="euclidean", device=dev, progress=progress)
@@ -303,6 +313,7 @@ def evaluate(generated, reference, out_dir, frame: str = "none", n_points: int =
         "frame": frame,
         "frame_description": FRAME_DESCRIPTIONS[frame],
         "cd_variant": CD_VARIANT,
+        "cd_backend": ("torch" if dev.type == "cuda" else "kdtree") if backend == "auto" else backend,
         "emd_variant": emd_label,
         "jsd_variant": f"base-2 JSD, {JSD_RESOLUTION}^3 grid i/{JSD_RESOLUTION - 1}-0.5 inside radius 0.5, "
                        "nearest grid point, counts pooled per set",

@@ -31,7 +31,7 @@ loss:
   reduction: sum          # ||UDF_pred - UDF_gt||^2 summed over the query points (paper, NDF)
   vq_weight: 1.0
 data:
-  n_points: 2048
+  n_points: 1024
   val_n_points: 4096
 train:
   lr: 1.0e-3
