@@ -15,7 +15,8 @@ For every model, in order, the script appends to RESULTS.jsonl (flushed + fsynce
 finished) first ``{"event": "start", "id": ...}`` and then one result row::
 
     {"event": "result", "id", "n_points", "n_interior", "interior_ratio", "faces", "parts",
-     "bbox": [[xmin, ymin, zmin], [xmax, ymax, zmax]], "seconds", "blender_version", "backend": "blender",
+     "bbox": [[xmin, ymin, zmin], [xmax, ymax, zmax]], "seconds", "cpu_seconds", "blender_version",
+     "backend": "blender",
      "error": null | "reason"}
 
 The "start" line lets the parent (curation/blender.py) name the culprit when Blender crashes or hangs.
@@ -187,7 +188,7 @@ def count_hits(tree, points, normals, directions, eps, need):
 def score_model(model, params, directions, version):
     from mathutils.bvhtree import BVHTree
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row = {"event": "result", "id": model["id"], "backend": "blender", "blender_version": version,
            "n_points": 0, "n_interior": 0, "interior_ratio": None, "faces": None, "parts": None,
            "bbox": None, "seconds": None, "error": None}
@@ -215,6 +216,7 @@ def score_model(model, params, directions, version):
     except Exception as exc:  # one bad model must not stop the batch
         row["error"] = f"{model['path']}: blender: {type(exc).__name__}: {str(exc).strip()}"
     row["seconds"] = round(time.perf_counter() - t0, 4)
+    row["cpu_seconds"] = round(time.process_time() - c0, 4)  # wall time misleads on a shared machine
     return row
 
 

@@ -58,21 +58,26 @@ def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
     else:
         from .blender import error_row, run_script_batch
 
-        to_blender = []
+        to_blender, precheck_cpu = [], {}
         for m in batch:
             if cfg["precheck"]:
                 # Blender's importer skips broken lines silently; the toolkit's loader names the problem.
+                c0 = time.process_time()
                 try:
                     load_mesh(m["path"], merge_vertices=False)
                 except MeshError as exc:
                     rows[m["id"]] = error_row(m, str(exc))
                     continue
+                finally:
+                    precheck_cpu[m["id"]] = round(time.process_time() - c0, 4)
             to_blender.append(m)
         params = {k: cfg[k] for k in ("n_points", "seed", "directions", "min_hit_fraction", "eps", "min_cavity")}
         params["points_dir"] = cfg.get("points_dir")
         params["fault_injection"] = cfg.get("fault_injection")
         for row in run_script_batch(to_blender, params, timeout_s=cfg["timeout_s"], work_dir=cfg["work_dir"]):
             rows[row["id"]] = row
+        for model_id, cpu in precheck_cpu.items():
+            rows[model_id]["precheck_cpu_seconds"] = cpu
     out = []
     for m in batch:
         row = {"id": m["id"], "synset": cfg["synset"], **{k: v for k, v in rows[m["id"]].items() if k != "id"}}

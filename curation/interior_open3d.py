@@ -69,7 +69,7 @@ def score_model_open3d(model: dict, n_points: int = 10000, seed: int = 0, direct
 
     A file that ``load_mesh`` rejects becomes a row with ``error`` set to the MeshError text.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row = {"id": model["id"], "backend": "open3d", "blender_version": None, "n_points": 0, "n_interior": 0,
            "interior_ratio": None, "faces": None, "parts": None, "bbox": None, "seconds": None, "error": None}
     try:
@@ -86,4 +86,5 @@ def score_model_open3d(model: dict, n_points: int = 10000, seed: int = 0, direct
     except Exception as exc:  # an open3d failure on one model must not stop the batch
         row["error"] = f"{model['path']}: open3d: {type(exc).__name__}: {exc}"
     row["seconds"] = round(time.perf_counter() - t0, 4)
+    row["cpu_seconds"] = round(time.process_time() - c0, 4)  # all threads of this process
     return row

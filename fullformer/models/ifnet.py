@@ -63,13 +63,21 @@ class IFNetEncoder(nn.Module):
         x = voxels.unsqueeze(1) if voxels.dim() == 4 else voxels  # (B, 1, R, R, R)
         feats = {0: x}
         if max(self.scales) >= 1:
-            net = self.bn_in(F.relu(self.conv_in(x)))
+            net = _batch_norm(self.bn_in, F.relu(self.conv_in(x)))
             feats[1] = net
             for i, stage in enumerate(self.stages):
                 if min(net.shape[-3:]) >= 2:
                     net = F.max_pool3d(net, 2)
                 net = F.relu(stage["conv_a"](net))
                 net = F.relu(stage["conv_b"](net))
-                net = stage["bn"](net)
+                net = _batch_norm(stage["bn"], net)
                 feats[i + 2] = net
         return [feats[s] for s in self.scales]
+
+
+def _batch_norm(bn: nn.BatchNorm3d, x: torch.Tensor) -> torch.Tensor:
+    """BatchNorm, except that a volume with one value per channel (batch 1 at 1^3, e.g. the last stage of a
+    32^3 input) is normalised with the running statistics: batch statistics of one value are undefined."""
+    if bn.training and x.shape[0] * x.shape[2] * x.shape[3] * x.shape[4] == 1:
+        return F.batch_norm(x, bn.running_mean, bn.running_var, bn.weight, bn.bias, training=False, eps=bn.eps)
+    return bn(x)
