@@ -13,8 +13,9 @@
    first 64 tokens both ways and compares them.
 2. **Seconds per generated shape end to end** (tokens + codebook lookup + UDF decoding + dense point-cloud
    extraction + FPS + files + preview) by :func:`fullformer.sample.sample_shapes`. Without ``--vqudf`` /
-   ``--transformer`` it builds randomly initialised runs of the presets (the timing does not depend on
-   training; the token model then matches the VQUDF's K and codebook: cpu-small K=8 -> 512 tokens).
+   ``--transformer`` it trains a cpu-small VQUDF for ``--vqudf-steps`` steps on box shapes (a random one
+   has no surface to extract) and pairs it with a randomly initialised GPT of ``--preset`` sized to the
+   VQUDF's K and codebook (cpu-small: K=8 -> 512 tokens); token timing does not depend on training.
 """
 from __future__ import annotations
 
@@ -99,20 +100,57 @@ def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp) -> d
     return out
 
 
-def _random_runs(root: Path, preset: str, device) -> tuple[Path, Path]:
-    """Randomly initialised VQUDF + matching GPT run folders (timing only)."""
+def _write_box_cache(root: Path, n: int = 4, resolution: int = 32, n_query: int = 2048) -> None:
+    """Box 'cars' with a seat block inside, as real cache entries (exact UDFs) -- enough to give a VQUDF a
+    surface to decode; the timing does not depend on the shapes."""
+    import trimesh
+
+    from fullformer.data.cache import CacheEntry, entry_path, pack_voxels, save_entry, write_splits
+    from fullformer.frame import nearest_node_index, normalize_mesh
+    from fullformer.geometry.udf import unsigned_distance
+
+    rng = np.random.default_rng(0)
+    ids = []
+    for i in range(n):
+        hull = trimesh.creation.box(extents=[1.0, 0.4 + 0.05 * (i % 3), 0.45])
+        seat = trimesh.creation.box(extents=[0.15, 0.15, 0.3])
+        seat.apply_translation([0.1 * (i % 2) - 0.05, -0.05, 0.0])
+        mesh, tf = normalize_mesh(trimesh.util.concatenate([hull, seat]))
+        surf = np.asarray(trimesh.sample.sample_surface(mesh, 4000, seed=i)[0], dtype=np.float32)
+        occ = np.zeros((resolution,) * 3, bool)
+        occ[tuple(nearest_node_index(surf, resolution).T)] = True
+        sigmas = np.array([0.08, 0.02, 0.003], np.float32)
+        bp = np.stack([surf[rng.integers(0, len(surf), n_query)] + rng.normal(0, s, (n_query, 3))
+                       for s in sigmas]).astype(np.float32)
+        udf = unsigned_distance(mesh.vertices, mesh.faces, bp.reshape(-1, 3)).reshape(3, n_query)
+        mid = f"{i:032x}"
+        save_entry(entry_path(root, mid), CacheEntry(
+            model_id=mid, synset="02958343", preset="bench", seed=0, source_sha256="0" * 64,
+            frame_center=tf.center, frame_scale=tf.scale, input_points=surf, voxel_resolution=resolution,
+            voxels_packed=pack_voxels(occ), sigmas=sigmas, boundary_points=bp, boundary_udf=udf,
+            surface_points=surf, surface_fps=surf[:2048]))
+        ids.append(mid)
+    write_splits(root, {"train": ids})
+
+
+def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
+    """A VQUDF trained ``vqudf_steps`` steps on a box cache (so the UDF has a surface) + a randomly
+    initialised GPT of ``preset`` matching its K and codebook (token timing does not depend on training)."""
     from fullformer.config import config_to_dict, load_config
     from fullformer.models.gpt import GPT, GPTConfig
-    from fullformer.models.vqudf import VQUDF, VQUDFConfig
+    from fullformer.models.vqudf import load_vqudf
     from fullformer.train.checkpoint import last_checkpoint_path, save_checkpoint
+    from fullformer.train.vqudf_task import train_vqudf
 
-    torch.manual_seed(0)
-    vcfg = load_config(VQUDFConfig, preset)
-    vq = VQUDF(vcfg.model)
-    save_checkpoint(last_checkpoint_path(root / "vqudf"), kind="vqudf", model=vq, config=config_to_dict(vcfg))
+    _write_box_cache(root / "cache")
+    train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=vqudf_steps,
+                overrides=["train.progress=false", "train.val_every=0", "train.checkpoint_every=0",
+                           "data.n_points=1024", "train.batch_size=2"])
+    vq, _, _ = load_vqudf(root / "vqudf")
     k, v = vq.grid_size, vq.codebook_size
     gcfg = load_config(GPTConfig, preset, [f"model.grid_size={k}", f"model.codebook_size={v}",
                                            f"model.block_size={k ** 3 + 2}"])
+    torch.manual_seed(0)
     save_checkpoint(last_checkpoint_path(root / "gpt"), kind="gpt", model=GPT(gcfg.model),
                     config=config_to_dict(gcfg))
     return root / "vqudf", root / "gpt"
@@ -126,8 +164,8 @@ def bench_end_to_end(args, device) -> dict:
         if args.vqudf and args.transformer:
             vq_run, gpt_run, source = Path(args.vqudf), Path(args.transformer), "given checkpoints"
         else:
-            vq_run, gpt_run = _random_runs(tmp, args.preset, device)
-            source = f"randomly initialised {args.preset} presets"
+            vq_run, gpt_run = _quick_runs(tmp, args.preset, args.vqudf_steps)
+            source = f"cpu-small VQUDF after {args.vqudf_steps} steps on box shapes + random {args.preset} GPT"
         t = time.perf_counter()
         rec = sample_shapes(vq_run, gpt_run, args.shapes, tmp / "samples", seed=0, n_points=args.points,
                             batch_size=args.shapes, device=str(device), progress=False)
@@ -138,7 +176,8 @@ def bench_end_to_end(args, device) -> dict:
             "s_per_shape_end_to_end": round(wall / max(len(s), 1), 2),
             "s_per_shape_tokens": round(float(np.mean([x["seconds_tokens"] for x in s])), 2),
             "s_per_shape_extract": round(float(np.mean([x["seconds_extract"] for x in s])), 2),
-            "points_found": [x["n_points"] for x in s]}
+            "points_found": [x["n_points"] for x in s],
+            "dropped_outside_frame": [x["dropped_outside_frame"] for x in s]}
 
 
 def main():
@@ -152,14 +191,18 @@ def main():
     p.add_argument("--points", type=int, default=100_000, help="dense cloud size per shape")
     p.add_argument("--vqudf", default=None)
     p.add_argument("--transformer", default=None)
+    p.add_argument("--vqudf-steps", type=int, default=30, help="steps of the quick VQUDF (no --vqudf given)")
+    p.add_argument("--skip-tokens", action="store_true", help="only the end-to-end timing")
     p.add_argument("--json", default=None, help="also write the results to this file")
     args = p.parse_args()
     from fullformer.device import amp_dtype, select_device
 
     device = select_device(args.device)
-    results = {"tokens": bench_tokens(args.preset, device, args.batch, args.full_uncached,
-                                      amp_dtype(device, args.amp))}
-    print(json.dumps(results["tokens"], indent=2), flush=True)
+    results = {}
+    if not args.skip_tokens:
+        results["tokens"] = bench_tokens(args.preset, device, args.batch, args.full_uncached,
+                                         amp_dtype(device, args.amp))
+        print(json.dumps(results["tokens"], indent=2), flush=True)
     if args.shapes:
         results["end_to_end"] = bench_end_to_end(args, device)
         print(json.dumps(results["end_to_end"], indent=2), flush=True)

@@ -126,6 +126,17 @@ def _recover_work_rows(work_dir: Path, synset: str, known: set[str]) -> list[dic
     return recovered
 
 
+def _drop_torn_tail(path: Path) -> None:
+    """Cut a half-written last line (a run killed mid-append) so new rows start on a line of their own."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    data = path.read_bytes()
+    if not data.endswith(b"\n"):
+        logger.warning("%s: dropping a torn last line left by a killed run", path)
+        with open(path, "r+b") as fh:
+            fh.truncate(data.rfind(b"\n") + 1)
+
+
 def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "blender", n_points: int = 10000,
                workers: int = 1, min_interior_ratio: float | None = None, target_count: int | None = None,
                directions: int = 6, min_hit_fraction: float = 1.0, min_cavity: float = DEFAULT_MIN_CAVITY,
@@ -156,7 +167,8 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scores_path, selected_path, meta_path = out_dir / "scores.jsonl", out_dir / "selected.txt", out_dir / "curation.json"
+    scores_path, selected_path = out_dir / "scores.jsonl", out_dir / "selected.txt"
+    meta_path = out_dir / "curation.json"
     work_dir = out_dir / ".work"
     work_dir.mkdir(exist_ok=True)
 
@@ -164,6 +176,7 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
                "min_hit_fraction": float(min_hit_fraction), "min_cavity": float(min_cavity), "seed": int(seed),
                "eps": float(eps),
                "precheck": bool(precheck)}
+    _drop_torn_tail(scores_path)
     previous = read_jsonl(scores_path)
     if meta_path.exists() and previous:
         old = json.loads(meta_path.read_text()).get("scoring", {})

@@ -73,7 +73,7 @@ def score_model_open3d(model: dict, n_points: int = 10000, seed: int = 0, direct
     row = {"id": model["id"], "backend": "open3d", "blender_version": None, "n_points": 0, "n_interior": 0,
            "interior_ratio": None, "faces": None, "parts": None, "bbox": None, "seconds": None, "error": None}
     try:
-        mesh = load_mesh(model["path"])
+        mesh = load_mesh(model["path"], merge_vertices=False)  # merging changes no ray hit
         vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.faces)
         scored = score_mesh_arrays(vertices, triangles, n_points, seed, directions, min_hit_fraction, eps,
                                    min_cavity)

@@ -34,7 +34,7 @@ class DemoConfig:
     n_cars: int = 60
     filter_backend: str = "blender"  # blender | open3d
     filter_points: int = 10000
-    filter_min_interior_ratio: float = 0.05
+    filter_min_interior_ratio: float = 0.08
     workers: int = 2
     prep_preset: str = "cpu_small"
     vqudf_preset: str = "cpu-small"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -108,7 +109,10 @@ def _read_obj(path: Path):
     if b"\x00" in raw[:4096]:
         raise MeshError(path, "binary data in an OBJ file (not a text mesh)")
     text = raw.decode("utf-8", errors="replace")
-    # One regex pass per line kind (C speed); line numbers only matter for error messages.
+    fast = _read_obj_fast(text)
+    if fast is not None:
+        return fast
+    # General path: one regex pass per line kind; exact errors with line numbers.
     vertex_rows = _OBJ_V.findall(text)
     face_rows = _OBJ_F.findall(text)
     if not vertex_rows and not face_rows:
@@ -119,6 +123,31 @@ def _read_obj(path: Path):
     return vertices, faces, max(1, len(groups))
 
 
+def _read_obj_fast(text: str):
+    """Fast path for the common case (every ``v`` line has exactly 3 numbers, every ``f`` line is a triangle
+    of positive indices, with optional ``/vt/vn``): C-speed regex + ``np.fromstring``. Returns None whenever
+    anything is unusual, and the strict general path then parses (and reports errors exactly)."""
+    n_v = text.count("\nv ") + text.startswith("v ")
+    n_f = text.count("\nf ") + text.startswith("f ")
+    if n_v == 0 or n_f == 0 or "\t" in text:
+        return None
+    v_rows = _OBJ_V3.findall(text)
+    f_rows = _OBJ_F3.findall(text)
+    if len(v_rows) != n_v or len(f_rows) != n_f:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        vertices = np.fromstring(" ".join(v_rows), sep=" ")
+        faces = np.fromstring(" ".join([i for row in f_rows for i in row]), sep=" ", dtype=np.int64)
+    if vertices.size != 3 * n_v or faces.size != 3 * n_f or faces.min() < 1:
+        return None
+    groups = set(_OBJ_GROUP.findall(text))
+    return vertices.reshape(-1, 3), faces.reshape(-1, 3) - 1, max(1, len(groups))
+
+
+_NUM = r"[-+0-9.eE]+"
+_OBJ_V3 = re.compile(rf"^v +({_NUM} +{_NUM} +{_NUM}) *\r?$", re.M)
+_OBJ_F3 = re.compile(r"^f +(\d+)[/\d]* +(\d+)[/\d]* +(\d+)[/\d]* *\r?$", re.M)  # vertex index of v/vt/vn
 _OBJ_V = re.compile(r"^v[ \t]+(.*)$", re.M)
 _OBJ_F = re.compile(r"^f[ \t]+(.*)$", re.M)
 _OBJ_GROUP = re.compile(r"^[og][ \t]+(.*)$", re.M)

@@ -148,8 +148,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
             z_q = vqudf.decode_indices(sequence_to_grid(codes, vqudf.grid_size).to(dev))
         for j, i in enumerate(batch):
             t1 = time.time()
-            points = np.asarray(dense_point_cloud(vqudf_udf_fn(vqudf, z_q[j:j + 1]), n_points=n_points, seed=_extract_seed(seed, i),
-                                                  device=dev, **(extract_options or {})), dtype=np.float32)
+            points, n_outside = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q[j:j + 1]),
+                                                      n_points, seed, i, dev, extract_options or {})
             t_extract = time.time() - t1
             stem = out_dir / sample_name(i)
             fps = _fps_subset(points)
@@ -160,10 +160,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
                              seed=np.int64(seed), end_prob=np.float32(stats["end_prob"][j]))
             write_ply_points(stem.with_suffix(".ply"), points)
             render_views(points, stem.with_suffix(".png"), title=f"{sample_name(i)} ({len(points)} points)")
-            from .frame import inside_frame
-
             per_sample[i] = {"index": i, "name": sample_name(i), "n_points": int(len(points)),
-                             "inside_frame_fraction": float(inside_frame(points).mean()) if len(points) else 0.0,
+                             "dropped_outside_frame": int(n_outside),
                              "end_prob": float(stats["end_prob"][j]), "distinct_codes": int(len(np.unique(tokens))),
                              "seconds_tokens": round(t_tokens, 3), "seconds_extract": round(t_extract, 3)}
             if len(points) == 0:
@@ -176,8 +174,32 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
     return rec
 
 
-def _extract_seed(seed: int, i: int) -> int:
-    return int(np.random.SeedSequence([int(seed), int(i), 1]).generate_state(1)[0])
+def _extract_seed(seed: int, i: int, attempt: int = 0) -> int:
+    return int(np.random.SeedSequence([int(seed), int(i), 1, attempt]).generate_state(1)[0])
+
+
+def _extract_inside_frame(extract, udf_fn, n_points: int, seed: int, i: int, device, options: dict,
+                          attempts: int = 4):
+    """Dense cloud of ``n_points`` inside the frame box: -> (points (P, 3) float32, points dropped).
+
+    Why: gradient steps and resampling noise can carry points past [-0.5, 0.5]^3, where the decoder only
+    extrapolates (border padding); the shape lives inside the frame by definition, so those are dropped and
+    topped up by further extraction rounds (new seeds). P < n_points only if the field has too little surface.
+    """
+    from .frame import inside_frame
+
+    kept, have, dropped = [], 0, 0
+    for attempt in range(attempts):
+        want = n_points - have
+        pts = np.asarray(extract(udf_fn, n_points=want if attempt == 0 else max(want, 1024),
+                                 seed=_extract_seed(seed, i, attempt), device=device, **options), dtype=np.float32)
+        inside = inside_frame(pts)
+        dropped += int((~inside).sum())
+        kept.append(pts[inside][:want])
+        have += len(kept[-1])
+        if have >= n_points or len(pts) == 0:
+            break
+    return np.concatenate(kept) if kept else np.zeros((0, 3), np.float32), dropped
 
 
 def _as_dict(cfg):

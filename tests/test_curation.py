@@ -190,7 +190,8 @@ def test_resume_scores_only_missing_models_and_checks_parameters(tmp_path):
     # drop one finished line and add two new models
     lines = (out / "scores.jsonl").read_text().splitlines()
     dropped = json.loads(lines[1])["id"]
-    (out / "scores.jsonl").write_text("\n".join(lines[:1] + lines[2:]) + "\n")
+    # ... and leave a torn line, as a run killed in mid-write would
+    (out / "scores.jsonl").write_text("\n".join(lines[:1] + lines[2:]) + "\n" + '{"id": "m9", "interior')
     _shapenet_with(tmp_path, {"m4": _box_obj(True), "m5": _box_obj(False)})
     second = run_filter(root, out, backend="open3d", n_points=300, progress=False)
     assert second["n_scored"] == 3 and second["n_skipped"] == 3

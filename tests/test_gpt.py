@@ -287,7 +287,7 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
         with np.load(out / f"sample_{i:03d}.npz") as d:
             pts, sub, tokens = d["points"], d["points_2048"], d["tokens"]
         assert pts.shape == (3000, 3) and np.all(np.isfinite(pts))
-        assert inside_frame(pts, margin=0.02).all()
+        assert inside_frame(pts).all()
         assert sub.shape == (2048, 3) and tokens.shape == (512,) and tokens.max() < 64
         assert (out / f"sample_{i:03d}.ply").stat().st_size > 3000 * 12
         assert (out / f"sample_{i:03d}.png").stat().st_size > 1000
@@ -326,3 +326,24 @@ def test_stale_tokens_and_mismatched_checkpoints_are_clear_errors(pipeline, tmp_
         train_transformer("cpu-small", tmp_path / "tokens", tmp_path / "gpt2", overrides=QUIET)
     with pytest.raises(SampleError, match="stale pairing"):
         sample_shapes(tmp_path / "vqudf", pipeline / "gpt", 1, tmp_path / "s", device="cpu", progress=False)
+
+
+def test_paper_preset_builds_and_runs_a_short_sequence():
+    from fullformer.config import load_config
+    from fullformer.models.gpt import GPTConfig
+
+    cfg = load_config(GPTConfig, "paper")
+    m = cfg.model
+    assert (m.n_layer, m.n_head, m.codebook_size, m.grid_size) == (12, 8, 8192, 16)
+    assert (m.start_id, m.end_id) == (8192, 8193) and m.block_size >= 16 ** 3 + 2 and cfg.train.lr == 4.5e-6
+    torch.manual_seed(0)
+    model = GPT(m).eval()
+    assert model.num_parameters() > 100e6
+    codes = torch.randint(0, 8192, (1, 7))
+    with torch.no_grad():
+        inputs, _ = make_inputs(codes, m)
+        full = model(inputs)
+        cache = model.new_cache(1, max_len=8)
+        step = torch.cat([model(inputs[:, i:i + 1], cache) for i in range(8)], dim=1)
+    assert full.shape == (1, 8, 8194)
+    torch.testing.assert_close(step, full, atol=1e-4, rtol=1e-4)

@@ -86,3 +86,15 @@ def test_point_cloud_io_and_sha(tmp_path):
         read_points(tmp_path / "c.npz")
     (tmp_path / "g.obj").write_text(GOOD_OBJ)
     assert len(file_sha256(tmp_path / "g.obj")) == 64
+
+
+@pytest.mark.parametrize("name", ["bunny.obj", "airplane.obj", "cow.obj"])
+def test_fast_obj_path_equals_strict_path(pymeshlab_meshes, name, monkeypatch):
+    from fullformer import meshio
+
+    path = pymeshlab_meshes / name
+    fast = meshio._read_obj_fast(path.read_text())
+    assert fast is not None, "plain triangle OBJ should take the fast path"
+    monkeypatch.setattr(meshio, "_read_obj_fast", lambda text: None)
+    strict = meshio._read_obj(path)
+    assert np.array_equal(fast[0], strict[0]) and np.array_equal(fast[1], strict[1]) and fast[2] == strict[2]

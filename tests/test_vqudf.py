@@ -181,7 +181,17 @@ def _train_losses(run_dir):
         return [(int(r["step"]), float(r["loss"])) for r in csv.DictReader(fh) if r["split"] == "train"]
 
 
-def test_resume_continues_the_same_trajectory(cache, tmp_path):
+@pytest.fixture
+def one_thread():
+    """Multi-threaded CPU kernels (oneDNN conv backward) reduce in a varying order, so even two uninterrupted
+    runs differ in the last bits and chaotic steps (argmin code choices) amplify that; one thread is exact."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_resume_continues_the_same_trajectory(cache, tmp_path, one_thread):
     from click.testing import CliRunner
 
     from fullformer.cli import main
@@ -192,18 +202,17 @@ def test_resume_continues_the_same_trajectory(cache, tmp_path):
     full = train_vqudf("cpu-small", cache, tmp_path / "a", max_steps=8, overrides=small)
     assert full["steps"] == 8
     train_vqudf("cpu-small", cache, tmp_path / "b", max_steps=5, overrides=small)  # "interrupted" mid-epoch
-    args = ["train", "vqudf", "--cache", str(cache), "--out", str(tmp_path / "b"), "--max-steps", "8",
-            "--resume"]
+    args = ["train", "vqudf", "--cache", str(cache), "--out", str(tmp_path / "b"), "--max-steps", "8"]
     for s in small:
         args += ["--set", s]
-    res = CliRunner().invoke(main, args)
+    res = CliRunner().invoke(main, args + ["--resume"])  # no --config: reuses RUN/config.yaml
     assert res.exit_code == 0, res.output
     a, b = _train_losses(tmp_path / "a"), _train_losses(tmp_path / "b")
     assert [s for s, _ in a] == list(range(1, 9)) and [s for s, _ in b] == list(range(1, 9))
-    np.testing.assert_allclose([l for _, l in b], [l for _, l in a], rtol=1e-5)
+    assert [l for _, l in b] == [l for _, l in a]  # bit-identical trajectory (log.csv keeps 7 digits)
     # without --resume the CLI refuses to overwrite a run, with a clear message
-    res = CliRunner().invoke(main, args[:-1])
-    assert res.exit_code != 0 and "--resume" in res.output
+    res = CliRunner().invoke(main, args + ["--config", "cpu-small"])
+    assert res.exit_code != 0 and "--resume" in res.output, res.output
 
 
 # --- overfit: reconstruction quality, interior, codebook usage ------------------------------------------

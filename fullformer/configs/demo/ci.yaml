@@ -3,7 +3,7 @@ seed: 0
 n_cars: 16
 filter_backend: blender
 filter_points: 3000
-filter_min_interior_ratio: 0.05
+filter_min_interior_ratio: 0.08
 workers: 2
 prep_preset: cpu_small
 vqudf_preset: cpu-small
