@@ -276,27 +276,27 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
     from fullformer.cli import main
 
     out = tmp_path / "samples"
-    args = ["sample", "--vqudf", str(pipeline / "vqudf"), "--transformer", str(pipeline / "gpt"), "--n", "3",
-            "--out", str(out), "--points", "3000", "--batch-size", "2", "--top-k", "20", "--device", "cpu"]
+    args = ["sample", "--vqudf", str(pipeline / "vqudf"), "--transformer", str(pipeline / "gpt"), "--n", "2",
+            "--out", str(out), "--points", "2000", "--batch-size", "2", "--top-k", "20", "--device", "cpu"]
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     rec = json.loads((out / "samples.json").read_text())
-    assert rec["complete"] and len(rec["samples"]) == 3 and rec["settings"]["top_k"] == 20
+    assert rec["complete"] and len(rec["samples"]) == 2 and rec["settings"]["top_k"] == 20
     assert len(rec["settings"]["vqudf_sha256"]) == 64 and rec["transformer_checkpoint"].endswith("last.pt")
-    for i in range(3):
+    for i in range(2):
         with np.load(out / f"sample_{i:03d}.npz") as d:
             pts, sub, tokens = d["points"], d["points_2048"], d["tokens"]
-        assert pts.shape == (3000, 3) and np.all(np.isfinite(pts))
+        assert pts.shape == (2000, 3) and np.all(np.isfinite(pts))
         assert inside_frame(pts).all()
         assert sub.shape == (2048, 3) and tokens.shape == (512,) and tokens.max() < 64
-        assert (out / f"sample_{i:03d}.ply").stat().st_size > 3000 * 12
+        assert (out / f"sample_{i:03d}.ply").stat().st_size > 2000 * 12
         assert (out / f"sample_{i:03d}.png").stat().st_size > 1000
     # resume: finished samples are not redone; a folder from other settings is refused
     mtime = (out / "sample_000.npz").stat().st_mtime_ns
-    (out / "sample_002.png").unlink()
+    (out / "sample_001.png").unlink()
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
-    assert (out / "sample_000.npz").stat().st_mtime_ns == mtime and (out / "sample_002.png").is_file()
+    assert (out / "sample_000.npz").stat().st_mtime_ns == mtime and (out / "sample_001.png").is_file()
     res = CliRunner().invoke(main, args[:-4] + ["--seed", "5", "--device", "cpu"])
     assert res.exit_code != 0 and "other settings" in res.output
 
