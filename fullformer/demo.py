@@ -31,7 +31,7 @@ class DemoConfig:
 
     preset_dir: ClassVar[str] = "demo"
     seed: int = 0
-    n_cars: int = 60
+    n_cars: int = 80
     filter_backend: str = "blender"  # blender | open3d
     filter_points: int = 10000
     filter_min_interior_ratio: float = 0.08
@@ -72,6 +72,7 @@ def run_demo(out_dir, config: DemoConfig | str | None = "default", minutes: floa
         cfg.vqudf_minutes, cfg.gpt_minutes = (minutes * cfg.vqudf_minutes / total, minutes * cfg.gpt_minutes / total)
     out = Path(out_dir)
     (out / "stages").mkdir(parents=True, exist_ok=True)
+    _check_same_config(out, cfg)
     write_json_atomic(out / "demo_config.json", provenance(config_to_dict(cfg)))
     paths = _Paths(out)
     stages: list[tuple[str, Callable[[], dict]]] = [
@@ -109,6 +110,22 @@ def run_demo(out_dir, config: DemoConfig | str | None = "default", minutes: floa
     report = write_report(out, cfg, summaries)
     _say(progress, f"report: {report}")
     return summaries
+
+
+# Training budgets may change between resumed runs; anything else would silently mix two experiments.
+_RESUMABLE_KEYS = {"vqudf_minutes", "gpt_minutes", "vqudf_max_steps", "gpt_max_steps"}
+
+
+def _check_same_config(out: Path, cfg: DemoConfig) -> None:
+    recorded = out / "demo_config.json"
+    if not recorded.exists():
+        return
+    before = json.loads(recorded.read_text()).get("config", {})
+    now = config_to_dict(cfg)
+    changed = sorted(k for k in set(before) | set(now) if k not in _RESUMABLE_KEYS and before.get(k) != now.get(k))
+    if changed:
+        raise ValueError(f"{out} was made with a different demo config ({', '.join(changed)} changed); "
+                         "use a new --out, or delete the folder to start over")
 
 
 @dataclass

@@ -84,9 +84,19 @@ def test_failure_names_the_stage_and_keeps_earlier_outputs(demo_run, tmp_path):
     shutil.copytree(out, copy)
     for stage in STAGES[STAGES.index("train_transformer"):]:
         (copy / "stages" / f"{stage}.json").unlink()
+    for token_file in (copy / "tokens").glob("*.npz"):
+        token_file.write_bytes(b"not a token file")  # a corrupt input for the transformer stage
     with pytest.raises(StageError) as info:
-        run_demo(copy, "ci", overrides=["gpt_preset=no-such-preset"], progress=False)
+        run_demo(copy, "ci", progress=False)
     assert info.value.stage == "train_transformer"
     assert "train_transformer" in str(info.value)
     assert (copy / "stages" / "train_transformer.failed.txt").exists()
     assert (copy / "stages" / "encode.json").exists() and any((copy / "cache").glob("*.npz"))
+
+
+def test_resuming_with_another_config_is_refused(demo_run):
+    from fullformer.demo import run_demo
+
+    out, _ = demo_run
+    with pytest.raises(ValueError, match="n_cars"):
+        run_demo(out, "ci", overrides=["n_cars=3"], progress=False)

@@ -20,3 +20,5 @@ def demo(out_dir, minutes, config, overrides):
         run_demo(out_dir, config, minutes=minutes, overrides=list(overrides))
     except StageError as exc:
         raise click.ClickException(f"{exc} (outputs of earlier stages are kept in {out_dir}; re-run to resume)")
+    except ValueError as exc:  # e.g. the folder was made with another config
+        raise click.ClickException(str(exc))

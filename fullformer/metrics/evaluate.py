@@ -88,9 +88,12 @@ def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None 
     if kind == "cache":
         if split is not None:
             splits = read_splits(folder)
-            if split not in splits:
-                raise ValueError(f"{folder}: unknown split {split!r} (have {sorted(splits)})")
-            files = [folder / f"{i}.npz" for i in sorted(splits[split])]
+            ids = set()
+            for name in split.split("+"):  # "test+val" pools splits (small demo sets)
+                if name not in splits:
+                    raise ValueError(f"{folder}: unknown split {name!r} (have {sorted(splits)})")
+                ids.update(splits[name])
+            files = [folder / f"{i}.npz" for i in sorted(ids)]
         else:
             files = sorted(folder.glob("*.npz"))
     else:

@@ -1,6 +1,6 @@
 # A shortened demo for the end-to-end test: same stages, fewer cars, seconds of training.
 seed: 0
-n_cars: 16
+n_cars: 24
 filter_backend: blender
 filter_points: 3000
 filter_min_interior_ratio: 0.08
@@ -16,4 +16,4 @@ n_reconstructions: 1
 n_samples: 2
 sample_points: 4000
 eval_points: 2048
-reference_split: test
+reference_split: test+val

@@ -1,6 +1,6 @@
 # `fullformer demo` default: finishes in ~15 minutes on 2 CPU cores.
 seed: 0
-n_cars: 60
+n_cars: 80
 filter_backend: blender
 filter_points: 10000
 filter_min_interior_ratio: 0.08
