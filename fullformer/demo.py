@@ -48,6 +48,7 @@ class DemoConfig:
     n_reconstructions: int = 2
     n_samples: int = 8
     sample_points: int = 20000
+    extract_max_rounds: int = 20  # caps extraction on a barely trained field (short runs)
     eval_points: int = 2048
     reference_split: str = "test"
 
@@ -230,6 +231,8 @@ def _train_vqudf(cfg: DemoConfig, p: _Paths) -> dict:
 
 
 def _reconstruct(cfg: DemoConfig, p: _Paths) -> dict:
+    import numpy as np
+
     from .data.cache import entry_path, load_entry, read_splits
     from .meshio import read_points
     from .reconstruct import reconstruct
@@ -241,10 +244,11 @@ def _reconstruct(cfg: DemoConfig, p: _Paths) -> dict:
     for model_id in ids:
         npz = entry_path(p.cache, model_id)
         ply = p.recon / f"{model_id}.ply"
-        result = reconstruct(p.vqudf, npz, ply, n_points=cfg.sample_points)
+        result = reconstruct(p.vqudf, npz, ply, n_points=cfg.sample_points, max_rounds=cfg.extract_max_rounds)
         entry = load_entry(npz)
         png = p.recon / f"{model_id}.png"
-        render_side_by_side({"ground truth": entry.surface_points, "VQUDF reconstruction": read_points(ply)}, png)
+        recon = read_points(ply) if result["n_points"] else np.zeros((0, 3), np.float32)
+        render_side_by_side({"ground truth": entry.surface_points, "VQUDF reconstruction": recon}, png)
         rows.append({"id": model_id, "chamfer": float(result["chamfer"]), "png": str(png)})
     return {"reconstructions": rows}
 
@@ -265,7 +269,8 @@ def _train_transformer(cfg: DemoConfig, p: _Paths) -> dict:
 def _sample(cfg: DemoConfig, p: _Paths) -> dict:
     from .sample import sample_shapes
 
-    return sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points)
+    return sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points,
+                         extract_options={"max_rounds": cfg.extract_max_rounds})
 
 
 def _evaluate(cfg: DemoConfig, p: _Paths) -> dict:

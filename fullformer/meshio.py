@@ -241,14 +241,28 @@ def _read_with_trimesh(path: Path, suffix: str):
 
 
 def write_ply_points(path, points: np.ndarray, colors: np.ndarray | None = None) -> None:
-    """Write an (N, 3) point cloud as binary PLY, atomically (temp file + rename)."""
-    points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    cloud = trimesh.PointCloud(points, colors=colors)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    cloud.export(str(tmp), file_type="ply")
-    os.replace(tmp, path)
+    """Write an (N, 3) point cloud (N may be 0) as binary little-endian PLY, atomically.
+
+    colors: optional (N, 3) uint8 RGB.
+    """
+    from .fileio import atomic_path
+
+    points = np.asarray(points, dtype="<f4").reshape(-1, 3)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rows = np.empty(len(points), dtype=fields)
+    rows["x"], rows["y"], rows["z"] = points.T
+    if colors is not None:
+        colors = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+        rows["red"], rows["green"], rows["blue"] = colors.T
+    names = {"<f4": "float", "u1": "uchar"}
+    header = "ply\nformat binary_little_endian 1.0\n" f"element vertex {len(points)}\n"
+    header += "".join(f"property {names[t]} {n}\n" for n, t in fields) + "end_header\n"
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(header.encode("ascii"))
+            fh.write(rows.tobytes())
 
 
 def read_points(path) -> np.ndarray:
@@ -264,12 +278,16 @@ def read_points(path) -> np.ndarray:
                 pts = np.asarray(data["points"], dtype=np.float32)
         else:
             loaded = trimesh.load(str(path), process=False)
+            if isinstance(loaded, trimesh.Scene) and not loaded.geometry:
+                raise MeshError(path, "empty point cloud (0 points)")
             pts = np.asarray(loaded.vertices, dtype=np.float32)
     except MeshError:
         raise
     except Exception as exc:
         raise MeshError(path, f"cannot read point cloud ({type(exc).__name__}: {exc})") from exc
-    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+    if pts.ndim == 2 and pts.shape[1] == 3 and len(pts) == 0:
+        raise MeshError(path, "empty point cloud (0 points)")
+    if pts.ndim != 2 or pts.shape[1] != 3:
         raise MeshError(path, f"expected an (N, 3) point cloud, got shape {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise MeshError(path, "point cloud has NaN or infinite coordinates")

@@ -14,6 +14,7 @@ vqudf_max_steps: 40
 gpt_max_steps: 40
 n_reconstructions: 1
 n_samples: 2
-sample_points: 4000
+sample_points: 3000
 eval_points: 2048
 reference_split: test+val
+extract_max_rounds: 6

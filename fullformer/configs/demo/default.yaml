@@ -15,3 +15,4 @@ n_samples: 8
 sample_points: 20000
 eval_points: 2048
 reference_split: test
+extract_max_rounds: 20
