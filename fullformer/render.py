@@ -100,30 +100,19 @@ def _max_points(points: np.ndarray, limit: int, seed: int = 0) -> np.ndarray:
 def render_views(points: np.ndarray, path, title: str | None = None, views=DEFAULT_VIEWS,
                  max_points: int = 100_000, pixels: int = 240, dpi: int = 100) -> Path:
     """Write a PNG with one panel per view of ``points`` (N, 3) frame units; views from :data:`DEFAULT_VIEWS`."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .fileio import atomic_path
-
-    points = _max_points(points, max_points)
-    fig, axes = plt.subplots(1, len(views), figsize=(2.4 * len(views), 2.6), squeeze=False)
-    for ax, view in zip(axes[0], views):
-        _draw(ax, points, view, pixels)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05, hspace=0.15)
-    path = Path(path)
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
-    return path
+    return _render_grid([(None, points)], path, views, max_points, pixels, dpi, title, row_height=2.6)
 
 
 def render_side_by_side(clouds: dict, path, views=("front", "side", "iso", "cutaway"), max_points: int = 100_000,
                         pixels: int = 240, dpi: int = 100, title: str | None = None) -> Path:
     """One row per named cloud (e.g. {"ground truth": gt, "reconstruction": rec}), one column per view."""
+    if not clouds:
+        raise ValueError("render_side_by_side needs at least one cloud")
+    return _render_grid(list(clouds.items()), path, views, max_points, pixels, dpi, title, row_height=2.5)
+
+
+def _render_grid(rows, path, views, max_points, pixels, dpi, title, row_height) -> Path:
+    """rows: [(label or None, (N, 3) points)] -> a PNG with one row per cloud and one column per view."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -131,15 +120,14 @@ def render_side_by_side(clouds: dict, path, views=("front", "side", "iso", "cuta
 
     from .fileio import atomic_path
 
-    names = list(clouds)
-    if not names:
-        raise ValueError("render_side_by_side needs at least one cloud")
-    fig, axes = plt.subplots(len(names), len(views), figsize=(2.4 * len(views), 2.5 * len(names)), squeeze=False)
-    for row, name in enumerate(names):
-        pts = _max_points(clouds[name], max_points)
-        for col, view in enumerate(views):
-            _draw(axes[row, col], pts, view, pixels)
-        axes[row, 0].set_ylabel(f"{name}\n({len(np.asarray(clouds[name]).reshape(-1, 3))} pts)", fontsize=8)
+    fig, axes = plt.subplots(len(rows), len(views), figsize=(2.4 * len(views), row_height * len(rows)),
+                             squeeze=False)
+    for r, (label, cloud) in enumerate(rows):
+        pts = _max_points(cloud, max_points)
+        for c, view in enumerate(views):
+            _draw(axes[r, c], pts, view, pixels)
+        if label is not None:
+            axes[r, 0].set_ylabel(f"{label}\n({len(np.asarray(cloud).reshape(-1, 3))} pts)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
     fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05, hspace=0.15)
