@@ -15,8 +15,13 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS) tests
 
+# Quick benchmark pass (each script has options for the full-size runs; see its docstring).
 bench: setup
-	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+	$(BIN)/python benchmarks/prep.py
+	$(BIN)/python benchmarks/curation.py --cars 8
+	$(BIN)/python benchmarks/vqudf.py
+	$(BIN)/python benchmarks/gpt.py --shapes 1 --points 20000
+	$(BIN)/python benchmarks/metrics.py --fast-subset 48
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -101,36 +101,14 @@ def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp) -> d
 
 
 def _write_box_cache(root: Path, n: int = 4, resolution: int = 32, n_query: int = 2048) -> None:
-    """Box 'cars' with a seat block inside, as real cache entries (exact UDFs) -- enough to give a VQUDF a
-    surface to decode; the timing does not depend on the shapes."""
-    import trimesh
+    """A small real cache: ``n`` synthetic cars through the toolkit's own preprocessing (``cpu_small`` preset,
+    ``resolution``^3 voxels, ``n_query`` queries per sigma) -- enough to give a VQUDF a surface to decode."""
+    from curation.prep import run_sample_udf
+    from fullformer.synth import write_synthetic_shapenet
 
-    from fullformer.data.cache import CacheEntry, entry_path, pack_voxels, save_entry, write_splits
-    from fullformer.frame import nearest_node_index, normalize_mesh
-    from fullformer.geometry.udf import unsigned_distance
-
-    rng = np.random.default_rng(0)
-    ids = []
-    for i in range(n):
-        hull = trimesh.creation.box(extents=[1.0, 0.4 + 0.05 * (i % 3), 0.45])
-        seat = trimesh.creation.box(extents=[0.15, 0.15, 0.3])
-        seat.apply_translation([0.1 * (i % 2) - 0.05, -0.05, 0.0])
-        mesh, tf = normalize_mesh(trimesh.util.concatenate([hull, seat]))
-        surf = np.asarray(trimesh.sample.sample_surface(mesh, 4000, seed=i)[0], dtype=np.float32)
-        occ = np.zeros((resolution,) * 3, bool)
-        occ[tuple(nearest_node_index(surf, resolution).T)] = True
-        sigmas = np.array([0.08, 0.02, 0.003], np.float32)
-        bp = np.stack([surf[rng.integers(0, len(surf), n_query)] + rng.normal(0, s, (n_query, 3))
-                       for s in sigmas]).astype(np.float32)
-        udf = unsigned_distance(mesh.vertices, mesh.faces, bp.reshape(-1, 3)).reshape(3, n_query)
-        mid = f"{i:032x}"
-        save_entry(entry_path(root, mid), CacheEntry(
-            model_id=mid, synset="02958343", preset="bench", seed=0, source_sha256="0" * 64,
-            frame_center=tf.center, frame_scale=tf.scale, input_points=surf, voxel_resolution=resolution,
-            voxels_packed=pack_voxels(occ), sigmas=sigmas, boundary_points=bp, boundary_udf=udf,
-            surface_points=surf, surface_fps=surf[:2048]))
-        ids.append(mid)
-    write_splits(root, {"train": ids})
+    write_synthetic_shapenet(root.parent / "synth", n_cars=n, seed=0, progress=False)
+    run_sample_udf(root.parent / "synth", root, preset="cpu_small", progress=False,
+                   overrides=[f"voxel_resolution={resolution}", f"n_boundary_per_sigma={n_query}"])
 
 
 def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:

@@ -297,11 +297,14 @@ def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:
     lines += ["## Stages", "", "| stage | seconds |", "|---|---|", *stage_rows, ""]
 
     f = summaries.get("filter", {})
+    sp = summaries.get("split", {})
     hist = next(iter(sorted(p.manifests.glob("*/*.png"))), None)
     lines += ["## 1. Curation (Blender interior filter)", "",
-              f"Scored {f.get('scored', f.get('total', '?'))} cars with backend `{cfg.filter_backend}`, "
-              f"selected {f.get('selected', '?')} with interior_ratio >= {cfg.filter_min_interior_ratio}; "
-              f"split: {json.dumps({k: v for k, v in summaries.get('split', {}).items() if k != 'seconds'})}.", ""]
+              f"Scored {f.get('n_scored', '?')} of {f.get('n_models', '?')} cars with backend "
+              f"`{cfg.filter_backend}` ({f.get('models_per_s', '?')} models/s, {f.get('n_errors', 0)} errors), "
+              f"selected {f.get('n_selected', '?')} with interior_ratio >= {cfg.filter_min_interior_ratio}; "
+              f"split train / val / test = {sp.get('train', '?')} / {sp.get('val', '?')} / {sp.get('test', '?')}.",
+              ""]
     if hist:
         lines += [f"![interior-ratio histogram]({rel(hist)})", ""]
 
