@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import PartBuilder, SynthModel, apply_defects, finalize
+from .model import PartBuilder, SynthModel, apply_defects, finalize, parse_simple_overrides
 from .primitives import box, loft, mirror_x, orient_outward, revolve
 
 VARIANTS = ("airliner", "prop", "fighter")
@@ -60,16 +60,8 @@ def make_airplane(rng: np.random.Generator, target_faces: int | None = None, **o
 
     Overrides: ``variant`` (airliner/prop/fighter), ``soup`` (bool), ``defects`` (bool, default True).
     """
-    o = dict(overrides)
-    variant = o.pop("variant", None) or str(rng.choice(VARIANTS, p=(0.5, 0.25, 0.25)))
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown airplane variant {variant!r}")
-    soup = bool(o.pop("soup", False))
-    defects = bool(o.pop("defects", True))
-    if o:
-        raise TypeError(f"unknown overrides: {sorted(o)}")
-    if target_faces is None:
-        target_faces = int(np.exp(rng.uniform(np.log(4000), np.log(14000))))
+    variant, soup, defects, target_faces = parse_simple_overrides(
+        "airplane", overrides, VARIANTS, (0.5, 0.25, 0.25), rng, target_faces, (4000, 14000))
     T = float(target_faces)
     n_ring = int(np.clip(round(np.sqrt(0.45 * T / 2 / 2.5)), 16, 160))  # fuselage: rows ~ 2.5 x ring
     n_rows = int(round(2.5 * n_ring))

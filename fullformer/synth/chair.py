@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import PartBuilder, SynthModel, apply_defects, finalize
+from .model import PartBuilder, SynthModel, apply_defects, finalize, parse_simple_overrides
 from .primitives import box, cylinder, rotation_matrix
 
 VARIANTS = ("side", "slat", "armchair")
@@ -21,16 +21,8 @@ def make_chair(rng: np.random.Generator, target_faces: int | None = None, **over
 
     Overrides: ``variant`` (side/slat/armchair), ``soup`` (bool), ``defects`` (bool, default True).
     """
-    o = dict(overrides)
-    variant = o.pop("variant", None) or str(rng.choice(VARIANTS, p=(0.4, 0.3, 0.3)))
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown chair variant {variant!r}")
-    soup = bool(o.pop("soup", False))
-    defects = bool(o.pop("defects", True))
-    if o:
-        raise TypeError(f"unknown overrides: {sorted(o)}")
-    if target_faces is None:
-        target_faces = int(np.exp(rng.uniform(np.log(1000), np.log(6000))))
+    variant, soup, defects, target_faces = parse_simple_overrides("chair", overrides, VARIANTS, (0.4, 0.3, 0.3), rng,
+                                                                  target_faces, (1000, 6000))
     s = int(np.clip(round(np.sqrt(target_faces / (12 * 8))), 1, 24))  # box subdivision
     n_seg = int(np.clip(round(target_faces / 60), 12, 96))
 

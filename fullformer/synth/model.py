@@ -215,3 +215,25 @@ def finalize(model: SynthModel) -> SynthModel:
         scale_m=1.0 / s,
     )
     return model
+
+
+def parse_simple_overrides(family: str, overrides: dict, variants: tuple, probs: tuple, rng: np.random.Generator,
+                           target_faces: int | None, faces_range: tuple[int, int]):
+    """Shared override handling of the plane and chair generators.
+
+    Returns (variant, soup, defects, target_faces); target_faces defaults to log-uniform in ``faces_range``.
+    Raises ValueError for an unknown variant and TypeError for unknown override keys.
+    """
+    o = dict(overrides)
+    variant = o.pop("variant", None) or str(rng.choice(variants, p=probs))
+    if variant not in variants:
+        raise ValueError(f"unknown {family} variant {variant!r}")
+    soup = bool(o.pop("soup", False))
+    defects = bool(o.pop("defects", True))
+    if o:
+        raise TypeError(f"unknown overrides: {sorted(o)}")
+    if target_faces is None:
+        lo, hi = faces_range
+        target_faces = int(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    return variant, soup, defects, target_faces
+
