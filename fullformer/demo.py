@@ -75,6 +75,20 @@ def run_demo(out_dir, config: DemoConfig | str | None = "default", minutes: floa
     (out / "stages").mkdir(parents=True, exist_ok=True)
     _check_same_config(out, cfg)
     write_json_atomic(out / "demo_config.json", provenance(config_to_dict(cfg)))
+    log_handler = logging.FileHandler(out / "demo.log")
+    log_handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    for name in ("fullformer", "curation"):
+        logging.getLogger(name).addHandler(log_handler)
+        logging.getLogger(name).setLevel(logging.INFO)
+    try:
+        return _run_stages(out, cfg, progress)
+    finally:
+        for name in ("fullformer", "curation"):
+            logging.getLogger(name).removeHandler(log_handler)
+        log_handler.close()
+
+
+def _run_stages(out: Path, cfg: DemoConfig, progress: bool) -> dict:
     paths = _Paths(out)
     stages: list[tuple[str, Callable[[], dict]]] = [
         ("synth", lambda: _synth(cfg, paths)),

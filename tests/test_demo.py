@@ -30,6 +30,8 @@ def test_every_stage_ran_and_left_a_marker(demo_run):
         marker = out / "stages" / f"{stage}.json"
         assert marker.exists(), f"missing marker for {stage}"
         assert f"{stage}: done" in output
+    log = (out / "demo.log").read_text()
+    assert "train_vqudf" in log and "fullformer.train.loop" in log  # the stages' own logging lands in the file
 
 
 def test_report_links_existing_pictures_and_the_metric_table(demo_run):

@@ -16,6 +16,8 @@ def demo(out_dir, minutes, config, overrides):
     from fullformer.demo import StageError, run_demo
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+    for handler in logging.getLogger().handlers:  # the console shows stage lines + warnings; OUT/demo.log has it all
+        handler.setLevel(logging.WARNING)
     try:
         run_demo(out_dir, config, minutes=minutes, overrides=list(overrides))
     except StageError as exc:
