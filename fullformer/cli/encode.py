@@ -10,7 +10,7 @@ import click
 @click.option("--device", default="auto", show_default=True)
 @click.option("--batch-size", default=8, show_default=True, type=int)
 def encode(vqudf_run, cache_dir, out_dir, device, batch_size):
-    """Write TOKENS/<split>.npz (row-major K^3 code sequences) with the VQUDF checkpoint's sha256."""
+    """Encode every cached shape into VQUDF token sequences (TOKENS/<split>.npz, tied to the checkpoint)."""
     import logging
 
     from ..data.tokens import TokenError, encode_cache

@@ -23,7 +23,7 @@ import click
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for resampling and subsets.")
 def evaluate(generated, reference, out_dir, frame, n_points, emd, seeds, split, device, no_interior, cache_dir,
              seed):
-    """Compare generated point clouds with a reference set; writes REPORT_DIR/metrics.json and metrics.md."""
+    """Score generated clouds against a reference set: MMD/COV/1-NNA (CD, EMD), JSD, interior metrics."""
     import logging
 
     from ..metrics.evaluate import evaluate as run_evaluate

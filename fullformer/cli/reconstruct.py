@@ -11,7 +11,7 @@ import click
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True)
 def reconstruct(run, input_path, out, n_points, seed, device):
-    """Write the reconstructed dense point cloud (in the input's frame) and print its Chamfer distance."""
+    """Encode, quantize and decode a mesh or cache entry; write its dense cloud and print the Chamfer distance."""
     import json
 
     from ..data.cache import CacheError

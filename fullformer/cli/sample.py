@@ -16,7 +16,7 @@ import click
 @click.option("--batch-size", default=8, show_default=True, type=int)
 @click.option("--device", default="auto", show_default=True)
 def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device):
-    """Write sample_XXX.ply/.npz/.png and samples.json into OUT (resumes: finished samples are kept)."""
+    """Generate new shapes: tokens -> UDF -> dense point clouds (.ply/.npz) with PNG previews (resumable)."""
     import logging
 
     from ..data.tokens import TokenError
