@@ -1,4 +1,5 @@
-# A shortened demo for the end-to-end test: same stages, fewer cars, seconds of training.
+# A shortened demo for the end-to-end test: same stages, fewer cars, 40 training steps per model (the minute
+# budgets are only a safety cap, so the step count -- and the test -- does not depend on machine speed).
 seed: 0
 n_cars: 24
 filter_backend: blender
@@ -8,8 +9,8 @@ workers: 2
 prep_preset: cpu_small
 vqudf_preset: cpu-small
 gpt_preset: cpu-small
-vqudf_minutes: 0.5
-gpt_minutes: 0.3
+vqudf_minutes: 3.0
+gpt_minutes: 2.0
 vqudf_max_steps: 40
 gpt_max_steps: 40
 n_reconstructions: 1
