@@ -49,7 +49,8 @@ import time
 from pathlib import Path
 
 from fullformer.config import config_to_dict
-from fullformer.data.cache import SPLITS_FILE, SPLIT_NAMES, entry_path, entry_status, save_entry, write_splits
+from fullformer.data.cache import (SPLITS_FILE, SPLIT_NAMES, entry_path, entry_status, remove_stale_temp_files,
+                                   save_entry, write_splits)
 from fullformer.data.preprocess import (PrepConfig, load_prep_config, preprocess_mesh, preset_tag,
                                         shapenet_ids_from_path)
 from fullformer.fileio import append_jsonl, write_json_atomic
@@ -81,6 +82,8 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
     cfg = preset if isinstance(preset, PrepConfig) else load_prep_config(preset, overrides=overrides)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if remove_stale_temp_files(out_dir):  # left by a killed run: never read as entries, cleaned up here
+        logger.info("%s: removed temp files of an interrupted run", out_dir)
     jobs = _collect_jobs(shapenet_dir, cfg, manifest, split, model_paths, synset)
     tag = preset_tag(cfg)
     # open3d threads per worker: all cores for one worker, else an equal share (no oversubscription).

@@ -13,8 +13,8 @@ import pytest
 import trimesh
 
 from corrupt import write_corrupt_corpus
-from fullformer.data.cache import (CACHE_KEYS, CacheError, entry_path, entry_status, load_entry, read_splits,
-                                   save_entry)
+from fullformer.data.cache import (CACHE_KEYS, CacheError, entry_path, entry_status, list_entries, load_entry,
+                                   read_splits, save_entry)
 from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
 from fullformer.frame import nearest_node_index, normalize_mesh
 from fullformer.geometry.sampling import farthest_point_sample, sample_surface
@@ -193,12 +193,12 @@ def test_killed_run_resumes_without_redoing_finished_models(synth_root, tmp_path
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     try:
-        while len(list(out.glob("*.npz"))) < 3 and proc.poll() is None and time.time() < deadline:
+        while len(list_entries(out)) < 3 and proc.poll() is None and time.time() < deadline:
             time.sleep(0.02)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    finished = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in out.glob("*.npz")}
+    finished = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in list_entries(out)}  # not temp files
     assert 3 <= len(finished) < n_total, f"kill came too late or too early: {len(finished)} of {n_total}"
 
     # The rerun also exercises the parallel (joblib processes) path.
@@ -208,7 +208,7 @@ def test_killed_run_resumes_without_redoing_finished_models(synth_root, tmp_path
     for name, stamp in finished.items():
         p = out / name
         assert (p.stat().st_ino, p.stat().st_mtime_ns) == stamp, f"{name} was redone"
-    assert len(list(out.glob("*.npz"))) == n_total
+    assert len(list_entries(out)) == n_total
     assert not list(out.glob(".*"))  # no temp files left under the final names' folder after the rerun
     assert len(read_splits(out)["train"]) == n_total
 
@@ -332,3 +332,15 @@ def test_udf_dataset_rejects_bad_entries_at_construction(small_cache, tmp_path):
         UDFDataset(cache)
     with pytest.raises(CacheError, match="no cache entries"):
         UDFDataset(cache, split="test")
+
+
+def test_temp_files_of_a_killed_writer_are_never_entries(tmp_path):
+    from fullformer.data.cache import remove_stale_temp_files
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "0123.npz").write_bytes(b"x")
+    (cache / ".0123.npz.k2j3.npz").write_bytes(b"half written")  # what atomic_path leaves after SIGKILL
+    assert [p.name for p in list_entries(cache)] == ["0123.npz"]
+    assert read_splits(cache)["train"] == ["0123"]
+    assert remove_stale_temp_files(cache) == 1 and not list(cache.glob(".*"))

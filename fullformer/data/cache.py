@@ -114,6 +114,23 @@ def entry_path(cache_dir, model_id: str) -> Path:
     return Path(cache_dir) / f"{model_id}.npz"
 
 
+def list_entries(cache_dir) -> list[Path]:
+    """Sorted entry files of a cache folder. Hidden files are left out: ``.<id>.npz.*`` are temp files of
+    atomic writes (a killed run may leave one behind), and pathlib's glob would match them."""
+    return sorted(p for p in Path(cache_dir).glob("*.npz") if not p.name.startswith("."))
+
+
+def remove_stale_temp_files(cache_dir) -> int:
+    """Delete temp files a killed writer left in ``cache_dir``; returns how many. Call before a batch starts
+    (one batch job writes a cache folder at a time)."""
+    n = 0
+    for tmp in Path(cache_dir).glob(".*.npz*"):
+        if tmp.is_file():
+            tmp.unlink()
+            n += 1
+    return n
+
+
 def save_entry(path, entry: CacheEntry) -> None:
     """Write ``entry`` to ``path`` atomically (temp file + rename)."""
     arrays = {}
@@ -207,7 +224,7 @@ def write_splits(cache_dir, splits: dict) -> None:
 def read_splits(cache_dir) -> dict:
     """Split -> ids of entries present in the cache. Without ``splits.json`` every entry is 'train'."""
     cache_dir = Path(cache_dir)
-    present = {p.stem for p in cache_dir.glob("*.npz")}
+    present = {p.stem for p in list_entries(cache_dir)}
     path = cache_dir / SPLITS_FILE
     if not path.exists():
         return {"train": sorted(present), "val": [], "test": []}

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.cache import list_entries
 from ..fileio import write_json_atomic, write_text_atomic
 from .chamfer import CD_VARIANT, pairwise_chamfer, self_pairwise_chamfer
 from .frames import FRAME_DESCRIPTIONS, FRAMES, apply_frame
@@ -64,7 +65,7 @@ def resample_cloud(points: np.ndarray, n_points: int, rng: np.random.Generator) 
 
 
 def _is_cache_dir(folder: Path) -> bool:
-    for p in sorted(folder.glob("*.npz"))[:1]:
+    for p in list_entries(folder)[:1]:
         try:
             with np.load(p) as data:
                 return "surface_fps" in data.files
@@ -95,7 +96,7 @@ def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None 
                 ids.update(splits[name])
             files = [folder / f"{i}.npz" for i in sorted(ids)]
         else:
-            files = sorted(folder.glob("*.npz"))
+            files = list_entries(folder)
     else:
         if split is not None:
             logger.debug("%s is not a preprocessing cache; split %s does not apply to it", folder, split)
@@ -103,7 +104,7 @@ def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None 
         # its points_2048 subset); the .npz wins.
         by_stem: dict[str, Path] = {}
         for p in sorted(folder.iterdir()):
-            if p.is_file() and p.suffix.lower() in CLOUD_SUFFIXES:
+            if p.is_file() and p.suffix.lower() in CLOUD_SUFFIXES and not p.name.startswith("."):
                 if p.stem not in by_stem or p.suffix.lower() == ".npz":
                     by_stem[p.stem] = p
         files = [by_stem[k] for k in sorted(by_stem)]
