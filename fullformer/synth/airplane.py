@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import PartBuilder, SynthModel, apply_defects, finalize, parse_simple_overrides
+from .model import PartBuilder, SynthModel, finish_simple_model, parse_simple_overrides
 from .primitives import box, loft, mirror_x, orient_outward, revolve
 
 VARIANTS = ("airliner", "prop", "fighter")
@@ -148,12 +148,4 @@ def make_airplane(rng: np.random.Generator, target_faces: int | None = None, **o
                 pyl = box([side * x, y + 0.9 * rn, z + 0.6 * ln], [0.15 * rn, 1.0 * rn, 0.6 * ln], 2)
                 pb.add(f"pylon_{nm}_{k}", pyl, "engine")
 
-    labels = dict(family="airplane", variant="soup" if soup else variant, body_style=variant, has_interior=0,
-                  seat_rows=0, windows="none", length_m=float(L))
-    model = pb.build(materials, labels)
-    if defects:
-        apply_defects(model, rng, dup_fraction=rng.uniform(0.0, 0.01) if rng.random() < 0.3 else 0.0,
-                      flip_fraction=rng.uniform(0.0, 0.01) if rng.random() < 0.3 else 0.0, soup=soup)
-    else:
-        apply_defects(model, rng, soup=soup)
-    return finalize(model)
+    return finish_simple_model(pb, materials, "airplane", variant, soup, defects, L, rng)

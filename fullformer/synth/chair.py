@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import PartBuilder, SynthModel, apply_defects, finalize, parse_simple_overrides
+from .model import PartBuilder, SynthModel, finish_simple_model, parse_simple_overrides
 from .primitives import box, cylinder, rotation_matrix
 
 VARIANTS = ("side", "slat", "armchair")
@@ -82,12 +82,4 @@ def make_chair(rng: np.random.Generator, target_faces: int | None = None, **over
             pb.add(f"arm_{nm}", box([x, sh + ah, 0.0], [aw, 0.04, sd * 0.95], s), "frame")
             pb.add(f"arm_support_{nm}", box([x, sh + ah / 2, sd * 0.4], [aw * 0.6, ah, aw * 0.6], max(1, s // 2)),
                    "frame")
-    labels = dict(family="chair", variant="soup" if soup else variant, body_style=variant, has_interior=0,
-                  seat_rows=0, windows="none", length_m=float(sd))
-    model = pb.build(materials, labels)
-    if defects:
-        apply_defects(model, rng, dup_fraction=rng.uniform(0.0, 0.01) if rng.random() < 0.3 else 0.0,
-                      flip_fraction=rng.uniform(0.0, 0.01) if rng.random() < 0.3 else 0.0, soup=soup)
-    else:
-        apply_defects(model, rng, soup=soup)
-    return finalize(model)
+    return finish_simple_model(pb, materials, "chair", variant, soup, defects, sd, rng)

@@ -237,3 +237,18 @@ def parse_simple_overrides(family: str, overrides: dict, variants: tuple, probs:
         target_faces = int(np.exp(rng.uniform(np.log(lo), np.log(hi))))
     return variant, soup, defects, target_faces
 
+
+def finish_simple_model(pb: "PartBuilder", materials, family: str, variant: str, soup: bool, defects: bool,
+                        length_m: float, rng: np.random.Generator) -> SynthModel:
+    """Labels, ShapeNet-like defects (a few duplicated / flipped triangles) and finalisation for the plane
+    and chair generators (no interior parts)."""
+    labels = dict(family=family, variant="soup" if soup else variant, body_style=variant, has_interior=0,
+                  seat_rows=0, windows="none", length_m=float(length_m))
+    model = pb.build(materials, labels)
+    if defects:
+        apply_defects(model, rng, dup_fraction=rng.uniform(0.0, 0.01) if rng.random() < 0.3 else 0.0,
+                      flip_fraction=rng.uniform(0.0, 0.01) if rng.random() < 0.3 else 0.0, soup=soup)
+    else:
+        apply_defects(model, rng, soup=soup)
+    return finalize(model)
+
