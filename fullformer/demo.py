@@ -143,53 +143,22 @@ def _check_same_config(out: Path, cfg: DemoConfig) -> None:
                          "use a new --out, or delete the folder to start over")
 
 
-@dataclass
 class _Paths:
-    root: Path
+    """Where each stage writes, under OUT."""
 
-    @property
-    def shapenet(self):
-        return self.root / "shapenet"
-
-    @property
-    def curation(self):
-        return self.root / "curation"
-
-    @property
-    def manifests(self):
-        return self.root / "manifests"
-
-    @property
-    def manifest(self):
-        return self.manifests / "demo-full-cars" / "manifest.json"
-
-    @property
-    def cache(self):
-        return self.root / "cache"
-
-    @property
-    def vqudf(self):
-        return self.root / "runs" / "vqudf"
-
-    @property
-    def recon(self):
-        return self.root / "reconstructions"
-
-    @property
-    def tokens(self):
-        return self.root / "tokens"
-
-    @property
-    def gpt(self):
-        return self.root / "runs" / "transformer"
-
-    @property
-    def samples(self):
-        return self.root / "samples"
-
-    @property
-    def report(self):
-        return self.root / "report"
+    def __init__(self, root: Path):
+        self.root = root
+        self.shapenet = root / "shapenet"
+        self.curation = root / "curation"
+        self.manifests = root / "manifests"
+        self.manifest = self.manifests / "demo-full-cars" / "manifest.json"
+        self.cache = root / "cache"
+        self.vqudf = root / "runs" / "vqudf"
+        self.recon = root / "reconstructions"
+        self.tokens = root / "tokens"
+        self.gpt = root / "runs" / "transformer"
+        self.samples = root / "samples"
+        self.report = root / "report"
 
 
 def _say(progress: bool, text: str) -> None:
