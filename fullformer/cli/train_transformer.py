@@ -1,18 +1,14 @@
 """`fullformer train transformer`: the latent GPT over a token set."""
 import click
 
+from .run_options import training_run_options
+
 
 @click.command(name="transformer")
-@click.option("--config", "config", default=None,
-              help="preset name (paper, cpu-small) or YAML path; with --resume defaults to RUN/config.yaml")
 @click.option("--tokens", "tokens_dir", required=True, type=click.Path(exists=True, file_okay=False),
-              help="token set written by `fullformer encode`")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="run folder")
-@click.option("--max-steps", type=int, default=None, help="override train.max_steps")
-@click.option("--max-minutes", type=float, default=None, help="wall-clock budget (a checkpoint is written)")
-@click.option("--resume", is_flag=True, help="continue RUN/checkpoints/last.pt")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="config override, e.g. train.lr=1e-4")
-def transformer(config, tokens_dir, out_dir, max_steps, max_minutes, resume, overrides):
+              help="Token set written by `fullformer encode`.")
+@training_run_options
+def transformer(tokens_dir, config, out_dir, max_steps, max_minutes, resume, overrides):
     """Train the GPT on TOKENS into RUN (checkpoints, log.csv, curves.png, summary.json)."""
     import logging
 
