@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 DEMO_OUT ?= runs/demo
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench quality clean
 setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
@@ -22,6 +22,10 @@ bench: setup
 	$(BIN)/python benchmarks/vqudf.py
 	$(BIN)/python benchmarks/gpt.py --shapes 1 --points 20000
 	$(BIN)/python benchmarks/metrics.py --fast-subset 48
+
+# Generation quality with reference lines (about 1.5 h on 2 cores; QUALITY_ARGS=--minutes 180, --device cuda, ...).
+quality: setup
+	$(BIN)/python benchmarks/quality.py --out runs/quality $(QUALITY_ARGS)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -7,7 +7,7 @@ from __future__ import annotations
 import click
 
 from .cli_curate import filter_cmd, publish_cmd, split_cmd, verify_cmd
-from .cli_prep import sample_udf_cmd
+from .cli_prep import export_cmd, sample_udf_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -40,3 +40,4 @@ def prep():
 
 
 prep.add_command(sample_udf_cmd)
+prep.add_command(export_cmd)

@@ -5,8 +5,10 @@ import click
 
 
 @click.command("filter")
-@click.option("--shapenet-dir", required=True, type=click.Path(exists=True, file_okay=False),
+@click.option("--shapenet-dir", default=None, type=click.Path(exists=True, file_okay=False),
               help="ShapeNetCore v2 style folder: DIR/<synset>/<id>/models/model_normalized.obj.")
+@click.option("--input-dir", default=None, type=click.Path(exists=True, file_okay=False),
+              help="Or any tree of mesh files (ids from relative paths; map in OUT/input_ids.json).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Curation folder: scores.jsonl, selected.txt, curation.json (re-running resumes).")
 @click.option("--synset", default="02958343", show_default=True, help="Synset to score (cars: 02958343).")
@@ -25,7 +27,7 @@ import click
 @click.option("--seed", default=0, show_default=True, help="Sampling seed.")
 @click.option("--timeout", "timeout_s", default=120.0, show_default=True, help="Per-model timeout (s), Blender.")
 @click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
-def filter_cmd(shapenet_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
+def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
                directions, min_hit_fraction, min_cavity, seed, timeout_s, rescore_errors):
     """Score every model's interior_ratio (Blender or open3d) and select cars with interiors."""
     import logging
@@ -34,13 +36,15 @@ def filter_cmd(shapenet_dir, out_dir, synset, backend, n_points, workers, min_in
 
     if min_interior_ratio is not None and target_count is not None:
         raise click.UsageError("use --min-interior-ratio or --target-count, not both")
+    if (shapenet_dir is None) == (input_dir is None):
+        raise click.UsageError("give exactly one of --shapenet-dir and --input-dir")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         summary = run_filter(shapenet_dir, out_dir, synset=synset, backend=backend, n_points=n_points,
                              workers=workers, min_interior_ratio=min_interior_ratio, target_count=target_count,
                              directions=int(directions), min_hit_fraction=min_hit_fraction,
                              min_cavity=min_cavity, seed=seed,
-                             timeout_s=timeout_s, rescore_errors=rescore_errors)
+                             timeout_s=timeout_s, rescore_errors=rescore_errors, input_dir=input_dir)
     except (ValueError, FileNotFoundError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(json.dumps(summary, indent=2))

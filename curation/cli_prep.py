@@ -5,8 +5,10 @@ PRESETS = ("full_cars", "shapenet_cars", "planes", "chairs", "cpu_small")
 
 
 @click.command("sample-udf")
-@click.option("--shapenet-dir", required=True, type=click.Path(exists=True, file_okay=False),
+@click.option("--shapenet-dir", default=None, type=click.Path(exists=True, file_okay=False),
               help="ShapeNetCore v2 style folder: DIR/<synset>/<id>/models/model_normalized.obj.")
+@click.option("--input-dir", default=None, type=click.Path(exists=True, file_okay=False),
+              help="Or any tree of mesh files (ids from relative paths; map in OUT/input_ids.json).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Cache folder (CACHE/<id>.npz).")
 @click.option("--manifest", type=click.Path(exists=True), default=None,
               help="Published manifest.json (or its folder); without it every model of the synset is processed.")
@@ -22,7 +24,7 @@ PRESETS = ("full_cars", "shapenet_cars", "planes", "chairs", "cpu_small")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override any preset field, e.g. --set n_surface_points=50000 (repeatable).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def sample_udf_cmd(shapenet_dir, out_dir, manifest, split, preset, synset, workers, seed, points_per_sigma,
+def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, synset, workers, seed, points_per_sigma,
                    overrides, no_progress):
     """Sample surface points, voxel input and exact UDF queries per model into CACHE/<id>.npz.
 
@@ -34,6 +36,8 @@ def sample_udf_cmd(shapenet_dir, out_dir, manifest, split, preset, synset, worke
 
     from .prep import format_summary, run_sample_udf
 
+    if (shapenet_dir is None) == (input_dir is None):
+        raise click.UsageError("give exactly one of --shapenet-dir and --input-dir")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     overrides = list(overrides)
     if points_per_sigma is not None:
@@ -41,7 +45,31 @@ def sample_udf_cmd(shapenet_dir, out_dir, manifest, split, preset, synset, worke
     try:
         summary = run_sample_udf(shapenet_dir, out_dir, preset=preset, manifest=manifest, split=split,
                                  workers=workers, seed=seed, progress=not no_progress, overrides=overrides,
-                                 synset=synset)
+                                 synset=synset, input_dir=input_dir)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(format_summary(summary))
+
+
+@click.command("export")
+@click.option("--cache", "cache_dir", required=True, type=click.Path(exists=True, file_okay=False),
+              help="Preprocessing cache (CACHE/<id>.npz + splits.json).")
+@click.option("--format", "fmt", required=True, type=click.Choice(["pointflow", "dpm"]),
+              help="pointflow: <synset>/<split>/<id>.npy (15000, 3); dpm: shapenet.hdf5 [synset][split] (B, 2048, 3).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--points", "n_points", type=int, default=None, help="Points per shape (default 15000 / 2048).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Subsampling seed.")
+def export_cmd(cache_dir, fmt, out_dir, n_points, seed):
+    """Write the cache's shapes (toolkit frame) in the layouts PointFlow / DPM's ShapeNet loaders read."""
+    import json
+
+    from fullformer.data.cache import CacheError
+
+    from .export import export_cache
+
+    try:
+        summary = export_cache(cache_dir, fmt, out_dir, seed=seed, n_points=n_points)
+    except (CacheError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(json.dumps({k: v for k, v in summary.items() if k != "ids"}, indent=2))
+    click.echo(f"normalisation note: {out_dir}/NORMALISATION.md")

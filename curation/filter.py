@@ -27,7 +27,7 @@ from pathlib import Path
 from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
 from fullformer.provenance import provenance
 
-from .shapenet import CAR_SYNSET, discover_models
+from .shapenet import CAR_SYNSET, model_source, write_id_map
 
 logger = logging.getLogger(__name__)
 
@@ -143,7 +143,7 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
                seed: int = 0, timeout_s: float = 120.0,
                eps: float = 1e-4, batch_size: int | None = None, precheck: bool = True,
                rescore_errors: bool = False, progress: bool = True, points_dir=None,
-               fault_injection: dict | None = None) -> dict:
+               fault_injection: dict | None = None, input_dir=None) -> dict:
     """Score ``shapenet_dir/<synset>/*`` into ``out_dir/scores.jsonl`` (resumable) and select ids.
 
     backend: "blender" (blender_scripts/score_interior.py in child processes) or "open3d" (in-process).
@@ -154,7 +154,10 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     (joblib); precheck: validate each file with fullformer.meshio.load_mesh before Blender sees it;
     points_dir / fault_injection: passed to the Blender script (per-point dumps; test-only crash/hang hooks).
 
-    Returns a summary dict (counts, selection rule, paths, seconds, models_per_s).
+    input_dir: any tree of mesh files instead of ``shapenet_dir`` (pass ``shapenet_dir=None``; ids from relative
+    paths, map in ``out_dir/input_ids.json``; see :mod:`curation.shapenet`).
+
+    Returns a summary dict (counts, selection rule, paths, seconds, models_per_s, source).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -193,7 +196,9 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     else:
         scoring_version = None
 
-    models = discover_models(shapenet_dir, synset)
+    source = model_source(shapenet_dir, input_dir, synset)
+    models = source.discover()
+    write_id_map(out_dir, source, models)
     known = {r["id"] for r in previous}
     recovered = _recover_work_rows(work_dir, synset, known)
     for row in recovered:
@@ -237,7 +242,8 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     write_text_atomic(selected_path, "".join(f"{i}\n" for i in selected))
     n_errors = sum(1 for r in present if r.get("error"))
     summary = {
-        "shapenet_dir": str(shapenet_dir), "synset": synset, "backend": backend,
+        "shapenet_dir": str(shapenet_dir) if shapenet_dir is not None else None, "source": source.record(),
+        "synset": synset, "backend": backend,
         "n_models": len(models), "n_scored": len(new_rows), "n_skipped": len(models) - len(todo),
         "n_recovered": len(recovered),
         "n_errors": n_errors, "n_new_errors": sum(1 for r in new_rows if r.get("error")),
@@ -247,7 +253,8 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
         "models_per_s": round(len(new_rows) / scoring_seconds, 3) if new_rows else None,
         "workers": int(workers),
     }
-    write_json_atomic(meta_path, provenance(None, scoring=scoring, blender_version=scoring_version,
+    write_json_atomic(meta_path, provenance(None, scoring=scoring, source=source.record(),
+                                            blender_version=scoring_version,
                                             selection=rule, counts={k: summary[k] for k in (
                                                 "n_models", "n_errors", "n_selected")}))
     logger.info("filter summary: %s", summary)

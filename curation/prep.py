@@ -65,7 +65,7 @@ SUMMARY_FILE = "prep_summary.json"
 
 def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, split: str = "all",
                    workers: int = 1, seed: int = 0, progress: bool = True, model_paths=None,
-                   overrides=None, synset: str | None = None) -> dict:
+                   overrides=None, synset: str | None = None, input_dir=None) -> dict:
     """Preprocess a dataset into ``out_dir`` (one ``.npz`` per model). Returns the run summary.
 
     shapenet_dir: ShapeNetCore v2 layout ``DIR/<synset>/<id>/models/model_normalized.obj``.
@@ -75,6 +75,8 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
         split). Without a manifest every model of the synset (``synset`` or the preset's) under
         ``shapenet_dir`` is processed.
     model_paths: explicit mesh paths instead of discovery (ids from the ShapeNet layout or the file stem).
+    input_dir: any tree of mesh files instead of ``shapenet_dir`` (pass ``shapenet_dir=None``; ids from relative
+        paths, map in ``out_dir/input_ids.json``; :mod:`curation.shapenet`).
     Returns {"done", "skipped", "failed", "total", "seconds", "seconds_per_model", "preset", "out_dir", ...};
     ``seconds_per_model`` is the mean wall time of the models actually processed.
     """
@@ -84,7 +86,7 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
     out_dir.mkdir(parents=True, exist_ok=True)
     if remove_stale_temp_files(out_dir):  # left by a killed run: never read as entries, cleaned up here
         logger.info("%s: removed temp files of an interrupted run", out_dir)
-    jobs = _collect_jobs(shapenet_dir, cfg, manifest, split, model_paths, synset)
+    jobs, source = _collect_jobs(shapenet_dir, cfg, manifest, split, model_paths, synset, input_dir, out_dir)
     tag = preset_tag(cfg)
     # open3d threads per worker: all cores for one worker, else an equal share (no oversubscription).
     cores = os.cpu_count() or 1
@@ -127,7 +129,7 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
         **counts, "total": len(jobs), "seconds": round(seconds, 3),
         "seconds_per_model": round(sum(processed_seconds) / len(processed_seconds), 4) if processed_seconds else None,
         "preset": cfg.name, "preset_tag": tag, "seed": seed, "workers": workers, "split": split,
-        "manifest": str(manifest) if manifest else None, "out_dir": str(out_dir),
+        "manifest": str(manifest) if manifest else None, "out_dir": str(out_dir), "source": source,
         "errors_file": str(out_dir / ERRORS_FILE) if counts["failed"] else None,
     }
     write_json_atomic(out_dir / SUMMARY_FILE, {**summary, "config": config_to_dict(cfg),
@@ -148,8 +150,9 @@ def format_summary(summary: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- jobs
-def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_paths, synset) -> list[dict]:
-    """[{"id", "synset", "path", "split"}] sorted by id (split None without a manifest)."""
+def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_paths, synset, input_dir=None,
+                  out_dir=None) -> tuple[list[dict], dict | None]:
+    """([{"id", "synset", "path", "split"}] sorted by id (split None without a manifest), source record)."""
     if split not in SPLIT_NAMES + ("all",):
         raise ValueError(f"split must be one of {SPLIT_NAMES + ('all',)}, got {split!r}")
     if model_paths is not None:
@@ -158,26 +161,31 @@ def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_pat
             model_id, path_synset = shapenet_ids_from_path(p)
             jobs.append({"id": model_id, "synset": path_synset or synset or cfg.synset, "path": str(p),
                          "split": None})
-        return sorted(jobs, key=lambda j: j["id"])
+        return sorted(jobs, key=lambda j: j["id"]), {"kind": "model_paths"}
 
-    from .shapenet import discover_models, model_path
+    from .shapenet import model_source, write_id_map
 
     if manifest is None:
         if split != "all":
             raise ValueError(f"--split {split} needs a manifest (without one every model is processed)")
-        refs = discover_models(shapenet_dir, synset or cfg.synset)
-        return [{"id": r.id, "synset": r.synset, "path": str(r.path), "split": None} for r in refs]
+        source = model_source(shapenet_dir, input_dir, synset or cfg.synset)
+        refs = source.discover()
+        if out_dir is not None:
+            write_id_map(out_dir, source, refs)
+        return [{"id": r.id, "synset": r.synset, "path": str(r.path), "split": None} for r in refs], source.record()
 
     from .manifest import load_manifest, manifest_split_ids
 
     source_synset = synset or load_manifest(manifest).get("source", {}).get("synset") or cfg.synset
+    source = model_source(shapenet_dir, input_dir, source_synset)
+    path_of = source.resolver()
     wanted = SPLIT_NAMES if split == "all" else (split,)
     jobs = []
     for name in wanted:
         for model_id in manifest_split_ids(manifest, name):
             jobs.append({"id": model_id, "synset": source_synset, "split": name,
-                         "path": str(model_path(shapenet_dir, source_synset, model_id))})
-    return sorted(jobs, key=lambda j: j["id"])
+                         "path": str(path_of(model_id))})
+    return sorted(jobs, key=lambda j: j["id"]), source.record()
 
 
 def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: int) -> dict:

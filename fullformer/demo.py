@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, ClassVar
 
-from .config import config_to_dict, load_config
+from .config import config_to_dict, load_config, settings_changes
 from .fileio import write_json_atomic, write_text_atomic
 from .provenance import provenance
 
@@ -89,8 +89,15 @@ def run_demo(out_dir, config: DemoConfig | str | None = "default", minutes: floa
 
 
 def _run_stages(out: Path, cfg: DemoConfig, progress: bool) -> dict:
-    paths = _Paths(out)
-    stages: list[tuple[str, Callable[[], dict]]] = [
+    summaries = run_stages(out, pipeline_stages(cfg, DemoPaths(out), progress), progress)
+    report = write_report(out, cfg, summaries)
+    _say(progress, f"report: {report}")
+    return summaries
+
+
+def pipeline_stages(cfg: DemoConfig, paths: "DemoPaths", progress: bool) -> list[tuple[str, Callable[[], dict]]]:
+    """The demo's stages in order, as (name, thunk) pairs (benchmarks/quality.py reuses the first ones)."""
+    return [
         ("synth", lambda: _synth(cfg, paths)),
         ("filter", lambda: _filter(cfg, paths, progress)),
         ("split", lambda: _split(cfg, paths)),
@@ -103,6 +110,14 @@ def _run_stages(out: Path, cfg: DemoConfig, progress: bool) -> dict:
         ("sample", lambda: _sample(cfg, paths)),
         ("evaluate", lambda: _evaluate(cfg, paths)),
     ]
+
+
+def run_stages(out: Path, stages: list[tuple[str, Callable[[], dict]]], progress: bool) -> dict:
+    """Run (or resume) named stages in order; returns {stage: summary}.
+
+    A finished stage leaves ``OUT/stages/<name>.json`` and is skipped on the next run; a failing one leaves
+    ``OUT/stages/<name>.failed.txt`` (the traceback) and raises :class:`StageError`."""
+    (out / "stages").mkdir(parents=True, exist_ok=True)
     summaries = {}
     for i, (name, fn) in enumerate(stages, start=1):
         marker = out / "stages" / f"{name}.json"
@@ -122,8 +137,6 @@ def _run_stages(out: Path, cfg: DemoConfig, progress: bool) -> dict:
         write_json_atomic(marker, {"stage": name, "summary": summary})
         summaries[name] = summary
         _say(progress, f"[{i}/{len(stages)}] {name}: done in {summary['seconds']:.1f} s")
-    report = write_report(out, cfg, summaries)
-    _say(progress, f"report: {report}")
     return summaries
 
 
@@ -136,14 +149,13 @@ def _check_same_config(out: Path, cfg: DemoConfig) -> None:
     if not recorded.exists():
         return
     before = json.loads(recorded.read_text()).get("config", {})
-    now = config_to_dict(cfg)
-    changed = sorted(k for k in set(before) | set(now) if k not in _RESUMABLE_KEYS and before.get(k) != now.get(k))
+    changed = settings_changes(before, config_to_dict(cfg), ignore=_RESUMABLE_KEYS)
     if changed:
-        raise ValueError(f"{out} was made with a different demo config ({', '.join(changed)} changed); "
+        raise ValueError(f"{out} was made with a different demo config ({'; '.join(changed)}); "
                          "use a new --out, or delete the folder to start over")
 
 
-class _Paths:
+class DemoPaths:
     """Where each stage writes, under OUT."""
 
     def __init__(self, root: Path):
@@ -169,13 +181,13 @@ def _say(progress: bool, text: str) -> None:
 
 # --- stages ------------------------------------------------------------------------------------------------
 
-def _synth(cfg: DemoConfig, p: _Paths) -> dict:
+def _synth(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .synth import write_synthetic_shapenet
 
     return write_synthetic_shapenet(p.shapenet, n_cars=cfg.n_cars, seed=cfg.seed, progress=False)
 
 
-def _filter(cfg: DemoConfig, p: _Paths, progress: bool) -> dict:
+def _filter(cfg: DemoConfig, p: DemoPaths, progress: bool) -> dict:
     from curation.filter import run_filter
 
     return run_filter(p.shapenet, p.curation, backend=cfg.filter_backend, n_points=cfg.filter_points,
@@ -183,20 +195,20 @@ def _filter(cfg: DemoConfig, p: _Paths, progress: bool) -> dict:
                       progress=progress)
 
 
-def _split(cfg: DemoConfig, p: _Paths) -> dict:
+def _split(cfg: DemoConfig, p: DemoPaths) -> dict:
     from curation.split import run_split
 
     return run_split(p.curation / "selected.txt", p.curation, seed=cfg.seed)
 
 
-def _publish(cfg: DemoConfig, p: _Paths) -> dict:
+def _publish(cfg: DemoConfig, p: DemoPaths) -> dict:
     from curation.manifest import publish
 
     path = publish(p.curation, p.shapenet, "demo-full-cars", manifests_root=p.manifests)
     return {"manifest": str(path)}
 
 
-def _prep(cfg: DemoConfig, p: _Paths, progress: bool) -> dict:
+def _prep(cfg: DemoConfig, p: DemoPaths, progress: bool) -> dict:
     from curation.prep import run_sample_udf
 
     summary = run_sample_udf(p.shapenet, p.cache, preset=cfg.prep_preset, manifest=p.manifest, split="all",
@@ -206,14 +218,14 @@ def _prep(cfg: DemoConfig, p: _Paths, progress: bool) -> dict:
     return summary
 
 
-def _train_vqudf(cfg: DemoConfig, p: _Paths) -> dict:
+def _train_vqudf(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .train.vqudf_task import train_vqudf
 
     return train_vqudf(cfg.vqudf_preset, p.cache, p.vqudf, max_steps=cfg.vqudf_max_steps, resume=True,
                        max_minutes=cfg.vqudf_minutes, overrides=cfg.vqudf_overrides)
 
 
-def _reconstruct(cfg: DemoConfig, p: _Paths) -> dict:
+def _reconstruct(cfg: DemoConfig, p: DemoPaths) -> dict:
     import numpy as np
 
     from .data.cache import entry_path, load_entry, read_splits
@@ -236,27 +248,27 @@ def _reconstruct(cfg: DemoConfig, p: _Paths) -> dict:
     return {"reconstructions": rows}
 
 
-def _encode(cfg: DemoConfig, p: _Paths) -> dict:
+def _encode(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .data.tokens import encode_cache
 
     return encode_cache(p.vqudf, p.cache, p.tokens)
 
 
-def _train_transformer(cfg: DemoConfig, p: _Paths) -> dict:
+def _train_transformer(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .train.transformer_task import train_transformer
 
     return train_transformer(cfg.gpt_preset, p.tokens, p.gpt, max_steps=cfg.gpt_max_steps, resume=True,
                              max_minutes=cfg.gpt_minutes, overrides=cfg.gpt_overrides)
 
 
-def _sample(cfg: DemoConfig, p: _Paths) -> dict:
+def _sample(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .sample import sample_shapes
 
     return sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points,
                          extract_options={"max_rounds": cfg.extract_max_rounds})
 
 
-def _evaluate(cfg: DemoConfig, p: _Paths) -> dict:
+def _evaluate(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .metrics.evaluate import evaluate
 
     result = evaluate(p.samples, p.cache, p.report, frame="none", n_points=cfg.eval_points,
@@ -268,7 +280,7 @@ def _evaluate(cfg: DemoConfig, p: _Paths) -> dict:
 
 def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:
     """Write OUT/REPORT.md linking every picture the stages produced."""
-    p = _Paths(out)
+    p = DemoPaths(out)
 
     def rel(path) -> str:
         return str(Path(path).resolve().relative_to(out.resolve()))

@@ -1,4 +1,5 @@
-"""The one coordinate convention of the toolkit. Every other module imports it; none re-derives it.
+"""The one coordinate convention of the toolkit: frame, grid nodes, cell centres, grid_sample coordinates.
+Modules that need one of these import it from here.
 
 **Toolkit frame ("NDF frame")**: a shape's axis-aligned bounding box is centred at the origin and scaled
 uniformly so its longest side is 1, so the shape lies inside ``[-0.5, 0.5]^3``. Axes keep the source's
@@ -78,12 +79,6 @@ def normalize_mesh(mesh):
     out = mesh.copy()
     out.vertices = transform.to_frame(mesh.vertices)
     return out, transform
-
-
-def normalize_points(points: np.ndarray) -> tuple[np.ndarray, FrameTransform]:
-    """(N, 3) points -> (points in frame (N, 3) float64, transform)."""
-    transform = frame_transform_for(points)
-    return transform.to_frame(points), transform
 
 
 # --- voxel grid ------------------------------------------------------------------------------------------

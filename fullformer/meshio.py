@@ -48,14 +48,18 @@ def load_mesh(path, merge_vertices: bool = True) -> trimesh.Trimesh:
     vertices merged when ``merge_vertices``. ``mesh.metadata`` holds ``source_path`` and ``parts`` (number of
     OBJ objects/groups or scene geometries).
 
-    Raises MeshError for: a missing path, a directory, an empty or unreadable file, a truncated or
-    malformed file, NaN/inf coordinates, face indices out of range, no faces, zero total area.
+    Raises MeshError for: a missing path, a directory or pipe, an empty or unreadable file, a truncated or
+    malformed file, NaN/inf coordinates, coordinates beyond :data:`MAX_ABS_COORD` (float overflow) or an
+    extent below :data:`MIN_EXTENT` (float underflow), face/vt/vn indices out of range, faces before their
+    vertices, no faces, zero total area.
     """
     path = Path(path)
     if not path.exists():
         raise MeshError(path, "no such file")
     if path.is_dir():
         raise MeshError(path, "is a directory, expected a mesh file")
+    if not path.is_file():  # reading a FIFO would block forever
+        raise MeshError(path, "not a regular file (a pipe, socket or device), expected a mesh file")
     suffix = path.suffix.lower()
     if suffix not in SUPPORTED_SUFFIXES:
         raise MeshError(path, f"unsupported format {suffix!r} (supported: {', '.join(SUPPORTED_SUFFIXES)})")
@@ -83,24 +87,58 @@ def load_mesh(path, merge_vertices: bool = True) -> trimesh.Trimesh:
     return mesh
 
 
+def validate_mesh_file(path) -> None:
+    """Raise :class:`MeshError` when ``path`` is not a mesh the toolkit can use; return None when it is.
+
+    The one verdict every stage shares (curation's filter before scoring, prep before sampling): the same
+    checks and the same message as :func:`load_mesh`, without merging vertices (merging changes no verdict).
+    """
+    load_mesh(path, merge_vertices=False)
+
+
+# Coordinate range the toolkit can process. Beyond MAX_ABS_COORD, squared distances and face areas overflow
+# float32 (sqrt(3.4e38) ~ 1.8e19) and normalising squeezes the rest of the model below float32's resolution;
+# below MIN_EXTENT a model's areas (~extent^2) underflow float32. Real models (metres, millimetres) sit far
+# inside both bounds, so a file outside them is reported as what it is, not scored as a degenerate shape.
+MAX_ABS_COORD = 1e12
+MIN_EXTENT = 1e-12
+
+
 def _validate_arrays(path, vertices: np.ndarray, faces: np.ndarray) -> None:
     if len(vertices) == 0:
         raise MeshError(path, "no vertices")
     if len(faces) == 0:
         raise MeshError(path, "no faces")
-    if not np.all(np.isfinite(vertices)):
-        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
-        raise MeshError(path, f"{bad} vertices have NaN or infinite coordinates")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise MeshError(path, f"face index out of range (indices {faces.min()}..{faces.max()}, "
                               f"{len(vertices)} vertices)")
+    finite = np.isfinite(vertices)
+    if not np.all(finite):
+        bad = int((~finite).any(axis=1).sum())
+        kinds = "NaN" if np.isnan(vertices).any() else ""
+        if np.isinf(vertices).any():
+            kinds += (" and " if kinds else "") + "inf"
+        raise MeshError(path, f"non-finite coordinates: {bad} vertices have {kinds} (a value written as "
+                              "nan/inf, or beyond float64's range ~1.8e308: float overflow)")
+    # All vertices, referenced or not: later stages normalise by the bounds of every vertex.
+    peak = float(np.abs(vertices).max())
+    if peak > MAX_ABS_COORD:
+        raise MeshError(path, f"float overflow: coordinates reach {peak:.3g}, beyond the {MAX_ABS_COORD:.0e} the "
+                              "toolkit can process (areas and squared distances overflow); rescale the model")
+    extent = float((vertices.max(axis=0) - vertices.min(axis=0)).max())
+    if 0.0 < extent < MIN_EXTENT:
+        raise MeshError(path, f"float underflow: the model's extent is {extent:.3g}, below the {MIN_EXTENT:.0e} "
+                              "the toolkit can process (face areas underflow float32); rescale the model")
 
 
 def _read_obj(path: Path):
-    """Strict OBJ reader: returns vertices (V, 3) float64, triangles (F, 3) int64, number of parts.
+    r"""Strict OBJ reader: returns vertices (V, 3) float64, triangles (F, 3) int64, number of parts.
 
     Vectorised: lines are classified in one pass, numbers converted in bulk, polygons fan-triangulated per
-    polygon size. Any malformed line raises MeshError with its line number.
+    polygon size. Legal OBJ syntax is accepted (indentation, ``# comments`` after data, ``\`` line
+    continuations, negative indices, polygons); any malformed line raises MeshError with its line number: a
+    face with fewer than 3 corners (a bare ``f``), a non-numeric value, index 0, a face referring to a vertex
+    defined only after it, ``vt``/``vn`` indices out of range.
     """
     try:
         raw = path.read_bytes()
@@ -109,10 +147,13 @@ def _read_obj(path: Path):
     if b"\x00" in raw[:4096]:
         raise MeshError(path, "binary data in an OBJ file (not a text mesh)")
     text = raw.decode("utf-8", errors="replace")
+    if "\\\n" in text or "\\\r\n" in text:
+        text = _OBJ_CONTINUATION.sub(" ", text)  # a trailing backslash joins the next line
     fast = _read_obj_fast(text)
     if fast is not None:
         return fast
-    # General path: one regex pass per line kind; exact errors with line numbers.
+    # General path: comments off (line breaks kept, so line numbers stay right), one regex pass per line kind.
+    text = _OBJ_COMMENT.sub("", text)
     vertex_rows = _OBJ_V.findall(text)
     face_rows = _OBJ_F.findall(text)
     if not vertex_rows and not face_rows:
@@ -141,17 +182,53 @@ def _read_obj_fast(text: str):
         faces = np.fromstring(" ".join([i for row in f_rows for i in row]), sep=" ", dtype=np.int64)
     if vertices.size != 3 * n_v or faces.size != 3 * n_f or faces.min() < 1:
         return None
+    faces = faces.reshape(-1, 3)
+    if not _fast_references_ok(text, faces):
+        return None  # the general path names the offending line
     groups = set(_OBJ_GROUP.findall(text))
-    return vertices.reshape(-1, 3), faces.reshape(-1, 3) - 1, max(1, len(groups))
+    return vertices.reshape(-1, 3), faces - 1, max(1, len(groups))
+
+
+def _fast_references_ok(text: str, faces: np.ndarray) -> bool:
+    """Fast-path checks (vectorised): no face refers to a vertex defined after it, and no ``vt``/``vn``
+    index exceeds the number of ``vt``/``vn`` lines. False sends the file to the general path."""
+    b = np.frombuffer(text.encode("utf-8", errors="replace") + b"\n\n", dtype=np.uint8)
+    starts = np.concatenate([[0], np.flatnonzero(b[:-3] == 10) + 1])
+    first, second = b[starts], b[starts + 1]
+    if np.any(first == 32) or np.any(first == 9):
+        return False  # an indented line may be a vertex or face the fast regexes do not see
+    if np.any(np.isin(first, (ord("v"), ord("f"))) & np.isin(second, (10, 13))):
+        return False  # a bare "v" or "f" line: an error the general path names
+    is_v = (first == ord("v")) & (second == ord(" "))
+    is_f = (first == ord("f")) & (second == ord(" "))
+    v_before_f = np.cumsum(is_v)[is_f]
+    if len(v_before_f) != len(faces) or np.any(faces.max(axis=1) > v_before_f):
+        return False
+    for ref, count in ((_OBJ_VT_REF, "\nvt "), (_OBJ_VN_REF, "\nvn ")):
+        refs = ref.findall(text)
+        if refs:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                values = np.fromstring(" ".join(refs), sep=" ", dtype=np.int64)
+            if values.size != len(refs) or values.min() < 1 or values.max() > text.count(count):
+                return False
+    return True
 
 
 _NUM = r"[-+0-9.eE]+"
 _OBJ_V3 = re.compile(rf"^v +({_NUM} +{_NUM} +{_NUM}) *\r?$", re.M)
 _OBJ_F3 = re.compile(r"^f +(\d+)[/\d]* +(\d+)[/\d]* +(\d+)[/\d]* *\r?$", re.M)  # vertex index of v/vt/vn
-_OBJ_V = re.compile(r"^v[ \t]+(.*)$", re.M)
-_OBJ_F = re.compile(r"^f[ \t]+(.*)$", re.M)
-_OBJ_GROUP = re.compile(r"^[og][ \t]+(.*)$", re.M)
-_OBJ_SLASH = re.compile(r"/\S*")
+_OBJ_VT_REF = re.compile(r" \d+/(\d+)")        # fast path only: "v/vt" and "v/vt/vn" corners
+_OBJ_VN_REF = re.compile(r" \d+/\d*/(\d+)")
+# A keyword is a whole word after optional indentation: "  v 1 2 3" is a vertex, "vt ..." is not, and a
+# bare "f" (nothing after it) is a face line (with no corners: an error, never silently dropped).
+_OBJ_V = re.compile(r"^[ \t]*v(?:[ \t]+(.*?))?[ \t]*\r?$", re.M)
+_OBJ_F = re.compile(r"^[ \t]*f(?:[ \t]+(.*?))?[ \t]*\r?$", re.M)
+_OBJ_VT = re.compile(r"^[ \t]*vt(?:[ \t]|\r?$)", re.M)
+_OBJ_VN = re.compile(r"^[ \t]*vn(?:[ \t]|\r?$)", re.M)
+_OBJ_GROUP = re.compile(r"^[ \t]*[og][ \t]+(.*)$", re.M)
+_OBJ_COMMENT = re.compile(r"#[^\n]*")
+_OBJ_CONTINUATION = re.compile(r"\\\r?\n")
 
 
 def _parse_obj_vertices(path: Path, rows: list[str]) -> np.ndarray:
@@ -163,7 +240,8 @@ def _parse_obj_vertices(path: Path, rows: list[str]) -> np.ndarray:
     # x y z [w | r g b]: keep the first three numbers
     flat = [t for s in split for t in s[:3]]
     try:
-        return np.array(flat, dtype=np.float64).reshape(-1, 3)
+        with np.errstate(over="ignore"):
+            return np.array(flat, dtype=np.float64).reshape(-1, 3)
     except ValueError:
         for r, s in zip(rows, split):
             try:
@@ -177,36 +255,67 @@ def _parse_obj_faces(path: Path, text: str, rows: list[str]) -> np.ndarray:
     if not rows:
         return np.zeros((0, 3), dtype=np.int64)
 
-    def lineno(i):  # only for error messages
-        match = next(m for k, m in enumerate(_OBJ_F.finditer(text)) if k == i)
-        return text.count("\n", 0, match.start()) + 1
+    f_matches = list(_OBJ_F.finditer(text))
 
-    split = [r.split() for r in _OBJ_SLASH.sub("", "\n".join(rows)).split("\n")]  # "v/vt/vn" -> "v"
-    lengths = np.fromiter(map(len, split), dtype=np.int64, count=len(split))
+    def lineno(i):  # only for error messages
+        return text.count("\n", 0, f_matches[i].start()) + 1
+
+    corners = [r.split() for r in rows]
+    lengths = np.fromiter(map(len, corners), dtype=np.int64, count=len(corners))
     if lengths.min() < 3:
         i = int(np.argmax(lengths < 3))
         raise MeshError(path, f"line {lineno(i)}: face with fewer than 3 vertices 'f {rows[i]}' (truncated file?)")
-    try:
-        flat = np.array([t for s in split for t in s], dtype=np.int64)
-    except ValueError:
-        for i, s in enumerate(split):
-            try:
-                [int(t) for t in s]
-            except ValueError:
-                raise MeshError(path, f"line {lineno(i)}: malformed face 'f {rows[i]}'") from None
-        raise
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    # Every corner is v, v/vt, v//vn or v/vt/vn; element k of the split is the v, vt or vn index.
+    parts = [c.split("/") for s in corners for c in s]
     row_of = np.repeat(np.arange(len(rows)), lengths)
+
+    def column(k, name):
+        tokens = [p[k] if len(p) > k else "" for p in parts]
+        present = np.array([t != "" for t in tokens])
+        try:
+            values = np.array([int(t) if t else 0 for t in tokens], dtype=np.int64)
+        except ValueError:
+            bad = next(j for j, t in enumerate(tokens) if t and not t.lstrip("+-").isdigit())
+            raise MeshError(path, f"line {lineno(int(row_of[bad]))}: malformed face "
+                                  f"'f {rows[int(row_of[bad])]}' (bad {name} index)") from None
+        return values, present
+
+    if any(len(p) > 3 for p in parts):
+        j = next(j for j, p in enumerate(parts) if len(p) > 3)
+        raise MeshError(path, f"line {lineno(int(row_of[j]))}: malformed face 'f {rows[int(row_of[j])]}'")
+    flat, has_v = column(0, "vertex")
+    if not has_v.all():
+        i = int(row_of[np.argmax(~has_v)])
+        raise MeshError(path, f"line {lineno(i)}: malformed face 'f {rows[i]}' (corner without a vertex index)")
     if np.any(flat == 0):
         i = int(row_of[np.argmax(flat == 0)])
         raise MeshError(path, f"line {lineno(i)}: face index 0 (OBJ indices start at 1)")
-    if np.any(flat < 0):
-        # Negative indices count back from the vertices defined so far (rare; worth a second pass).
-        v_starts = np.array([m.start() for m in _OBJ_V.finditer(text)], dtype=np.int64)
-        f_starts = np.array([m.start() for m in _OBJ_F.finditer(text)], dtype=np.int64)
-        n_before = np.searchsorted(v_starts, f_starts)
-        flat = np.where(flat > 0, flat, n_before[row_of] + flat + 1)
+    # Indices refer to the elements defined so far (negative ones count back from there).
+    f_starts = np.array([m.start() for m in f_matches], dtype=np.int64)
+    v_starts = np.array([m.start() for m in _OBJ_V.finditer(text)], dtype=np.int64)
+    n_before = np.searchsorted(v_starts, f_starts)[row_of]
+    flat = np.where(flat > 0, flat, n_before + flat + 1)
+    ahead = (flat > n_before) & (flat <= len(v_starts))
+    if np.any(ahead):
+        j = int(np.argmax(ahead))
+        i = int(row_of[j])
+        raise MeshError(path, f"line {lineno(i)}: face refers to vertex {flat[j]}, which is defined only after "
+                              f"it ({n_before[j]} vertices before this line; faces before vertices)")
+    for k, name, pattern in ((1, "vt", _OBJ_VT), (2, "vn", _OBJ_VN)):
+        values, present = column(k, name)
+        if not present.any():
+            continue
+        starts = np.array([m.start() for m in pattern.finditer(text)], dtype=np.int64)
+        before = np.searchsorted(starts, f_starts)[row_of]
+        resolved = np.where(values > 0, values, before + values + 1)
+        bad = present & ((values == 0) | (resolved < 1) | (resolved > len(starts)))
+        if np.any(bad):
+            j = int(np.argmax(bad))
+            i = int(row_of[j])
+            raise MeshError(path, f"line {lineno(i)}: {name} index {values[j]} out of range "
+                                  f"({len(starts)} '{name}' lines) in 'f {rows[i]}'")
     flat = flat - 1  # OBJ indices are 1-based
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     if len(np.unique(lengths)) == 1 and lengths[0] == 3:
         return flat.reshape(-1, 3)
     triangles, owners = [], []

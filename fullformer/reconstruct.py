@@ -8,6 +8,9 @@ A JSON sidecar ``OUT.json`` records the settings, the checkpoint hash and versio
 Chamfer distance (``fullformer.metrics.chamfer``: squared distances, sum of the two means) is computed in the
 toolkit frame between 2048-point farthest-point subsets of the reconstruction and of the input's dense
 surface samples (the metrics' convention); ``chamfer_source`` rescales it to source units for a mesh.
+
+The JSON also holds ``far_field`` (:mod:`fullformer.farfield`): the model's false-surface rate and share on
+the entry's uniform queries in the box (exact UDF from preprocessing), and the extraction guard's stats.
 """
 from __future__ import annotations
 
@@ -58,11 +61,12 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
     """Reconstruct ``input_path`` with the VQUDF run ``run_dir``; write ``out_ply`` (+ ``.json``).
 
     Returns dict(chamfer (frame units^2), chamfer_source (source units^2, meshes only), n_points, out_ply,
-    codes_used, frame, checkpoint_sha256, seconds). extract_kwargs go to
+    far_field (far_false_rate, far_false_share, counts; None without uniform queries), codes_used, frame,
+    checkpoint_sha256, seconds). extract_kwargs go to
     :func:`fullformer.extract.dense_point_cloud` (thresholds, n_seeds, ...).
     """
     from .device import select_device
-    from .extract import dense_point_cloud, vqudf_udf_fn
+    from .extract import NDF_KEEP_BELOW, dense_point_cloud, vqudf_udf_fn
     from .fileio import write_json_atomic
     from .meshio import write_ply_points
     from .metrics.chamfer import CD_VARIANT, chamfer_distance
@@ -82,6 +86,13 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
     points = dense_point_cloud(vqudf_udf_fn(model, z_q), n_points=n_points, batch_size=batch_size, seed=seed,
                                device=dev, **extract_kwargs)
     t_ext = time.time()
+    far_field = None
+    if len(entry.uniform_points):
+        from .farfield import evaluate_far_field
+
+        far_field = evaluate_far_field(vqudf_udf_fn(model, z_q), entry.uniform_points, entry.uniform_udf,
+                                       threshold=extract_kwargs.get("keep_below", NDF_KEEP_BELOW),
+                                       batch_size=batch_size, device=dev)
     if len(points):
         chamfer = chamfer_distance(_fps(points, cd_points, seed), _fps(entry.surface_points, cd_points, seed))
     else:
@@ -95,6 +106,7 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
         "chamfer": chamfer, "chamfer_variant": CD_VARIANT, "chamfer_points": cd_points,
         "chamfer_source": chamfer / transform.scale ** 2 if is_mesh else None,
         "frame": "source" if is_mesh else "toolkit", "transform": transform.as_dict(),
+        "far_field": far_field,
         "codes_used": int(torch.unique(indices).numel()), "checkpoint_sha256": sha, "run_dir": str(run_dir),
         "seconds": {"encode": round(t_enc - t0, 3), "extract": round(t_ext - t_enc, 3),
                     "total": round(time.time() - t0, 3)},

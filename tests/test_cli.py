@@ -23,6 +23,7 @@ EXPECTED = {
 def test_help_lists_subcommands_with_descriptions(group):
     result = CliRunner().invoke(group, ["--help"])
     assert result.exit_code == 0, result.output
+    assert set(EXPECTED[group]) <= set(group.commands), sorted(group.commands)
     for name in EXPECTED[group]:
         line = next((ln for ln in result.output.splitlines() if ln.strip().startswith(name + " ")), None)
         assert line is not None, f"{name} missing from --help"
@@ -32,9 +33,12 @@ def test_help_lists_subcommands_with_descriptions(group):
         assert sub.exit_code == 0, sub.output
 
 
-def test_train_group_lists_both_models():
-    result = CliRunner().invoke(main, ["train", "--help"])
-    assert "vqudf" in result.output and "transformer" in result.output
+def test_train_group_registers_both_models():
+    """The subcommands are registered on the group (not merely named in its docstring) and run --help."""
+    train = main.commands["train"]
+    for name in ("vqudf", "transformer"):
+        assert name in train.commands, f"train {name} is not registered"
+        assert CliRunner().invoke(main, ["train", name, "--help"]).exit_code == 0
 
 
 @pytest.mark.parametrize("script", ["fullformer", "fullformer-curate", "fullformer-prep"])

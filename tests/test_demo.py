@@ -70,10 +70,19 @@ def test_rerun_resumes_without_redoing_stages(demo_run):
     from fullformer.demo import run_demo
 
     out, _ = demo_run
-    before = {s: (out / "stages" / f"{s}.json").stat().st_mtime_ns for s in STAGES}
+    # Every output file of every stage (caches, checkpoints, tokens, samples, metrics), not only the markers;
+    # the report, the log and the run record are rewritten by design.
+    rewritten = {"REPORT.md", "demo.log", "demo_config.json"}
+
+    def snapshot():
+        return {str(f.relative_to(out)): f.stat().st_mtime_ns for f in out.rglob("*")
+                if f.is_file() and f.name not in rewritten}
+
+    before = snapshot()
+    assert any(k.startswith("cache/") for k in before) and any(k.startswith("samples/") for k in before)
     run_demo(out, "ci", progress=False)
-    after = {s: (out / "stages" / f"{s}.json").stat().st_mtime_ns for s in STAGES}
-    assert before == after
+    after = snapshot()
+    assert after == before, sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))[:10]
 
 
 def test_failure_names_the_stage_and_keeps_earlier_outputs(demo_run, tmp_path):

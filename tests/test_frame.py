@@ -52,7 +52,20 @@ def test_cell_centers_row_major():
     assert c.shape == (k ** 3, 3)
     assert np.allclose(c[0], [-0.375] * 3)
     assert np.allclose(c[1], [-0.375, -0.375, -0.125])  # iz varies fastest
-    assert frame.grid_to_frame_units(frame.frame_to_grid_units(0.0722)) == 0.0722
+
+
+def test_grid_units_are_twice_frame_units():
+    """One node spacing in frame units, converted, moves grid_sample exactly one node (the NDF unit trap)."""
+    assert frame.frame_to_grid_units(0.5) == 1.0 and frame.grid_to_frame_units(1.0) == 0.5
+    r = 9
+    volume = torch.arange(r, dtype=torch.float32).view(1, 1, r, 1, 1).expand(1, 1, r, r, r).contiguous()
+    p0 = frame.node_index_to_frame(np.array([[3, 4, 4]]), r)
+    g0 = torch.as_tensor(frame.to_grid_coords(p0), dtype=torch.float32).view(1, 1, 1, 1, 3)
+    step = frame.frame_to_grid_units(1.0 / (r - 1))  # one node spacing along x, in grid units
+    g1 = g0.clone()
+    g1[..., 2] += step  # grid_sample's last coordinate is frame x
+    v0, v1 = (float(torch.nn.functional.grid_sample(volume, g, align_corners=True)) for g in (g0, g1))
+    assert v0 == 3.0 and abs(v1 - 4.0) < 1e-5
 
 
 def test_degenerate_bbox_rejected():

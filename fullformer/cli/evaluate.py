@@ -3,13 +3,18 @@ import click
 
 
 @click.command(name="evaluate")
-@click.option("--generated", "-g", required=True, type=click.Path(exists=True, file_okay=False),
-              help="Folder of generated clouds (.ply / .npz) or a preprocessing cache.")
-@click.option("--reference", "-r", required=True, type=click.Path(exists=True, file_okay=False),
-              help="Folder of reference clouds (.ply / .npz) or a preprocessing cache (uses surface_fps).")
+@click.option("--generated", "-g", required=True, type=click.Path(exists=True),
+              help="Folder of generated clouds (.ply / .npz), a preprocessing cache, or one array file (N, P, 3) "
+                   "(.npy / .npz / .h5, as PointFlow and DPM write their samples).")
+@click.option("--reference", "-r", required=True, type=click.Path(exists=True),
+              help="Folder of reference clouds (.ply / .npz), a preprocessing cache (uses surface_fps), or one "
+                   "array file (N, P, 3).")
+@click.option("--generated-key", default=None, help="npz array / HDF5 dataset in --generated (e.g. 02958343/test).")
+@click.option("--reference-key", default=None, help="npz array / HDF5 dataset in --reference.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="REPORT_DIR.")
-@click.option("--frame", type=click.Choice(["none", "bbox_pm1", "bbox_unit"]), default="none", show_default=True,
-              help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]).")
+@click.option("--frame", type=click.Choice(["none", "bbox_pm1", "bbox_unit"]), default=None,
+              help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]; default none for "
+                   "folders and caches; required when a set is an array file).")
 @click.option("--points", "n_points", type=int, default=2048, show_default=True,
               help="Points per cloud (others are resampled, seeded).")
 @click.option("--emd", is_flag=True,
@@ -21,8 +26,8 @@ import click
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Where reference-reference distance blocks are cached (default REPORT_DIR/../.metric_cache).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for resampling and subsets.")
-def evaluate(generated, reference, out_dir, frame, n_points, emd, seeds, split, device, no_interior, cache_dir,
-             seed):
+def evaluate(generated, reference, generated_key, reference_key, out_dir, frame, n_points, emd, seeds, split, device,
+             no_interior, cache_dir, seed):
     """Score generated clouds against a reference set: MMD/COV/1-NNA (CD, EMD), JSD, interior metrics."""
     import logging
 
@@ -31,7 +36,8 @@ def evaluate(generated, reference, out_dir, frame, n_points, emd, seeds, split, 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         result = run_evaluate(generated, reference, out_dir, frame=frame, n_points=n_points, emd=emd, seeds=seeds,
-                              device=device, interior=not no_interior, split=split, cache_dir=cache_dir, seed=seed)
+                              device=device, interior=not no_interior, split=split, cache_dir=cache_dir, seed=seed,
+                              generated_key=generated_key, reference_key=reference_key)
     except ValueError as exc:
         raise click.ClickException(str(exc)) from exc
     m = result["metrics"]

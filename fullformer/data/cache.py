@@ -1,6 +1,7 @@
 """The one definition of the preprocessing cache: ``CACHE/<model_id>.npz`` per shape, plus ``CACHE/splits.json``.
 
-Schema version 1. All coordinates are in the toolkit frame (:mod:`fullformer.frame`, frame units, shapes in
+Schema version 2 (v2 added ``uniform_points`` / ``uniform_udf``; an older entry fails to load with a
+:class:`CacheError` and counts as stale, so prep redoes it). All coordinates are in the toolkit frame (:mod:`fullformer.frame`, frame units, shapes in
 [-0.5, 0.5]^3); distances are in frame units.
 
 ==================  ================  ============  =====================================================
@@ -20,8 +21,17 @@ voxels_packed       uint8             (ceil(R^3/8),) ``np.packbits`` of the (R, 
 sigmas              float32           (S,)          boundary-sample noise std devs (frame units)
 boundary_points     float32           (S, M, 3)     query points: surface samples + N(0, sigma^2) noise
 boundary_udf        float32           (S, M)        exact unsigned distance of each query to the mesh
+uniform_points      float32           (U, 3)        query points uniform in the frame box [-0.5, 0.5]^3
+uniform_udf         float32           (U,)          exact unsigned distance of each uniform query (far-field
+                                                    check of validation and reconstruct; optional share of
+                                                    the training queries, ``data.uniform_fraction``);
+                                                    U = 0 only in hand-built entries (no far-field check)
 surface_points      float32           (P, 3)        dense area-weighted surface samples (evaluation)
 surface_fps         float32           (2048, 3)     farthest-point subset of surface_points (metrics)
+hull_voxels_packed  uint8             (ceil(R^3/8),) OPTIONAL (completion pairs): the voxel input of the hull
+                                                    alone (exterior faces by fullformer.geometry.interior),
+                                                    same frame, R and sampling as ``voxels_packed``; only in
+                                                    entries of shapes with an interior (fullformer/data/hulls.py)
 meta_json           str               ()            JSON: preset parameters, provenance, timing
 ==================  ================  ============  =====================================================
 """
@@ -37,7 +47,7 @@ import numpy as np
 from ..fileio import atomic_path, write_json_atomic
 from ..frame import FrameTransform
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SPLITS_FILE = "splits.json"
 SPLIT_NAMES = ("train", "val", "test")
 
@@ -57,11 +67,16 @@ _SCHEMA = {
     "sigmas": ("f", 1),
     "boundary_points": ("f", 3),
     "boundary_udf": ("f", 2),
+    "uniform_points": ("f", 2),
+    "uniform_udf": ("f", 1),
     "surface_points": ("f", 2),
     "surface_fps": ("f", 2),
     "meta_json": ("U", 0),
+    "hull_voxels_packed": ("u", 1),
 }
-CACHE_KEYS = tuple(_SCHEMA)
+# Optional keys: absent from older entries and from shapes without them; an entry is valid without them.
+OPTIONAL_KEYS = ("hull_voxels_packed",)
+CACHE_KEYS = tuple(k for k in _SCHEMA if k not in OPTIONAL_KEYS)
 
 
 class CacheError(ValueError):
@@ -87,6 +102,10 @@ class CacheEntry:
     boundary_udf: np.ndarray
     surface_points: np.ndarray
     surface_fps: np.ndarray
+    # defaults only so hand-built entries (tests of other stages) stay short; preprocessing always fills them
+    uniform_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.float32))
+    uniform_udf: np.ndarray = field(default_factory=lambda: np.zeros((0,), dtype=np.float32))
+    hull_voxels_packed: np.ndarray | None = None  # optional (see OPTIONAL_KEYS); None: not stored
     meta: dict = field(default_factory=dict)
     schema_version: int = SCHEMA_VERSION
 
@@ -138,6 +157,8 @@ def save_entry(path, entry: CacheEntry) -> None:
         if f.name == "meta":
             continue
         value = getattr(entry, f.name)
+        if value is None and f.name in OPTIONAL_KEYS:
+            continue
         kind, _ = _SCHEMA[f.name]
         if kind == "U":
             arrays[f.name] = np.array(str(value))
@@ -170,6 +191,11 @@ def load_entry(path, keys=None) -> CacheEntry | dict:
             if version != SCHEMA_VERSION:
                 raise CacheError(f"{path}: schema version {version}, expected {SCHEMA_VERSION}; re-run prep")
             wanted = CACHE_KEYS if keys is None else tuple(keys)
+            absent = [k for k in wanted if k not in data.files]
+            if absent:
+                raise CacheError(f"{path}: entry has no {absent}")
+            if keys is None:  # the optional keys the entry has
+                wanted += tuple(k for k in OPTIONAL_KEYS if k in data.files)
             raw = {k: data[k] for k in wanted}
     except CacheError:
         raise
@@ -184,9 +210,14 @@ def load_entry(path, keys=None) -> CacheEntry | dict:
     r = int(raw["voxel_resolution"])
     if raw["voxels_packed"].shape[0] != (r ** 3 + 7) // 8:
         raise CacheError(f"{path}: voxels_packed has {raw['voxels_packed'].shape[0]} bytes for R={r}")
+    if "hull_voxels_packed" in raw and raw["hull_voxels_packed"].shape != raw["voxels_packed"].shape:
+        raise CacheError(f"{path}: hull_voxels_packed has {raw['hull_voxels_packed'].shape[0]} bytes for R={r}")
     s = raw["sigmas"].shape[0]
     if raw["boundary_points"].shape[:1] != (s,) or raw["boundary_udf"].shape != raw["boundary_points"].shape[:2]:
         raise CacheError(f"{path}: boundary arrays do not match sigmas")
+    u = raw["uniform_points"]
+    if u.shape[1:] != (3,) or raw["uniform_udf"].shape != u.shape[:1]:
+        raise CacheError(f"{path}: uniform_points {u.shape} / uniform_udf {raw['uniform_udf'].shape} do not match")
     return CacheEntry(
         model_id=str(raw["model_id"]), synset=str(raw["synset"]), preset=str(raw["preset"]),
         seed=int(raw["seed"]), source_sha256=str(raw["source_sha256"]),
@@ -194,6 +225,8 @@ def load_entry(path, keys=None) -> CacheEntry | dict:
         input_points=raw["input_points"], voxel_resolution=r, voxels_packed=raw["voxels_packed"],
         sigmas=raw["sigmas"], boundary_points=raw["boundary_points"], boundary_udf=raw["boundary_udf"],
         surface_points=raw["surface_points"], surface_fps=raw["surface_fps"],
+        uniform_points=raw["uniform_points"], uniform_udf=raw["uniform_udf"],
+        hull_voxels_packed=raw.get("hull_voxels_packed"),
         meta=json.loads(str(raw["meta_json"])), schema_version=int(raw["schema_version"]),
     )
 

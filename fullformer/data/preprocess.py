@@ -6,7 +6,9 @@ For each shape (all in the toolkit frame, :mod:`fullformer.frame`):
 2. ``n_input_points`` area-weighted surface samples -> the (R, R, R) voxel input (nearest grid node of each);
 3. per sigma in ``sigmas``: ``n_boundary_per_sigma`` surface samples + N(0, sigma^2) noise = query points,
    with their exact unsigned distance to the mesh (:mod:`fullformer.geometry.udf`);
-4. ``n_surface_points`` dense surface samples for evaluation, and their ``n_fps`` farthest-point subset.
+4. ``n_uniform`` query points uniform in the frame box [-0.5, 0.5]^3 with their exact unsigned distance (the
+   far-field check: NDF's three sigmas leave most of the box without a query, see ``fullformer.farfield``);
+5. ``n_surface_points`` dense surface samples for evaluation, and their ``n_fps`` farthest-point subset.
 
 Randomness comes from one ``numpy.random.SeedSequence([seed, crc32(model_id)])`` split into independent
 streams per step, so an entry depends only on (mesh bytes, preset, seed, model id) -- not on the order or the
@@ -26,7 +28,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..config import config_to_dict, load_config
-from ..frame import normalize_mesh
+from ..frame import FRAME_HALF_EXTENT, normalize_mesh
 from ..geometry.sampling import SurfaceSampler, farthest_point_sample
 from ..geometry.udf import MeshDistance
 from ..geometry.voxel import voxelize_points
@@ -51,12 +53,13 @@ class PrepConfig:
     voxel_resolution: int = 32         # R: grid nodes per axis
     sigmas: tuple[float, ...] = (0.08, 0.02, 0.003)
     n_boundary_per_sigma: int = 20000  # query points (with exact UDF) per sigma
+    n_uniform: int = 20000             # query points uniform in the box (with exact UDF): far-field check
     n_surface_points: int = 20000      # dense surface samples (evaluation)
     n_fps: int = 2048                  # farthest-point subset of the surface samples (metrics)
 
     def __post_init__(self):
         self.sigmas = tuple(float(s) for s in self.sigmas)
-        for key in ("n_input_points", "n_boundary_per_sigma", "n_surface_points", "n_fps"):
+        for key in ("n_input_points", "n_boundary_per_sigma", "n_uniform", "n_surface_points", "n_fps"):
             if getattr(self, key) < 1:
                 raise ValueError(f"PrepConfig.{key} must be >= 1, got {getattr(self, key)}")
         if self.voxel_resolution < 2:
@@ -138,8 +141,9 @@ def preprocess_mesh(mesh_path, cfg: PrepConfig, seed: int = 0, model_id: str | N
     faces = np.asarray(mesh.faces, dtype=np.int64)
     clock.lap("load")
 
-    rng_input, rng_boundary, rng_surface, rng_fps = (
-        np.random.default_rng(s) for s in model_seed_sequence(seed, model_id).spawn(4))
+    # spawn(5)[:4] == spawn(4): adding the uniform stream left the older streams (and samples) unchanged
+    rng_input, rng_boundary, rng_surface, rng_fps, rng_uniform = (
+        np.random.default_rng(s) for s in model_seed_sequence(seed, model_id).spawn(5))
 
     # Voxel input from the float32 points we store, so the grid is exactly reproducible from the entry.
     sampler = SurfaceSampler(vertices, faces)
@@ -152,11 +156,16 @@ def preprocess_mesh(mesh_path, cfg: PrepConfig, seed: int = 0, model_id: str | N
     for i, sigma in enumerate(cfg.sigmas):
         surface = sampler.sample(n_q, rng_boundary)
         boundary[i] = surface + rng_boundary.normal(0.0, sigma, size=surface.shape)
+    half = FRAME_HALF_EXTENT
+    uniform = rng_uniform.uniform(-half, half, size=(cfg.n_uniform, 3)).astype(np.float32)
     clock.lap("boundary_sampling")
 
     # Distances of the stored (float32-rounded) query points, so every (point, udf) pair is consistent.
     distance = MeshDistance(vertices, faces, n_threads=n_threads)
-    boundary_udf = distance.distance(boundary.reshape(-1, 3).astype(np.float64)).reshape(len(cfg.sigmas), n_q)
+    queries = np.concatenate([boundary.reshape(-1, 3), uniform]).astype(np.float64)
+    all_udf = distance.distance(queries)
+    boundary_udf = all_udf[:boundary.shape[0] * n_q].reshape(len(cfg.sigmas), n_q)
+    uniform_udf = all_udf[boundary.shape[0] * n_q:]
     clock.lap("udf")
 
     surface_points = sampler.sample(cfg.n_surface_points, rng_surface).astype(np.float32)
@@ -185,6 +194,7 @@ def preprocess_mesh(mesh_path, cfg: PrepConfig, seed: int = 0, model_id: str | N
         frame_center=transform.center, frame_scale=transform.scale,
         input_points=input_points, voxel_resolution=cfg.voxel_resolution, voxels_packed=pack_voxels(occupancy),
         sigmas=np.asarray(cfg.sigmas, dtype=np.float32), boundary_points=boundary,
-        boundary_udf=boundary_udf.astype(np.float32), surface_points=surface_points, surface_fps=surface_fps,
+        boundary_udf=boundary_udf.astype(np.float32), uniform_points=uniform,
+        uniform_udf=uniform_udf.astype(np.float32), surface_points=surface_points, surface_fps=surface_fps,
         meta=meta,
     )

@@ -7,11 +7,14 @@
     item["points"]   # (M, 3) float32 query points, frame units
     item["udf"]      # (M,) float32 exact unsigned distance, frame units
     item["model_id"] # str
+    item["far_points"], item["far_udf"]  # (F, 3), (F,) only with n_far_points=F > 0: the first F cached
+                                         # uniform queries and their exact UDF (fixed: the far-field check)
 
-The M query points are drawn from the cached boundary samples, ``round(M * fraction)`` from each sigma
-(NDF's mix: 1% sigma 0.08, 49% sigma 0.02, 50% sigma 0.003), without replacement while a sigma has enough
-samples. They come grouped by sigma, in the cache's sigma order (the loss sums over points, so order does not
-matter). Every entry's header is checked when the dataset is built, so a bad file fails before training
+The M query points are drawn from the cached boundary samples, ``round(M * (1 - u) * fraction)`` from each
+sigma (``sigma_fractions``; NDF's mix: 1% sigma 0.08, 49% sigma 0.02, 50% sigma 0.003) and ``round(M * u)``
+from the cached uniform queries in the box (``uniform_fraction`` u, 0 in NDF), without replacement while a
+source has enough samples. They come grouped by source, sigmas first in the cache's order, then uniform (the
+loss sums over points, so order does not matter). Every entry's header is checked when the dataset is built, so a bad file fails before training
 starts with a :class:`~fullformer.data.cache.CacheError` naming it.
 """
 from __future__ import annotations
@@ -26,6 +29,8 @@ from torch.utils.data import Dataset
 from .cache import CACHE_KEYS, SCHEMA_VERSION, CacheError, entry_path, load_entry, read_splits, unpack_voxels
 
 ITEM_KEYS = ("voxels_packed", "voxel_resolution", "boundary_points", "boundary_udf", "model_id")
+UNIFORM_KEYS = ("uniform_points", "uniform_udf")
+NDF_SIGMA_FRACTIONS = (0.01, 0.49, 0.5)   # NDF's share per sigma (0.08, 0.02, 0.003)
 
 
 def split_counts(n_points: int, fractions) -> np.ndarray:
@@ -64,11 +69,14 @@ class UDFDataset(Dataset):
 
     cache_dir: folder of ``<id>.npz`` entries + ``splits.json``; split: train | val | test | all;
     n_points: M query points per item; sigma_fractions: share of each cached sigma (must match the number of
-    sigmas in the cache); seed: base seed of the per-item sampling; ids: explicit model ids (overrides split).
+    sigmas in the cache); uniform_fraction: share of the M drawn from the uniform queries in the box;
+    n_far_points: F fixed uniform queries added per item for the far-field check (0: none); seed: base seed
+    of the per-item sampling; ids: explicit model ids (overrides split).
     """
 
     def __init__(self, cache_dir, split: str = "train", n_points: int = 50000,
-                 sigma_fractions=(0.01, 0.49, 0.5), seed: int = 0, ids=None):
+                 sigma_fractions=NDF_SIGMA_FRACTIONS, seed: int = 0, ids=None, uniform_fraction: float = 0.0,
+                 n_far_points: int = 0):
         self.cache_dir = Path(cache_dir)
         if not self.cache_dir.is_dir():
             raise CacheError(f"{self.cache_dir}: cache folder not found")
@@ -88,7 +96,16 @@ class UDFDataset(Dataset):
         self.split = split
         self.n_points = int(n_points)
         self.sigma_fractions = tuple(float(f) for f in sigma_fractions)
-        self.counts = split_counts(self.n_points, self.sigma_fractions)
+        self.uniform_fraction = float(uniform_fraction)
+        if not 0.0 <= self.uniform_fraction <= 1.0:
+            raise ValueError(f"uniform_fraction must be in [0, 1], got {uniform_fraction}")
+        self.n_far_points = int(n_far_points)
+        if self.n_far_points < 0:
+            raise ValueError(f"n_far_points must be >= 0, got {n_far_points}")
+        split_counts(1, self.sigma_fractions)  # validates the fractions (non-negative, positive sum)
+        f = np.asarray(self.sigma_fractions) / sum(self.sigma_fractions)
+        # (S + 1,) points per source: the S sigmas, then the uniform queries
+        self.counts = split_counts(self.n_points, [*(f * (1.0 - self.uniform_fraction)), self.uniform_fraction])
         self.seed = int(seed)
         self.epoch = 0
         self.paths = [entry_path(self.cache_dir, i) for i in self.ids]
@@ -110,6 +127,11 @@ class UDFDataset(Dataset):
             bp, bu, vp = header["boundary_points"][0], header["boundary_udf"][0], header["voxels_packed"][0]
             if len(bp) != 3 or bp[0] != s or bp[2] != 3 or bu != bp[:2] or bp[1] < 1:
                 raise CacheError(f"{path}: boundary_points {bp} / boundary_udf {bu} do not match {s} sigmas")
+            need_uniform = max(self.n_far_points, 1 if self.uniform_fraction > 0 else 0)
+            n_uniform = header["uniform_points"][0][0]
+            if n_uniform < need_uniform:
+                raise CacheError(f"{path}: {n_uniform} uniform queries, {need_uniform} needed (far-field check "
+                                 f"n_far_points / uniform_fraction); re-run prep with a larger n_uniform")
             if vp != ((r ** 3 + 7) // 8,):
                 raise CacheError(f"{path}: voxels_packed has shape {vp}, expected ({(r ** 3 + 7) // 8},) for R={r}")
             if s != len(self.sigma_fractions):
@@ -130,18 +152,26 @@ class UDFDataset(Dataset):
         return len(self.ids)
 
     def __getitem__(self, index: int) -> dict:
-        data = load_entry(self.paths[index], keys=ITEM_KEYS)
+        with_uniform = self.counts[-1] > 0 or self.n_far_points > 0
+        data = load_entry(self.paths[index], keys=ITEM_KEYS + (UNIFORM_KEYS if with_uniform else ()))
         rng = np.random.default_rng([self.seed, self.epoch, int(index)])
+        sources = [(data["boundary_points"][s], data["boundary_udf"][s]) for s in range(len(self.counts) - 1)]
+        if self.counts[-1] > 0:
+            sources.append((data["uniform_points"], data["uniform_udf"]))
         points, udf = [], []
-        for s, k in enumerate(self.counts):
-            available = data["boundary_points"].shape[1]
+        for (src_points, src_udf), k in zip(sources, self.counts):
+            available = src_points.shape[0]
             pick = rng.choice(available, size=int(k), replace=bool(k > available))
-            points.append(data["boundary_points"][s, pick])
-            udf.append(data["boundary_udf"][s, pick])
+            points.append(src_points[pick])
+            udf.append(src_udf[pick])
         voxels = unpack_voxels(data["voxels_packed"], int(data["voxel_resolution"]))
-        return {
+        item = {
             "voxels": torch.from_numpy(voxels.astype(np.float32)),
             "points": torch.from_numpy(np.concatenate(points).astype(np.float32, copy=False)),
             "udf": torch.from_numpy(np.concatenate(udf).astype(np.float32, copy=False)),
             "model_id": str(data["model_id"]),
         }
+        if self.n_far_points:
+            item["far_points"] = torch.from_numpy(data["uniform_points"][:self.n_far_points].astype(np.float32))
+            item["far_udf"] = torch.from_numpy(data["uniform_udf"][:self.n_far_points].astype(np.float32))
+        return item

@@ -96,7 +96,14 @@ def spatial_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
 
 
 def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Row-wise exact distance (Q,) float64 from points (Q, 3) to triangles (Q, 3, 3), vectorised.
+    """Row-wise exact distance (Q,) float64 from points (Q, 3) to triangles (Q, 3, 3), vectorised
+    (the norm of ``points - point_triangle_closest(points, triangles)``)."""
+    p = np.asarray(points, dtype=np.float64)
+    return np.linalg.norm(p - point_triangle_closest(p, triangles), axis=1)
+
+
+def point_triangle_closest(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Row-wise closest points (Q, 3) float64 on triangles (Q, 3, 3) to points (Q, 3), vectorised.
 
     Closest point by Voronoi region of the triangle (vertex, edge or face; Ericson, *Real-Time Collision
     Detection*, 5.1.5), evaluated for all rows at once. Degenerate (zero-area) triangles are handled by the
@@ -148,7 +155,7 @@ def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.nda
     bad = ~np.isfinite(closest).all(axis=1)
     if bad.any():
         closest[bad] = _closest_on_edges(p[bad], a[bad], b[bad], c[bad])
-    return np.linalg.norm(p - closest, axis=1)
+    return closest
 
 
 def _closest_on_edges(p, a, b, c):
@@ -167,3 +174,33 @@ def _closest_on_edges(p, a, b, c):
             closer = d < best_d
             best[closer], best_d[closer] = q[closer], d[closer]
     return best
+
+
+def mesh_udf_fn(vertices: np.ndarray, faces: np.ndarray, n_threads: int = 0):
+    """The exact UDF of a mesh as a torch callable, for :func:`fullformer.mesh.mesh_from_udf` and
+    :func:`fullformer.extract.dense_point_cloud`: (N, 3) float tensor -> (N,) distances (same dtype/device),
+    differentiable: the gradient is the unit vector from the closest surface point to the query (float64
+    closest points, as :meth:`MeshDistance.distance`). vertices (V, 3), faces (F, 3) in the queries' units.
+    """
+    import torch
+
+    distance = MeshDistance(vertices, faces, n_threads=n_threads)
+
+    class _ExactUDF(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, x):
+            q = x.detach().cpu().double().numpy()
+            tri = distance.vertices[distance.faces[distance.closest_triangle(q)]]
+            offset = q - point_triangle_closest(q, tri)
+            d = np.linalg.norm(offset, axis=1)
+            # On the surface (d == 0) the UDF has no gradient; 0 there, as autograd does for |x| at 0.
+            direction = offset / np.maximum(d, 1e-300)[:, None]
+            ctx.save_for_backward(torch.from_numpy(direction).to(x.device, x.dtype))
+            return torch.from_numpy(d).to(x.device, x.dtype)
+
+        @staticmethod
+        def backward(ctx, grad_out):
+            (direction,) = ctx.saved_tensors
+            return grad_out[:, None] * direction
+
+    return _ExactUDF.apply

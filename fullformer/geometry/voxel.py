@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..frame import nearest_node_index, node_index_to_frame
+from ..frame import nearest_node_index
 
 
 def voxelize_points(points_frame: np.ndarray, resolution: int) -> np.ndarray:
@@ -26,9 +26,3 @@ def voxelize_points(points_frame: np.ndarray, resolution: int) -> np.ndarray:
 def occupied_node_indices(occupancy: np.ndarray) -> np.ndarray:
     """(R, R, R) bool -> (K, 3) int64 indices of the occupied nodes, sorted row-major (ix, iy, iz)."""
     return np.argwhere(np.asarray(occupancy, dtype=bool)).astype(np.int64)
-
-
-def occupied_node_coords(occupancy: np.ndarray) -> np.ndarray:
-    """(R, R, R) bool -> (K, 3) float64 frame coordinates of the occupied nodes."""
-    occupancy = np.asarray(occupancy, dtype=bool)
-    return node_index_to_frame(occupied_node_indices(occupancy), occupancy.shape[0])

@@ -25,6 +25,8 @@ import logging
 import numpy as np
 import torch
 
+from ..device import select_device
+
 logger = logging.getLogger(__name__)
 
 CD_VARIANT = "squared, sum of means"
@@ -55,14 +57,6 @@ def _augment(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     sq = (x * x).sum(-1, keepdim=True)
     one = torch.ones_like(sq)
     return torch.cat([x, sq, one], -1), torch.cat([-2.0 * x, one, sq], -1)
-
-
-def _resolve_device(device) -> torch.device:
-    if device is None or device == "auto":
-        from ..device import select_device
-
-        return select_device("auto")
-    return torch.device(device)
 
 
 def _check_sets(*sets):
@@ -150,7 +144,7 @@ def pairwise_chamfer(gen, ref, device="cpu", chunk: int | None = None, progress:
     Returns a float64 numpy array with ``out[i, j] = CD(gen[i], ref[j])`` (``CD_VARIANT``); the torch backend
     computes in float32, the kdtree backend in float64.
     """
-    device = _resolve_device(device)
+    device = select_device(device or "auto")
     if _pick_backend(backend, device) == "kdtree":
         g, r = _as_numpy_set(gen), _as_numpy_set(ref)
         return _one_sided_kdtree(g, r, progress, "chamfer gen->ref") + \
@@ -170,7 +164,7 @@ def self_pairwise_chamfer(clouds, device="cpu", chunk: int | None = None, progre
                           backend: str = "auto") -> np.ndarray:
     """(N, N) symmetric Chamfer matrix of one set (N, P, 3) with a zero diagonal (CD(x, x) = 0 exactly);
     the torch backend computes only the N(N-1)/2 upper pairs."""
-    device = _resolve_device(device)
+    device = select_device(device or "auto")
     if _pick_backend(backend, device) == "kdtree":
         c = _as_numpy_set(clouds)
         one = _one_sided_kdtree(c, c, progress, "chamfer (self)")

@@ -122,9 +122,9 @@ def pairwise_emd(gen, ref, method: str = "sinkhorn", cost: str = "euclidean", de
         for k in it:
             vals[k] = emd_exact(gen[gi[k]], ref[rj[k]], cost)
     elif method == "sinkhorn":
-        from .chamfer import _resolve_device
+        from ..device import select_device
 
-        dev = _resolve_device(device)
+        dev = select_device(device or "auto")
         p = gen.shape[1]
         chunk = chunk or max(1, ((1 << 30) if dev.type == "cuda" else (16 << 20)) // (4 * 4 * p * p))
         tg = torch.as_tensor(gen, device=dev)

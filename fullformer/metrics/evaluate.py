@@ -74,17 +74,48 @@ def _is_cache_dir(folder: Path) -> bool:
     return False
 
 
-def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None = None) -> dict:
-    """Load a set of clouds. Returns {"names": [..], "clouds": (B, n_points, 3) float32, "source": str,
-    "kind": "folder"|"cache", "resampled": int, "failures": [{"file", "error"}]}.
+def is_array_file(path) -> bool:
+    """True when ``path`` is one array file of clouds (N, P, 3) (another method's samples), not a folder."""
+    from ..cloudio import ARRAY_SUFFIXES
 
-    Raises ValueError naming the folder when it holds no usable cloud."""
+    p = Path(path)
+    return p.is_file() and p.suffix.lower() in ARRAY_SUFFIXES
+
+
+def _load_array_set(path: Path, n_points: int, seed: int, key: str | None) -> dict:
+    """One array file (B, P, 3) -> the :func:`load_cloud_set` dict; clouds named ``<stem>[i]``."""
+    from ..cloudio import load_cloud_array
+    from ..meshio import MeshError
+
+    try:
+        arr = load_cloud_array(path, key=key)
+    except MeshError as exc:
+        raise ValueError(str(exc)) from exc
+    resampled = 0
+    if arr.shape[1] != n_points:
+        resampled = len(arr)
+        arr = np.stack([resample_cloud(c, n_points, np.random.default_rng([seed, i])) for i, c in enumerate(arr)])
+    return {"names": [f"{path.stem}[{i}]" for i in range(len(arr))], "clouds": arr.astype(np.float32),
+            "source": str(path) + (f":{key}" if key else ""), "kind": "array", "resampled": resampled,
+            "failures": []}
+
+
+def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None = None,
+                   key: str | None = None) -> dict:
+    """Load a set of clouds. Returns {"names": [..], "clouds": (B, n_points, 3) float32, "source": str,
+    "kind": "folder"|"cache"|"array", "resampled": int, "failures": [{"file", "error"}]}.
+
+    ``path`` may also be one array file (B, P, 3) (``.npy``, ``.npz``, ``.h5``; ``key``: npz array or HDF5
+    dataset, see :func:`fullformer.cloudio.load_cloud_array`). Raises ValueError naming the folder or file
+    when it holds no usable cloud."""
     from ..data.cache import CacheError, load_entry, read_splits
     from ..meshio import MeshError, read_points
 
     folder = Path(path)
+    if is_array_file(folder):
+        return _load_array_set(folder, n_points, seed, key)
     if not folder.is_dir():
-        raise ValueError(f"{folder}: not a folder of point clouds")
+        raise ValueError(f"{folder}: not a folder of point clouds nor an array file (.npy/.npz/.h5 of (N, P, 3))")
     kind = "cache" if _is_cache_dir(folder) else "folder"
     if kind == "cache":
         if split is not None:
@@ -232,10 +263,11 @@ def _seed_list(seeds) -> list[int] | None:
     return [int(s) for s in seeds]
 
 
-def evaluate(generated, reference, out_dir, frame: str = "none", n_points: int = 2048, emd: bool = False,
+def evaluate(generated, reference, out_dir, frame: str | None = "none", n_points: int = 2048, emd: bool = False,
              seeds=None, device="auto", interior: bool = True, split: str | None = None,
              cache_dir=None, seed: int = 0, emd_method: str = "auto", n_interior: int = DEFAULT_N_INTERIOR,
-             chunk: int | None = None, backend: str = "auto", progress: bool = True) -> dict:
+             chunk: int | None = None, backend: str = "auto", progress: bool = True,
+             generated_key: str | None = None, reference_key: str | None = None) -> dict:
     """Evaluate ``generated`` against ``reference`` (folders or caches, see the module docstring).
 
     frame: "none" | "bbox_unit" | "bbox_pm1" (applied to both sets). seeds: None, K, or a list of seeds for
@@ -244,11 +276,24 @@ def evaluate(generated, reference, out_dir, frame: str = "none", n_points: int =
     ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact for <= 256 points, else the
     APPROXIMATE Sinkhorn), "exact" or "sinkhorn". backend: Chamfer backend ("auto": kdtree on CPU, torch on
     CUDA; see :mod:`.chamfer`). Returns the dict written to ``out_dir/metrics.json``.
+
+    Either set may be one array file (N, P, 3) as other methods write their samples (``generated_key`` /
+    ``reference_key`` pick the npz array or HDF5 dataset). Such a file carries no frame, so ``frame=None``
+    (the CLI's default) is refused for it: the caller must say how both sets are normalised.
     """
     from ..provenance import provenance
-    from .chamfer import _resolve_device
+    from ..device import select_device
     from .emd import emd_variant, pairwise_emd
 
+    if frame is None:
+        arrays = [str(p) for p in (generated, reference) if is_array_file(p)]
+        if arrays:
+            # Another method's samples may be in its own frame (DPM: per-shape bbox in [-1, 1]); scoring them
+            # against toolkit-frame clouds without saying so would give numbers off by large factors.
+            raise ValueError(f"{', '.join(arrays)}: an array of clouds carries no frame; choose --frame: none (both "
+                             "sets already in the toolkit frame [-0.5, 0.5]), bbox_unit (each cloud's bbox centred, "
+                             "longest side 1) or bbox_pm1 (DPM's shape_bbox, [-1, 1])")
+        frame = "none"
     if frame not in FRAMES:
         raise ValueError(f"unknown frame {frame!r}; choose one of {FRAMES}")
     t0 = time.time()
@@ -258,11 +303,11 @@ def evaluate(generated, reference, out_dir, frame: str = "none", n_points: int =
         cache_dir = out_dir.resolve().parent / ".metric_cache"
     elif cache_dir is False:
         cache_dir = None
-    dev = _resolve_device(device)
+    dev = select_device(device or "auto")
     seed_list = _seed_list(seeds)
 
-    gen_set = load_cloud_set(generated, n_points, seed, split=split)
-    ref_set = load_cloud_set(reference, n_points, seed, split=split)
+    gen_set = load_cloud_set(generated, n_points, seed, split=split, key=generated_key)
+    ref_set = load_cloud_set(reference, n_points, seed, split=split, key=reference_key)
     gen = apply_frame(gen_set["clouds"], frame)
     ref = apply_frame(ref_set["clouds"], frame)
     G, R = len(gen), len(ref)

@@ -14,15 +14,17 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..frame import FRAME_HALF_EXTENT, grid_node_coords
+
 JSD_RESOLUTION = 28
 
 
 @lru_cache(maxsize=4)
 def sphere_grid(resolution: int = JSD_RESOLUTION) -> np.ndarray:
-    """(K, 3) grid points ``i / (resolution - 1) - 0.5`` with norm <= 0.5."""
-    c = np.arange(resolution) / (resolution - 1) - 0.5
+    """(K, 3) grid points ``i / (resolution - 1) - 0.5`` (the frame's grid nodes) with norm <= 0.5."""
+    c = grid_node_coords(resolution)
     g = np.stack(np.meshgrid(c, c, c, indexing="ij"), axis=-1).reshape(-1, 3)
-    return g[np.linalg.norm(g, axis=1) <= 0.5]
+    return g[np.linalg.norm(g, axis=1) <= FRAME_HALF_EXTENT]
 
 
 @lru_cache(maxsize=4)

@@ -13,9 +13,6 @@ Conventions of the published table (as far as the paper states them):
 """
 from __future__ import annotations
 
-PAPER_JSD_SCALE_STATED = 1e-1  # caption of tab:quant, as printed
-REPORT_JSD_SCALE = 1e2  # how our reports print JSD (PointFlow convention)
-
 _FULLFORMER = {
     "ShapeNet Cars": (1.13, 29.72, 2.29),
     "ShapeNet Planes": (0.92, 37.37, 0.83),

@@ -83,6 +83,7 @@ class CausalSelfAttention(nn.Module):
     def __init__(self, cfg: GPTModelConfig, layer_index: int):
         super().__init__()
         self.n_head, self.n_embd, self.layer_index = cfg.n_head, cfg.n_embd, layer_index
+        self.causal = True  # False: bidirectional (the completion model's hull encoder, models/completion.py)
         self.qkv = nn.Linear(cfg.n_embd, 3 * cfg.n_embd, bias=cfg.bias)
         self.proj = nn.Linear(cfg.n_embd, cfg.n_embd, bias=cfg.bias)
         self.dropout = cfg.dropout
@@ -93,7 +94,7 @@ class CausalSelfAttention(nn.Module):
         b, t, c = x.shape
         q, k, v = self.qkv(x).split(self.n_embd, dim=2)
         q, k, v = (z.view(b, t, self.n_head, c // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, H, T, D)
-        mask, causal = None, True
+        mask, causal = None, self.causal
         if cache is not None:
             past = cache.length
             cache.k[self.layer_index, :, :, past:past + t] = k
@@ -167,15 +168,17 @@ class GPT(nn.Module):
             dtype = (torch.get_autocast_dtype(device.type) if torch.is_autocast_enabled(device.type) else p.dtype)
         return KVCache(self.cfg, batch_size, max_len or self.cfg.block_size, device, dtype)
 
-    def forward(self, idx: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+    def forward(self, idx: torch.Tensor, cache: KVCache | None = None, extra: torch.Tensor | None = None) -> torch.Tensor:
         """idx: (B, T) token ids -> logits (B, T, vocab_size). With ``cache``, idx continues the cached prefix
-        (positions ``cache.length ..``) and the cache is extended by T."""
+        (positions ``cache.length ..``) and the cache is extended by T. ``extra`` (B or 1, T, n_embd): added to
+        the input embeddings (the completion model's per-position hull condition)."""
         b, t = idx.shape
         start = cache.length if cache is not None else 0
         if start + t > self.cfg.block_size or (cache is not None and start + t > cache.max_len):
             raise ValueError(f"sequence of {start + t} tokens exceeds the context of {self.cfg.block_size}")
         pos = torch.arange(start, start + t, device=idx.device)
-        x = self.drop(self.tok_emb(idx) + self.pos_emb(pos))
+        x = self.tok_emb(idx) + self.pos_emb(pos)
+        x = self.drop(x if extra is None else x + extra)
         for block in self.blocks:
             x = block(x, cache)
         if cache is not None:

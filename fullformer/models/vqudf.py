@@ -18,16 +18,16 @@ Loss (:func:`udf_loss`): the paper's squared UDF error, with predictions and tar
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Optional
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..train.loop import TrainConfig
 from .decoder import NDF_OFFSET_GRID_UNITS, ImplicitUDFDecoder
 from .ifnet import ALL_SCALES, NDF_CHANNELS, IFNetEncoder
-from .quantizer import VectorQuantizer
+from .quantizer import INIT_MODES, VectorQuantizer
+from .ranges import RangeError, check, check_each
 
 RESAMPLE_MODES = ("trilinear", "area")
 
@@ -38,6 +38,15 @@ class EncoderConfig:
     scales: list[int] = field(default_factory=lambda: list(ALL_SCALES))      # 0 = input ... 6 = last stage
     resample: str = "trilinear"  # trilinear (paper) | area (average-pool when shrinking: less aliasing)
 
+    def __post_init__(self):
+        if len(self.channels) != len(NDF_CHANNELS):
+            raise RangeError("channels", self.channels, f"{len(NDF_CHANNELS)} integers >= 1 (conv_in + 5 stages)")
+        check_each("channels", self.channels, ge=1)
+        if not self.scales or len(set(self.scales)) != len(self.scales):
+            raise RangeError("scales", self.scales, f"distinct indices in {ALL_SCALES}")
+        check_each("scales", self.scales, choices=ALL_SCALES)
+        check("resample", self.resample, choices=RESAMPLE_MODES)
+
 
 @dataclass
 class QuantizerConfig:
@@ -46,13 +55,40 @@ class QuantizerConfig:
     beta: float = 0.25            # commitment weight, on the encoder term
     init: str = "kmeans"          # kmeans | data | random (random = taming's uniform init)
     kmeans_iters: int = 10
+    # k-means / data init waits until this many encoder outputs are gathered (over several batches;
+    # 0: 2 x codebook_size) ...
+    init_vectors: int = 0
+    # ... for at most this many training calls; then it runs on what it has (>= codebook_size vectors)
+    # or keeps the random init, with a logged warning either way
+    init_max_batches: int = 64
     ema: bool = False             # EMA codebook updates instead of the codebook loss
     ema_decay: float = 0.99
     restart_dead: bool = True     # restart codes unused for restart_every steps from recent encoder outputs
     restart_every: int = 20
     dead_threshold: float = 1.0
-    buffer_size: int = 16384      # recent encoder outputs kept as restart candidates
+    buffer_size: int = 16384      # recent encoder outputs kept (restart candidates, the init's sample)
     l2_normalize: bool = False
+
+    def __post_init__(self):
+        check("codebook_size", self.codebook_size, ge=1, allowed="an integer >= 1")
+        check("code_dim", self.code_dim, ge=1, allowed="an integer >= 1")
+        check("beta", self.beta, ge=0.0)
+        check("init", self.init, choices=INIT_MODES)
+        check("kmeans_iters", self.kmeans_iters, ge=0, allowed="an integer >= 0")
+        check("init_vectors", self.init_vectors, ge=0, allowed="an integer >= 0 (0: 2 x codebook_size)")
+        check("init_max_batches", self.init_max_batches, ge=1, allowed="an integer >= 1")
+        check("ema_decay", self.ema_decay, gt=0.0, lt=1.0)
+        check("restart_every", self.restart_every, ge=0, allowed="an integer >= 0")
+        check("dead_threshold", self.dead_threshold, ge=0.0)
+        check("buffer_size", self.buffer_size, ge=1, allowed="an integer >= 1")
+        if self.init != "random" and self.buffer_size < self.min_init_vectors:
+            raise RangeError("buffer_size", self.buffer_size,
+                             f">= the {self.min_init_vectors} vectors the {self.init} init gathers "
+                             "(quantizer.init_vectors, default 2 x codebook_size)")
+
+    @property
+    def min_init_vectors(self) -> int:
+        return self.init_vectors or 2 * self.codebook_size
 
 
 @dataclass
@@ -62,14 +98,24 @@ class DecoderConfig:
     use_point_coords: bool = True
     relu_passthrough_grad: bool = True  # train-time straight-through gradient of the output ReLU
 
+    def __post_init__(self):
+        check_each("hidden", self.hidden, ge=1)
+        check("offset_grid_units", self.offset_grid_units, ge=0.0, le=1.0)
+
 
 @dataclass
 class ModelConfig:
-    input_resolution: int = 256   # R
+    # R: None = the cache's voxel resolution (declared once, by the preprocessing preset); a number must
+    # match the cache (checked before training)
+    input_resolution: Optional[int] = None
     grid_size: int = 16           # K
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     quantizer: QuantizerConfig = field(default_factory=QuantizerConfig)
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
+
+    def __post_init__(self):
+        check("input_resolution", self.input_resolution, ge=2, allowed="an integer >= 2, or null (from the cache)")
+        check("grid_size", self.grid_size, ge=2, allowed="an integer >= 2")
 
 
 @dataclass
@@ -79,20 +125,28 @@ class LossConfig:
     reduction: str = "sum"        # sum (the paper's ||.||^2, NDF) | mean over query points; then batch mean
     vq_weight: float = 1.0
 
+    def __post_init__(self):
+        check("kind", self.kind, choices=("l2", "l1"))
+        check("clamp", self.clamp, ge=0.0, allowed=">= 0 (0: off)")
+        check("reduction", self.reduction, choices=("sum", "mean"))
+        check("vq_weight", self.vq_weight, ge=0.0)
+
 
 @dataclass
 class DataConfig:
     n_points: int = 10000         # query points per shape per step (drawn from the cached boundary samples)
     val_n_points: int = 10000
+    # share of each cached sigma (0.08, 0.02, 0.003) among the near-surface queries: NDF's 1% / 49% / 50%
+    sigma_fractions: list[float] = field(default_factory=lambda: [0.01, 0.49, 0.5])
+    uniform_fraction: float = 0.0  # share of the queries drawn uniform in the box (cache uniform_*); NDF: 0
+    val_far_points: int = 10000   # uniform queries per val shape for the far-field check (0: off)
 
-
-@dataclass
-class VQUDFConfig:
-    preset_dir: ClassVar[str] = "vqudf"
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    def __post_init__(self):
+        check("n_points", self.n_points, ge=1, allowed="an integer >= 1")
+        check("val_n_points", self.val_n_points, ge=1, allowed="an integer >= 1")
+        check_each("sigma_fractions", self.sigma_fractions, ge=0.0, le=1.0)
+        check("uniform_fraction", self.uniform_fraction, ge=0.0, le=1.0)
+        check("val_far_points", self.val_far_points, ge=0, allowed="an integer >= 0 (0: off)")
 
 
 def udf_loss(pred: torch.Tensor, target: torch.Tensor, cfg: LossConfig) -> torch.Tensor:
@@ -118,10 +172,9 @@ class VQUDF(nn.Module):
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        if cfg.encoder.resample not in RESAMPLE_MODES:
-            raise ValueError(f"model.encoder.resample must be one of {RESAMPLE_MODES}, got {cfg.encoder.resample!r}")
-        if cfg.grid_size < 2 or cfg.input_resolution < 2:
-            raise ValueError("model.grid_size and model.input_resolution must be >= 2")
+        if cfg.input_resolution is None:
+            raise ValueError("model.input_resolution is not set: take it from the cache "
+                             "(fullformer.runs.resolve_input_resolution) before building the model")
         self.cfg = cfg
         q = cfg.quantizer
         self.encoder = IFNetEncoder(cfg.encoder.channels, cfg.encoder.scales)
@@ -185,23 +238,3 @@ class VQUDF(nn.Module):
         z_q, indices, vq_loss, stats = self.quantize(z_e)
         return {"udf": self.udf(z_q, points), "vq_loss": vq_loss, "indices": indices, "z_q": z_q, "z_e": z_e,
                 "stats": stats}
-
-
-def build_vqudf(cfg: VQUDFConfig | ModelConfig) -> VQUDF:
-    return VQUDF(cfg.model if isinstance(cfg, VQUDFConfig) else cfg)
-
-
-def load_vqudf(run_dir_or_ckpt, device="cpu"):
-    """A VQUDF run folder (its ``checkpoints/last.pt``) or a checkpoint path -> (model.eval(), cfg, sha256)."""
-    from ..config import load_config
-    from ..train.checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint, resolve_checkpoint
-
-    path = resolve_checkpoint(run_dir_or_ckpt)
-    ckpt = load_checkpoint(path, map_location="cpu", kind="vqudf")
-    cfg = load_config(VQUDFConfig, ckpt["config"])
-    model = VQUDF(cfg.model)
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: model weights do not match its config ({exc})") from exc
-    return model.to(device).eval(), cfg, checkpoint_sha256(path)

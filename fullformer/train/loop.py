@@ -36,7 +36,7 @@ import logging
 import math
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -46,6 +46,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
 from .. import device as devmod
+from ..config import TrainConfig  # the train: section (lives in config.py so models/ need not import train/)
 from ..fileio import atomic_path, write_json_atomic
 from ..provenance import provenance
 from . import checkpoint as ckptmod
@@ -58,29 +59,6 @@ RESUME_MUTABLE_KEYS = frozenset({
     "train.max_steps", "train.max_minutes", "train.val_every", "train.val_max_batches", "train.checkpoint_every",
     "train.keep_checkpoint_every", "train.log_every", "train.progress", "train.num_workers", "train.device",
 })
-
-
-@dataclass
-class TrainConfig:
-    """The ``train:`` section shared by every model config (nest it as ``train: TrainConfig``)."""
-
-    lr: float = 1e-4
-    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
-    weight_decay: float = 0.0
-    batch_size: int = 4
-    grad_clip: float = 1.0            # max global grad norm; 0 disables clipping
-    max_steps: int = 1000             # optimizer steps (the CLI's --max-steps overrides)
-    max_minutes: Optional[float] = None  # wall-clock budget; a checkpoint is written when it runs out
-    val_every: int = 200              # steps between validations (0: only at the end)
-    val_max_batches: int = 0          # 0: the whole val split
-    checkpoint_every: int = 200       # steps between writes of checkpoints/last.pt (and at the end)
-    keep_checkpoint_every: int = 0    # also keep checkpoints/step-N.pt every N steps (0: never)
-    log_every: int = 10               # steps per log.csv row (metrics averaged over those steps)
-    seed: int = 0
-    num_workers: int = 0
-    amp: str = "auto"                 # auto | off | bf16 | fp16 (CUDA only; CPU always runs fp32)
-    device: str = "auto"              # auto | cpu | cuda | cuda:N
-    progress: bool = True             # tqdm progress bar
 
 
 class TrainTask:

@@ -1,8 +1,12 @@
 """Training VQUDF with the shared loop: the task (datasets, loss, codebook-usage hooks) and `train_vqudf`.
 
 Data: ``fullformer.data.udf_dataset.UDFDataset`` over a preprocessing cache (``CACHE/<id>.npz`` +
-``splits.json``); every step draws ``data.n_points`` query points per shape from the cached boundary samples.
-The cache is checked before training starts (readable entries, voxel resolution == model input resolution).
+``splits.json``); every step draws ``data.n_points`` query points per shape from the cached boundary samples
+(``data.sigma_fractions``) and uniform queries in the box (``data.uniform_fraction``). The cache is checked
+before training starts (readable entries, voxel resolution == model input resolution).
+
+Validation also runs the far-field check (:mod:`fullformer.farfield`) on ``data.val_far_points`` cached
+uniform queries per val shape: ``far_false_rate`` and ``far_false_share`` in the run log and the curves.
 """
 from __future__ import annotations
 
@@ -11,8 +15,11 @@ import json
 import logging
 from pathlib import Path
 
+import torch
+
 from ..config import ConfigError, config_to_dict, load_config
 from ..data.cache import CacheError, entry_path, load_entry, read_splits
+from ..farfield import FAR_KEYS, far_field_counts, rates_from_counts
 from ..models.vqudf import VQUDF, VQUDFConfig, udf_loss
 from .loop import TrainTask, run_training, seed_everything
 
@@ -42,11 +49,12 @@ def check_cache(cache_dir, input_resolution: int, splits=("train", "val")) -> di
 
 
 class VQUDFTask(TrainTask):
-    """VQUDF on a UDF cache. Logged metrics: udf_loss, vq_loss, perplexity, batch_usage, restarted; per epoch:
+    """VQUDF on a UDF cache. Logged metrics: udf_loss, vq_loss, perplexity, batch_usage, restarted; in
+    validation also far_false_rate, far_false_share (per-batch rates, averaged over the val batches); per epoch:
     codebook_usage (fraction of codes used over the epoch), codes_used, perplexity."""
 
     kind = "vqudf"
-    curve_keys = ("udf_loss", "vq_loss", "perplexity", "codebook_usage")
+    curve_keys = ("udf_loss", "vq_loss", "perplexity", "codebook_usage") + FAR_KEYS
 
     def __init__(self, cfg: VQUDFConfig, cache_dir):
         self.cfg, self.cache_dir = cfg, Path(cache_dir)
@@ -58,10 +66,13 @@ class VQUDFTask(TrainTask):
         seed_everything(cfg.train.seed)  # same initial weights on every run with this seed
         self.model = VQUDF(cfg.model)
 
-    def _dataset(self, split: str, n_points: int, seed: int):
+    def _dataset(self, split: str, n_points: int, seed: int, n_far_points: int = 0):
         from ..data.udf_dataset import UDFDataset
 
-        return UDFDataset(self.cache_dir, split=split, n_points=n_points, seed=seed)
+        d = self.cfg.data
+        return UDFDataset(self.cache_dir, split=split, n_points=n_points, seed=seed,
+                          sigma_fractions=d.sigma_fractions, uniform_fraction=d.uniform_fraction,
+                          n_far_points=n_far_points)
 
     def train_dataset(self):
         return self._dataset("train", self.cfg.data.n_points, self.cfg.train.seed)
@@ -69,15 +80,21 @@ class VQUDFTask(TrainTask):
     def val_dataset(self):
         if not self.split_ids.get("val"):
             return None
-        return self._dataset("val", self.cfg.data.val_n_points, self.cfg.train.seed + 1)
+        return self._dataset("val", self.cfg.data.val_n_points, self.cfg.train.seed + 1,
+                             n_far_points=self.cfg.data.val_far_points)
 
     def loss(self, model, batch):
         out = model(batch["voxels"], batch["points"])
         rec = udf_loss(out["udf"], batch["udf"], self.cfg.loss)
         loss = rec + self.cfg.loss.vq_weight * out["vq_loss"]
         s = out["stats"]
-        return loss, {"udf_loss": float(rec.detach()), "vq_loss": float(out["vq_loss"].detach()),
-                      "perplexity": s["perplexity"], "batch_usage": s["batch_usage"], "restarted": s["restarted"]}
+        metrics = {"udf_loss": float(rec.detach()), "vq_loss": float(out["vq_loss"].detach()),
+                   "perplexity": s["perplexity"], "batch_usage": s["batch_usage"], "restarted": s["restarted"]}
+        if "far_points" in batch:  # validation batches only (val_dataset adds them)
+            with torch.no_grad():
+                far_pred = getattr(model, "module", model).udf(out["z_q"], batch["far_points"])
+            metrics.update(rates_from_counts(far_field_counts(far_pred, batch["far_udf"])))
+        return loss, metrics
 
     def on_epoch_end(self, epoch, ctx):
         q = getattr(ctx.model, "module", ctx.model).quantizer

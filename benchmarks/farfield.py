@@ -1,0 +1,185 @@
+"""VQUDF's far field (issue 19): false-surface rate during training and reconstruction Chamfer on test cars.
+
+    python benchmarks/farfield.py --quick                      # < 60 s: 8 cars, 60 steps, two candidates
+    python benchmarks/farfield.py --cars 480 --steps 21000     # the acceptance run (hours on 2 cores)
+    python benchmarks/farfield.py --cars 40 --steps 3000 --candidates ndf,uniform10 --out runs/farfield/c40
+
+Pipeline: ``--cars`` synthetic cars -> the cars with an interior (the synthetic ground-truth label stands in
+for the Blender filter, which the curation benchmarks measure) -> seeded 70/20/10 split
+(``curation.split.split_ids``) -> ``cpu_small`` preprocessing (cache reused when valid) -> one VQUDF run per
+candidate (``cpu-small`` preset + the candidate's overrides, a step budget, validation every ``--val-every``
+steps logging ``far_false_rate`` / ``far_false_share``) -> reconstruction of ``--test-cars`` test cars.
+
+Printed table, one row per candidate: the largest far_false_rate at any validation after the first 10% of
+the steps (acceptance: <= 0.3%), the last one, the last far_false_share, and the median / max
+reconstruction Chamfer (toolkit frame, squared, 2048 points; acceptance <= 1.5e-3) with the reconstructions'
+far-field stats and the extraction guard's drops. ``--json`` writes the rows.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import statistics
+import sys
+import time
+from pathlib import Path
+
+# Run as a script, this folder is sys.path[0], and benchmarks/curation.py would shadow the curation package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+# candidate -> VQUDF overrides on top of the preset (the causes issue 19 lists)
+CANDIDATES = {
+    "ndf": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.01,0.49,0.5]"],  # the paper's sampling
+    "uniform10": ["data.uniform_fraction=0.1"],                      # 10% of queries uniform in the box
+    "sigma08x20": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.2,0.4,0.4]"],  # more wide-sigma
+    "nopass": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.01,0.49,0.5]",
+               "model.decoder.relu_passthrough_grad=false"],        # plain ReLU gradient at the output
+    "noclamp": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.01,0.49,0.5]", "loss.clamp=0"],
+    "uniform10_noclamp": ["data.uniform_fraction=0.1", "loss.clamp=0"],
+}
+FAR_LIMIT = 0.003     # acceptance: false-surface rate of far queries after the first 10% of training
+CD_LIMIT = 1.5e-3     # acceptance: reconstruction Chamfer on test cars (frame units^2)
+
+
+def build_cache(root: Path, n_cars: int, seed: int, progress: bool) -> dict:
+    """Synthetic cars -> interior cars -> split -> cpu_small cache under ``root``; returns the split ids."""
+    from curation.split import split_ids
+    from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
+    from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
+    from fullformer.meshio import file_sha256
+    from fullformer.synth import write_synthetic_shapenet
+
+    shapes = root / "shapenet"
+    labels = shapes / "synth_labels.csv"
+    if not labels.exists() or sum(1 for _ in open(labels)) - 1 != n_cars:
+        write_synthetic_shapenet(shapes, n_cars=n_cars, seed=seed, progress=progress)
+    with open(labels) as fh:
+        rows = [r for r in csv.DictReader(fh) if r["family"] == "car" and r["has_interior"] == "1"]
+    paths = {r["id"]: shapes / r["synset"] / r["id"] / "models" / "model_normalized.obj" for r in rows}
+    splits = split_ids(sorted(paths), seed=seed)
+    cache = root / "cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    prep = load_prep_config("cpu_small")
+    tag = preset_tag(prep)
+    t0 = time.time()
+    made = 0
+    for mid, path in sorted(paths.items()):
+        if entry_status(entry_path(cache, mid), file_sha256(path), tag, seed) != "valid":
+            save_entry(entry_path(cache, mid), preprocess_mesh(path, prep, seed=seed, model_id=mid, n_threads=1))
+            made += 1
+    write_splits(cache, splits)
+    return {"cache": cache, "splits": splits, "n_curated": len(paths), "prep_new": made,
+            "prep_s": round(time.time() - t0, 1)}
+
+
+def far_series(run_dir: Path) -> list[tuple[int, float, float]]:
+    """(step, far_false_rate, far_false_share) of every validation in ``RUN/log.csv``."""
+    out = []
+    with open(run_dir / "log.csv") as fh:
+        for row in csv.DictReader(fh):
+            if row.get("split") == "val" and row.get("far_false_rate") not in (None, ""):
+                out.append((int(row["step"]), float(row["far_false_rate"]), float(row["far_false_share"])))
+    return out
+
+
+def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int, test_ids: list[str],
+                  recon_points: int, extract_rounds: int, extra: list[str]) -> dict:
+    from fullformer.reconstruct import reconstruct
+    from fullformer.train.vqudf_task import train_vqudf
+
+    run_dir = out / "runs" / name
+    overrides = CANDIDATES[name] + [f"train.val_every={val_every}", "train.progress=false",
+                                    f"train.checkpoint_every={max(val_every, 100)}", "train.num_workers=0",
+                                    "train.device=cpu"] + list(extra)
+    t0 = time.time()
+    resume = (run_dir / "checkpoints" / "last.pt").exists()
+    summary = train_vqudf("cpu-small", cache, run_dir, max_steps=steps, resume=resume, overrides=overrides)
+    train_s = time.time() - t0
+    series = far_series(run_dir)
+    after = [r for s, r, _ in series if s > 0.1 * steps]
+    recon = []
+    for mid in test_ids:
+        res = reconstruct(run_dir, cache / f"{mid}.npz", out / "recon" / name / f"{mid}.ply", n_points=recon_points,
+                          device="cpu", max_rounds=extract_rounds)
+        recon.append(res)
+    cds = [r["chamfer"] for r in recon if r["chamfer"] == r["chamfer"]]
+    ff = [r["far_field"] for r in recon if r.get("far_field")]
+    dropped = [r.get("guard", {}).get("dropped", 0) for r in recon]
+    return {
+        "candidate": name, "steps": summary.get("step", steps), "train_s": round(train_s, 1),
+        "far_max_after_10pct": max(after) if after else None, "far_last": series[-1][1] if series else None,
+        "far_share_last": series[-1][2] if series else None, "far_series": series,
+        "cd_median": statistics.median(cds) if cds else None, "cd_max": max(cds) if cds else None,
+        "recon_far_rate_max": max(f["far_false_rate"] for f in ff) if ff else None,
+        "recon_guard_dropped": sum(dropped), "n_test": len(recon),
+        "pass": bool(after and max(after) <= FAR_LIMIT and cds and max(cds) <= CD_LIMIT),
+    }
+
+
+def _fmt(v, spec):
+    return "-" if v is None else format(v, spec)
+
+
+def print_table(rows: list[dict], header: dict) -> None:
+    print(f"# far field: {header}")
+    print(f"{'candidate':<18} {'steps':>6} {'train_s':>8} {'far_max>10%':>11} {'far_last':>9} {'far_share':>9} "
+          f"{'CD_median':>10} {'CD_max':>10} {'rec_far':>8} {'dropped':>8} {'pass':>5}")
+    for r in rows:
+        print(f"{r['candidate']:<18} {r['steps']:>6} {r['train_s']:>8.1f} {_fmt(r['far_max_after_10pct'], '11.4%')} "
+              f"{_fmt(r['far_last'], '9.4%')} {_fmt(r['far_share_last'], '9.2%')} {_fmt(r['cd_median'], '10.2e')} "
+              f"{_fmt(r['cd_max'], '10.2e')} {_fmt(r['recon_far_rate_max'], '8.3%')} {r['recon_guard_dropped']:>8} "
+              f"{str(r['pass']):>5}")
+    for r in rows:
+        print(f"{r['candidate']}: far_false_rate per validation: " +
+              ", ".join(f"{s}:{x:.3%}" for s, x, _ in r["far_series"]))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cars", type=int, default=480, help="synthetic cars generated (about half are curated)")
+    ap.add_argument("--steps", type=int, default=21000, help="VQUDF step budget per candidate")
+    ap.add_argument("--val-every", type=int, default=None, help="steps between validations (default steps/20)")
+    ap.add_argument("--candidates", default="ndf,uniform10", help=f"comma list of {', '.join(CANDIDATES)}")
+    ap.add_argument("--test-cars", type=int, default=24, help="test cars reconstructed per candidate")
+    ap.add_argument("--recon-points", type=int, default=20000)
+    ap.add_argument("--extract-rounds", type=int, default=20)
+    ap.add_argument("--out", default="runs/farfield")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--set", dest="extra", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra VQUDF override for every candidate")
+    ap.add_argument("--json", default=None, help="write the rows to this JSON file")
+    ap.add_argument("--quick", action="store_true", help="8 cars, 60 steps, 1 test car (< 60 s)")
+    args = ap.parse_args()
+    if args.quick:
+        args.cars, args.steps, args.test_cars, args.recon_points, args.extract_rounds = 8, 60, 1, 4000, 4
+        args.extra = args.extra + ["data.val_far_points=4000", "train.batch_size=2"]
+        if args.out == "runs/farfield":
+            args.out = "runs/farfield/quick"
+    import torch
+
+    torch.set_num_threads(args.threads)
+    logging.basicConfig(level=logging.WARNING)
+    out = Path(args.out)
+    data = build_cache(out, args.cars, args.seed, progress=False)
+    val_every = args.val_every or max(args.steps // 20, 10)
+    test_ids = data["splits"]["test"][:args.test_cars]
+    rows = []
+    for name in args.candidates.split(","):
+        if name not in CANDIDATES:
+            raise SystemExit(f"unknown candidate {name!r} (known: {', '.join(CANDIDATES)})")
+        rows.append(run_candidate(name, data["cache"], out, args.steps, val_every, test_ids, args.recon_points,
+                                  args.extract_rounds, args.extra))
+    header = {"cars": args.cars, "curated": data["n_curated"],
+              **{k: len(v) for k, v in data["splits"].items()}, "steps": args.steps, "val_every": val_every,
+              "test_reconstructed": len(test_ids), "threads": args.threads, "prep_s": data["prep_s"]}
+    print_table(rows, header)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"header": header, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

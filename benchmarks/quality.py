@@ -1,0 +1,360 @@
+"""Generation quality you can measure without a GPU, with reference lines measured in the same run.
+
+    python benchmarks/quality.py --out runs/quality                 # ~1280 synthetic cars, ~1 h of training
+    python benchmarks/quality.py --out runs/quality --minutes 180   # scale the training budget
+    python benchmarks/quality.py --out runs/quality --device cuda   # the same on a GPU
+    python benchmarks/quality.py --quick                            # a tiny smoke run (minutes; numbers mean little)
+
+What it does (every stage resumes like the demo: re-run the same command after an interruption):
+
+1. the demo's pipeline on a larger synthetic Full-Cars-like set: synth (cabins of many kinds) -> Blender filter
+   -> split -> publish -> prep -> train VQUDF -> encode;
+2. transformer training in ``--curve-points`` segments; after each, ``n_test`` samples are drawn and scored
+   (the learning curve: 1-NNA-CD and COV-CD against the test split);
+3. samples for 3 seeds (``n_test`` each), scored against the test split: MMD-CD, COV-CD, 1-NNA-CD, JSD
+   (+ EMD on a subset), mean and std over seeds; interior fraction of samples vs the data's;
+4. VQUDF reconstruction of the test split: Chamfer, F-score at 1% of the bbox diagonal, recall of interior parts;
+5. reference lines, scored the same way against the same test split:
+   - ``data``: training shapes as if generated (what a perfect generator reaches),
+   - ``reconstructions``: VQUDF reconstructions of training shapes (what the decoder allows),
+   - ``unigram``: a floor -- every token drawn independently from its position's code frequencies in the
+     training tokens (the average shape, no correlations), decoded like a sample;
+6. ``OUT/quality/REPORT.md`` + ``quality.json`` + pictures (learning curve, sample grid).
+
+The data is fixed by ``--cars``/``--seed``; it is not tuned to the model. Numbers on synthetic data with CPU-sized
+models show whether the pipeline learns a distribution, not the paper's quality.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+if __name__ == "__main__" and sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    sys.path.pop(0)  # benchmarks/ must not shadow the project's packages
+
+import numpy as np
+
+logger = logging.getLogger("quality")
+
+F_SCORE_FRACTION = 0.01  # F-score threshold as a fraction of the shape's bbox diagonal
+SAMPLING_SEEDS = (0, 1, 2)
+
+
+def quality_config(minutes: float, cars: int, seed: int, quick: bool):
+    """The demo config sized for the benchmark (about ``minutes`` of training on 2 cores, 2/3 VQUDF)."""
+    from fullformer.config import load_config
+    from fullformer.demo import DemoConfig
+
+    cfg = load_config(DemoConfig, "default")
+    cfg = replace(cfg, seed=seed, n_cars=cars, vqudf_minutes=minutes * 2 / 3, gpt_minutes=minutes / 3,
+                  n_reconstructions=0, n_samples=0, sample_points=10_000, extract_max_rounds=20)
+    if quick:
+        cfg = replace(cfg, filter_points=3000, vqudf_max_steps=60, gpt_max_steps=60, sample_points=3000,
+                      extract_max_rounds=6)
+    return cfg
+
+
+# --- helpers ------------------------------------------------------------------------------------------------
+
+def _write_clouds(folder: Path, clouds: list[np.ndarray], n_fps: int) -> None:
+    """Write each cloud as ``shape_XXX.npz`` (points, points_<n_fps>) -- the layout `evaluate` reads."""
+    from fullformer.fileio import atomic_path
+    from fullformer.geometry.sampling import farthest_point_sample
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, pts in enumerate(clouds):
+        pts = np.asarray(pts, dtype=np.float32)
+        if len(pts) == 0:
+            continue
+        sub = pts[farthest_point_sample(pts, n_fps)] if len(pts) >= n_fps else pts
+        with atomic_path(folder / f"shape_{i:03d}.npz", suffix=".npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, points=pts, **{f"points_{n_fps}": sub})
+
+
+def _score(generated: Path, cache: Path, out: Path, n_points: int, emd: bool = False) -> dict:
+    from fullformer.metrics.evaluate import evaluate
+
+    res = evaluate(generated, cache, out, frame="none", n_points=n_points, split="test", emd=emd, progress=False)
+    return {k: float(v) for k, v in res["metrics"].items() if isinstance(v, (int, float))}
+
+
+def _f_score(pred: np.ndarray, gt: np.ndarray, tau: float) -> tuple[float, float, float]:
+    from scipy.spatial import cKDTree
+
+    if len(pred) == 0:
+        return 0.0, 0.0, 0.0
+    precision = float((cKDTree(gt).query(pred)[0] <= tau).mean())
+    recall = float((cKDTree(pred).query(gt)[0] <= tau).mean())
+    f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    return f, precision, recall
+
+
+def _decode(vqudf_run, sequences: np.ndarray, n_points: int, seed: int, extract_options: dict) -> list[np.ndarray]:
+    """Token sequences (N, K^3) -> dense clouds through the VQUDF decoder (as `sample` does)."""
+    import torch
+
+    from fullformer.data.tokens import sequence_to_grid
+    from fullformer.extract import dense_point_cloud, vqudf_udf_fn
+    from fullformer.runs import load_vqudf
+
+    model, _, _ = load_vqudf(vqudf_run, device="cpu")
+    clouds = []
+    for i, seq in enumerate(sequences):
+        with torch.no_grad():
+            z_q = model.decode_indices(sequence_to_grid(torch.as_tensor(seq[None], dtype=torch.long),
+                                                        model.grid_size))
+        pts = dense_point_cloud(vqudf_udf_fn(model, z_q), n_points=n_points, seed=seed * 100_003 + i,
+                                **extract_options)
+        clouds.append(np.asarray(pts, dtype=np.float32))
+    return clouds
+
+
+# --- stages -------------------------------------------------------------------------------------------------
+
+def _test_ids(cache: Path) -> list[str]:
+    from fullformer.data.cache import read_splits
+
+    return read_splits(cache)["test"]
+
+
+def _train_ids(cache: Path, n: int, seed: int) -> list[str]:
+    from fullformer.data.cache import read_splits
+
+    train = sorted(read_splits(cache)["train"])
+    return [train[i] for i in np.random.default_rng(seed).permutation(len(train))[:n]]
+
+
+def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
+    """Transformer training in segments, sampling + scoring after each (the learning curve)."""
+    from fullformer.sample import sample_shapes
+    from fullformer.train.transformer_task import train_transformer
+
+    n_test = len(_test_ids(paths.cache))
+    rows = []
+    steps_cap = cfg.gpt_max_steps
+    for k in range(1, segments + 1):
+        seg = q / "curve" / f"segment_{k}"
+        marker = seg / "scores.json"
+        if marker.exists():
+            rows.append(json.loads(marker.read_text()))
+            continue
+        summary = train_transformer(cfg.gpt_preset, paths.tokens, paths.gpt, resume=True,
+                                    max_minutes=cfg.gpt_minutes / segments, overrides=cfg.gpt_overrides,
+                                    max_steps=min(steps_cap, (steps_cap // segments) * k)
+                                    if steps_cap < 100_000 else None)
+        sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=cfg.sample_points,
+                      progress=False, extract_options={"max_rounds": cfg.extract_max_rounds})
+        scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval)
+        row = {"segment": k, "step": int(summary.get("step", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
+               "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD")}
+        from fullformer.fileio import write_json_atomic
+
+        write_json_atomic(marker, row)
+        rows.append(row)
+    return {"curve": rows}
+
+
+def stage_generation(cfg, paths, q: Path, n_points_eval: int) -> dict:
+    """Samples for 3 seeds (seed 0 is the last curve segment's), each scored against the test split."""
+    from fullformer.sample import sample_shapes
+
+    n_test = len(_test_ids(paths.cache))
+    per_seed = {}
+    for s in SAMPLING_SEEDS:
+        folder = q / "generation" / f"seed_{s}"
+        sample_shapes(paths.vqudf, paths.gpt, n_test, folder / "samples", seed=s, n_points=cfg.sample_points,
+                      progress=False, extract_options={"max_rounds": cfg.extract_max_rounds})
+        per_seed[s] = _score(folder / "samples", paths.cache, folder / "report", n_points_eval, emd=(s == 0))
+    keys = sorted(set.intersection(*(set(v) for v in per_seed.values())))
+    mean = {k: float(np.mean([per_seed[s][k] for s in per_seed])) for k in keys}
+    std = {k: float(np.std([per_seed[s][k] for s in per_seed])) for k in keys}
+    return {"per_seed": {str(k): v for k, v in per_seed.items()}, "mean": mean, "std": std}
+
+
+def stage_reconstruction(cfg, paths, q: Path) -> dict:
+    """VQUDF reconstruction of the test split: Chamfer, F-score at 1% of the diagonal, interior recall."""
+    from fullformer.data.cache import entry_path, load_entry
+    from fullformer.meshio import read_points
+    from fullformer.metrics.interior import interior_mask
+    from fullformer.reconstruct import reconstruct
+
+    rows = []
+    for model_id in _test_ids(paths.cache):
+        npz = entry_path(paths.cache, model_id)
+        ply = q / "reconstruction" / f"{model_id}.ply"
+        ply.parent.mkdir(parents=True, exist_ok=True)
+        res = reconstruct(paths.vqudf, npz, ply, n_points=cfg.sample_points, max_rounds=cfg.extract_max_rounds)
+        entry = load_entry(npz)
+        gt = np.asarray(entry.surface_points, dtype=np.float64)
+        pred = read_points(ply) if res["n_points"] else np.zeros((0, 3))
+        diag = float(np.linalg.norm(gt.max(0) - gt.min(0)))
+        f, prec, rec = _f_score(pred, gt, F_SCORE_FRACTION * diag)
+        interior = interior_mask(gt)  # the cloud-only split (the cache holds no mesh)
+        rec_int = _f_score(pred, gt[interior], F_SCORE_FRACTION * diag)[2] if interior.any() else float("nan")
+        rows.append({"id": model_id, "chamfer": float(res["chamfer"]), "f_score": f, "precision": prec,
+                     "recall": rec, "interior_recall": rec_int, "interior_points": int(interior.sum())})
+    agg = {k: float(np.nanmean([r[k] for r in rows])) for k in ("chamfer", "f_score", "interior_recall")}
+    return {"per_shape": rows, "mean": agg}
+
+
+def stage_reference_lines(cfg, paths, q: Path, n_points_eval: int) -> dict:
+    """Data line, reconstruction line and the unigram floor, each scored against the test split."""
+    from fullformer.data.cache import entry_path, load_entry
+    from fullformer.data.tokens import load_tokens
+    from fullformer.meshio import read_points
+    from fullformer.reconstruct import reconstruct
+
+    n_test = len(_test_ids(paths.cache))
+    ids = _train_ids(paths.cache, n_test, cfg.seed)
+    lines = {}
+    # data: training shapes (their dense surface samples) as if generated
+    _write_clouds(q / "lines" / "data" / "clouds",
+                  [load_entry(entry_path(paths.cache, i)).surface_points for i in ids], n_points_eval)
+    lines["data"] = _score(q / "lines" / "data" / "clouds", paths.cache, q / "lines" / "data" / "report",
+                           n_points_eval)
+    # reconstructions of the same training shapes
+    recon = []
+    for model_id in ids:
+        ply = q / "lines" / "reconstructions" / "ply" / f"{model_id}.ply"
+        ply.parent.mkdir(parents=True, exist_ok=True)
+        if not ply.exists():
+            reconstruct(paths.vqudf, entry_path(paths.cache, model_id), ply, n_points=cfg.sample_points,
+                        max_rounds=cfg.extract_max_rounds)
+        recon.append(read_points(ply))
+    _write_clouds(q / "lines" / "reconstructions" / "clouds", recon, n_points_eval)
+    lines["reconstructions"] = _score(q / "lines" / "reconstructions" / "clouds", paths.cache,
+                                      q / "lines" / "reconstructions" / "report", n_points_eval)
+    # unigram floor: per-position code frequencies of the training tokens
+    train = load_tokens(paths.tokens, splits=("train",))["train"].sequences
+    rng = np.random.default_rng(cfg.seed + 7)
+    picks = rng.integers(0, len(train), size=(n_test, train.shape[1]))
+    unigram = np.take_along_axis(train, picks.T, axis=0).T  # each position from a random training shape
+    clouds = _decode(paths.vqudf, unigram, cfg.sample_points, cfg.seed,
+                     {"max_rounds": cfg.extract_max_rounds})
+    _write_clouds(q / "lines" / "unigram" / "clouds", clouds, n_points_eval)
+    lines["unigram"] = _score(q / "lines" / "unigram" / "clouds", paths.cache, q / "lines" / "unigram" / "report",
+                              n_points_eval)
+    return {"lines": lines, "n_shapes": n_test}
+
+
+# --- report -------------------------------------------------------------------------------------------------
+
+def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
+    """quality.json + REPORT.md + learning-curve PNG under ``q``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fullformer.fileio import write_json_atomic, write_text_atomic
+    from fullformer.provenance import provenance
+
+    gen = summaries.get("generation", {})
+    lines = summaries.get("reference_lines", {}).get("lines", {})
+    rec = summaries.get("reconstruction", {}).get("mean", {})
+    curve = summaries.get("curve", {}).get("curve", [])
+    write_json_atomic(q / "quality.json", provenance(None, summaries=summaries, seconds=round(seconds, 1)))
+
+    def fmt(d, k, scale=1.0, digits=2):
+        v = d.get(k)
+        return "-" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}f}"
+
+    rows = ["| set | MMD-CD (x10^3) | COV-CD (%) | 1-NNA-CD (%) | JSD (x10^2) | interior fraction |",
+            "|---|---|---|---|---|---|"]
+    m, s = gen.get("mean", {}), gen.get("std", {})
+    if m:
+        rows.append(f"| FullFormer samples (3 seeds) | {fmt(m, 'MMD-CD', 1e3, 3)} ± {fmt(s, 'MMD-CD', 1e3, 3)} | "
+                    f"{fmt(m, 'COV-CD', 100, 1)} ± {fmt(s, 'COV-CD', 100, 1)} | "
+                    f"{fmt(m, '1-NNA-CD', 100, 1)} ± {fmt(s, '1-NNA-CD', 100, 1)} | "
+                    f"{fmt(m, 'JSD', 100, 2)} ± {fmt(s, 'JSD', 100, 2)} | {fmt(m, 'interior_fraction_generated', 1, 3)} |")
+    names = {"data": "data line: training shapes", "reconstructions": "VQUDF reconstructions of training shapes",
+             "unigram": "floor: unigram tokens"}
+    for key, title in names.items():
+        d = lines.get(key)
+        if d:
+            rows.append(f"| {title} | {fmt(d, 'MMD-CD', 1e3, 3)} | {fmt(d, 'COV-CD', 100, 1)} | "
+                        f"{fmt(d, '1-NNA-CD', 100, 1)} | {fmt(d, 'JSD', 100, 2)} | "
+                        f"{fmt(d, 'interior_fraction_generated', 1, 3)} |")
+    ref_frac = m.get("interior_fraction_reference") if m else None
+    png = None
+    if curve:
+        png = q / "learning_curve.png"
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        steps = [r["step"] for r in curve]
+        ax.plot(steps, [100 * (r["1-NNA-CD"] or np.nan) for r in curve], "o-", label="1-NNA-CD %")
+        ax.plot(steps, [100 * (r["COV-CD"] or np.nan) for r in curve], "s-", label="COV-CD %")
+        if lines.get("data"):
+            ax.axhline(100 * lines["data"]["1-NNA-CD"], ls="--", c="C0", lw=0.8, label="1-NNA data line")
+        ax.set_xlabel("transformer step"), ax.legend(fontsize=7), ax.grid(alpha=0.3)
+        fig.tight_layout(), fig.savefig(png, dpi=120), plt.close(fig)
+    text = ["# Generation quality on CPU (synthetic Full-Cars-like set)", "",
+            f"{cfg.n_cars} synthetic cars, seed {cfg.seed}; training budget {cfg.vqudf_minutes:.0f} min VQUDF + "
+            f"{cfg.gpt_minutes:.0f} min transformer; {summaries.get('reference_lines', {}).get('n_shapes', '?')} "
+            f"test shapes; total wall time {seconds / 60:.1f} min.", "",
+            "## Generation against the test split (reference lines measured in the same run)", "", *rows, "",
+            f"Interior fraction of the test data: {fmt({'x': ref_frac}, 'x', 1, 3) if ref_frac is not None else '-'}.",
+            "", "## VQUDF reconstruction of the test split", "",
+            f"Chamfer (squared, frame units) {fmt(rec, 'chamfer', 1e3, 3)} x10^-3; F-score at 1% of the diagonal "
+            f"{fmt(rec, 'f_score', 1, 3)}; recall of interior parts {fmt(rec, 'interior_recall', 1, 3)}.", ""]
+    if curve:
+        text += ["## Learning curve", "", "| segment | step | 1-NNA-CD (%) | COV-CD (%) |", "|---|---|---|---|"]
+        text += [f"| {r['segment']} | {r['step']} | {fmt(r, '1-NNA-CD', 100, 1)} | {fmt(r, 'COV-CD', 100, 1)} |"
+                 for r in curve]
+        text += ["", f"![learning curve]({png.name})", ""]
+    path = q / "REPORT.md"
+    write_text_atomic(path, "\n".join(text) + "\n")
+    return path
+
+
+def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, segments: int = 3,
+                quick: bool = False, device: str = "auto", progress: bool = True) -> Path:
+    from fullformer.demo import DemoPaths, pipeline_stages, run_stages
+
+    t0 = time.time()
+    out = Path(out)
+    cfg = quality_config(minutes, cars, seed, quick)
+    if device != "auto":
+        cfg = replace(cfg, vqudf_overrides=[*cfg.vqudf_overrides, f"train.device={device}"],
+                      gpt_overrides=[*cfg.gpt_overrides, f"train.device={device}"])
+    paths = DemoPaths(out)
+    q = out / "quality"
+    n_eval = 2048
+    base = [s for s in pipeline_stages(cfg, paths, progress) if s[0] in
+            ("synth", "filter", "split", "publish", "prep", "train_vqudf", "encode")]
+    stages = base + [
+        ("curve", lambda: stage_curve(cfg, paths, q, segments, n_eval)),
+        ("generation", lambda: stage_generation(cfg, paths, q, n_eval)),
+        ("reconstruction", lambda: stage_reconstruction(cfg, paths, q)),
+        ("reference_lines", lambda: stage_reference_lines(cfg, paths, q, n_eval)),
+    ]
+    summaries = run_stages(out, stages, progress)
+    return write_quality_report(q, summaries, cfg, time.time() - t0)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="runs/quality")
+    ap.add_argument("--minutes", type=float, default=60.0, help="training budget (2/3 VQUDF, 1/3 transformer)")
+    ap.add_argument("--cars", type=int, default=1280, help="synthetic cars (about half have interiors)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--segments", type=int, default=3, help="points of the learning curve")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--quick", action="store_true", help="tiny smoke run: 40 cars, 60 steps per model")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    if args.quick:
+        args.cars, args.minutes, args.segments = 40, 2.0, 2
+        if args.out == "runs/quality":
+            args.out = "runs/quality-quick"
+    report = run_quality(args.out, args.minutes, args.cars, args.seed, args.segments, args.quick, args.device)
+    print(Path(report).read_text())
+
+
+if __name__ == "__main__":
+    main()
