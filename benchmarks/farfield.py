@@ -1,12 +1,12 @@
 """VQUDF's far field (issue 19): false-surface rate during training and reconstruction Chamfer on test cars.
 
-    python benchmarks/farfield.py --quick                      # < 60 s: 8 cars, 60 steps, two candidates
+    python benchmarks/farfield.py --quick                      # < 60 s: 12 cars, 40 steps, two candidates
     python benchmarks/farfield.py --cars 480 --steps 21000     # the acceptance run (hours on 2 cores)
     python benchmarks/farfield.py --cars 40 --steps 3000 --candidates ndf,uniform10 --out runs/farfield/c40
 
 Pipeline: ``--cars`` synthetic cars -> the cars with an interior (the synthetic ground-truth label stands in
 for the Blender filter, which the curation benchmarks measure) -> seeded 70/20/10 split
-(``curation.split.split_ids``) -> ``cpu_small`` preprocessing (cache reused when valid) -> one VQUDF run per
+(``curation.split.split_ids``) -> ``cpu-small`` preprocessing (cache reused when valid) -> one VQUDF run per
 candidate (``cpu-small`` preset + the candidate's overrides, a step budget, validation every ``--val-every``
 steps logging ``far_false_rate`` / ``far_false_share``) -> reconstruction of ``--test-cars`` test cars.
 
@@ -44,7 +44,7 @@ CD_LIMIT = 1.5e-3     # acceptance: reconstruction Chamfer on test cars (frame u
 
 
 def build_cache(root: Path, n_cars: int, seed: int, progress: bool) -> dict:
-    """Synthetic cars -> interior cars -> split -> cpu_small cache under ``root``; returns the split ids."""
+    """Synthetic cars -> interior cars -> split -> cpu-small cache under ``root``; returns the split ids."""
     from curation.split import split_ids
     from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
     from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
@@ -61,7 +61,7 @@ def build_cache(root: Path, n_cars: int, seed: int, progress: bool) -> dict:
     splits = split_ids(sorted(paths), seed=seed)
     cache = root / "cache"
     cache.mkdir(parents=True, exist_ok=True)
-    prep = load_prep_config("cpu_small")
+    prep = load_prep_config("cpu-small")
     tag = preset_tag(prep)
     t0 = time.time()
     made = 0
@@ -106,7 +106,7 @@ def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int,
         recon.append(res)
     cds = [r["chamfer"] for r in recon if r["chamfer"] == r["chamfer"]]
     ff = [r["far_field"] for r in recon if r.get("far_field")]
-    dropped = [r.get("guard", {}).get("dropped", 0) for r in recon]
+    dropped = [sum((r.get("extraction") or {}).get("dropped", {}).values()) for r in recon]
     return {
         "candidate": name, "steps": summary.get("step", steps), "train_s": round(train_s, 1),
         "far_max_after_10pct": max(after) if after else None, "far_last": series[-1][1] if series else None,
@@ -151,10 +151,10 @@ def main():
     ap.add_argument("--set", dest="extra", action="append", default=[], metavar="KEY=VALUE",
                     help="extra VQUDF override for every candidate")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
-    ap.add_argument("--quick", action="store_true", help="8 cars, 60 steps, 1 test car (< 60 s)")
+    ap.add_argument("--quick", action="store_true", help="12 cars, 40 steps, 1 car reconstructed (< 60 s)")
     args = ap.parse_args()
     if args.quick:
-        args.cars, args.steps, args.test_cars, args.recon_points, args.extract_rounds = 8, 60, 1, 4000, 4
+        args.cars, args.steps, args.test_cars, args.recon_points, args.extract_rounds = 12, 40, 1, 4000, 4
         args.extra = args.extra + ["data.val_far_points=4000", "train.batch_size=2"]
         if args.out == "runs/farfield":
             args.out = "runs/farfield/quick"
@@ -162,10 +162,13 @@ def main():
 
     torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.WARNING)
+    logging.getLogger("fullformer").setLevel(logging.WARNING)  # the loop logs every epoch at INFO
     out = Path(args.out)
     data = build_cache(out, args.cars, args.seed, progress=False)
     val_every = args.val_every or max(args.steps // 20, 10)
-    test_ids = data["splits"]["test"][:args.test_cars]
+    # tiny sets (--quick) may have an empty test split: reconstruct val cars then (the header says which)
+    recon_split = "test" if data["splits"]["test"] else "val"
+    test_ids = data["splits"][recon_split][:args.test_cars]
     rows = []
     for name in args.candidates.split(","):
         if name not in CANDIDATES:
@@ -174,7 +177,7 @@ def main():
                                   args.extract_rounds, args.extra))
     header = {"cars": args.cars, "curated": data["n_curated"],
               **{k: len(v) for k, v in data["splits"].items()}, "steps": args.steps, "val_every": val_every,
-              "test_reconstructed": len(test_ids), "threads": args.threads, "prep_s": data["prep_s"]}
+              "reconstructed": f"{len(test_ids)} {recon_split}", "threads": args.threads, "prep_s": data["prep_s"]}
     print_table(rows, header)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@
     python benchmarks/gpt.py                                  # cpu-small GPT at 4096 tokens, on CPU
     python benchmarks/gpt.py --device cuda --preset paper     # the paper GPT (12 x 1024, K=16) on a GPU
     python benchmarks/gpt.py --vqudf RUN --transformer RUN    # end to end with real checkpoints
+    python benchmarks/gpt.py --quick                          # K = 8 (512 tokens), 1 small shape: < 1 min
 
 1. **Tokens/s at 4096 tokens** (K = 16, context 4098; the cpu-small preset is widened to that context).
    *Cached*: a full 4096-token generation with :func:`fullformer.generate.generate` (batch 1, and batch
@@ -21,9 +22,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+# Run as a script, benchmarks/ is sys.path[0]: drop it so no file here can shadow a project package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import numpy as np
 import torch
@@ -34,11 +39,14 @@ def _sync(device):
         torch.cuda.synchronize(device)
 
 
-def _gpt_at_4096(preset: str, device):
+def _gpt_at_4096(preset: str, device, grid_size: int = 16):
     from fullformer.config import load_config
-    from fullformer.models.gpt import GPT, GPTConfig
+    from fullformer.models.gpt import GPT
+    from fullformer.runs import GPTConfig, VQUDFConfig, fill_from_tokens
 
-    cfg = load_config(GPTConfig, preset, ["model.grid_size=16", "model.block_size=4098"])
+    # the token set of the same-named VQUDF preset declares the codebook; K = 16 -> 4096 tokens
+    codebook = load_config(VQUDFConfig, preset).model.quantizer.codebook_size
+    cfg = fill_from_tokens(load_config(GPTConfig, preset), codebook_size=codebook, grid_size=grid_size)
     torch.manual_seed(0)
     return GPT(cfg.model).to(device).eval(), cfg
 
@@ -58,11 +66,11 @@ def uncached_step_seconds(model, length: int, batch: int, device, repeats: int =
     return best
 
 
-def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp) -> dict:
+def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp, grid_size: int = 16) -> dict:
     from fullformer.device import autocast
     from fullformer.generate import generate
 
-    model, cfg = _gpt_at_4096(preset, device)
+    model, cfg = _gpt_at_4096(preset, device, grid_size)
     n_tok = cfg.model.sequence_length
     out = {"preset": preset, "device": str(device), "parameters_M": round(model.num_parameters() / 1e6, 2),
            "tokens": n_tok, "n_layer": cfg.model.n_layer, "n_embd": cfg.model.n_embd,
@@ -72,7 +80,7 @@ def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp) -> d
         model.cfg.grid_size = 4  # 64 codes, same weights and context
         a = generate(model, 1, seed=0, use_cache=True)
         b = generate(model, 1, seed=0, use_cache=False)
-        model.cfg.grid_size = 16
+        model.cfg.grid_size = grid_size
         out["first_64_tokens_equal"] = bool(torch.equal(a, b))
         for b_size in sorted({1, batch}):
             _sync(device)
@@ -89,7 +97,7 @@ def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp) -> d
             total = time.perf_counter() - t
             out["uncached_b1_method"] = "measured"
         else:
-            lengths = [1] + [512 * i for i in range(1, 9)]
+            lengths = [1] + [n_tok // 8 * i for i in range(1, 9)]
             costs = [uncached_step_seconds(model, L, 1, device) for L in lengths]
             out["uncached_step_s_at"] = {str(L): round(c, 4) for L, c in zip(lengths, costs)}
             total = float(np.trapz(costs, lengths))
@@ -101,13 +109,13 @@ def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp) -> d
 
 
 def _write_box_cache(root: Path, n: int = 4, resolution: int = 32, n_query: int = 2048) -> None:
-    """A small real cache: ``n`` synthetic cars through the toolkit's own preprocessing (``cpu_small`` preset,
+    """A small real cache: ``n`` synthetic cars through the toolkit's own preprocessing (``cpu-small`` preset,
     ``resolution``^3 voxels, ``n_query`` queries per sigma) -- enough to give a VQUDF a surface to decode."""
     from curation.prep import run_sample_udf
     from fullformer.synth import write_synthetic_shapenet
 
     write_synthetic_shapenet(root.parent / "synth", n_cars=n, seed=0, progress=False)
-    run_sample_udf(root.parent / "synth", root, preset="cpu_small", progress=False,
+    run_sample_udf(root.parent / "synth", root, preset="cpu-small", progress=False,
                    overrides=[f"voxel_resolution={resolution}", f"n_boundary_per_sigma={n_query}"])
 
 
@@ -115,8 +123,8 @@ def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
     """A VQUDF trained ``vqudf_steps`` steps on a box cache (so the UDF has a surface) + a randomly
     initialised GPT of ``preset`` matching its K and codebook (token timing does not depend on training)."""
     from fullformer.config import config_to_dict, load_config
-    from fullformer.models.gpt import GPT, GPTConfig
-    from fullformer.models.vqudf import load_vqudf
+    from fullformer.models.gpt import GPT
+    from fullformer.runs import GPTConfig, fill_from_tokens, load_vqudf
     from fullformer.train.checkpoint import last_checkpoint_path, save_checkpoint
     from fullformer.train.vqudf_task import train_vqudf
 
@@ -126,8 +134,7 @@ def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
                            "data.n_points=1024", "train.batch_size=2"])
     vq, _, _ = load_vqudf(root / "vqudf")
     k, v = vq.grid_size, vq.codebook_size
-    gcfg = load_config(GPTConfig, preset, [f"model.grid_size={k}", f"model.codebook_size={v}",
-                                           f"model.block_size={k ** 3 + 2}"])
+    gcfg = fill_from_tokens(load_config(GPTConfig, preset), codebook_size=v, grid_size=k)
     torch.manual_seed(0)
     save_checkpoint(last_checkpoint_path(root / "gpt"), kind="gpt", model=GPT(gcfg.model),
                     config=config_to_dict(gcfg))
@@ -172,20 +179,27 @@ def main():
     p.add_argument("--vqudf-steps", type=int, default=30, help="steps of the quick VQUDF (no --vqudf given)")
     p.add_argument("--skip-tokens", action="store_true", help="only the end-to-end timing")
     p.add_argument("--json", default=None, help="also write the results to this file")
+    p.add_argument("--quick", action="store_true", help="K = 8 (512 tokens), batch 2, one 5000-point shape "
+                                                        "after 3 VQUDF steps: the same tables in < 1 minute")
     args = p.parse_args()
+    grid_size = 16
+    if args.quick:
+        grid_size, args.batch, args.shapes, args.points, args.vqudf_steps = 8, 2, 1, 5000, 3
     from fullformer.device import amp_dtype, select_device
 
     device = select_device(args.device)
     results = {}
     if not args.skip_tokens:
         results["tokens"] = bench_tokens(args.preset, device, args.batch, args.full_uncached,
-                                         amp_dtype(device, args.amp))
+                                         amp_dtype(device, args.amp), grid_size)
         print(json.dumps(results["tokens"], indent=2), flush=True)
     if args.shapes:
         results["end_to_end"] = bench_end_to_end(args, device)
         print(json.dumps(results["end_to_end"], indent=2), flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        from fullformer.fileio import write_json_atomic
+
+        write_json_atomic(args.json, results)
 
 
 if __name__ == "__main__":

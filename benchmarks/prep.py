@@ -1,6 +1,7 @@
 """Benchmark: per-model preprocessing cost, fullformer vs a reference written the NDF way.
 
     python benchmarks/prep.py [--faces 50000] [--preset full_cars] [--ref-queries 3000] [--repeats 2]
+    python benchmarks/prep.py --quick          # 5k faces, cpu_small, 300 reference queries, 1 repeat (< 60 s)
 
 One ~50k-face synthetic car (``fullformer.synth.make_car``) is written to OBJ; then, each in its own child
 process (so peak memory is per method and includes library imports):
@@ -26,6 +27,9 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+# Run as a script, benchmarks/ is sys.path[0]: drop it so no file here can shadow a project package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 CHILD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
@@ -109,7 +113,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--ref-queries", type=int, default=3000, help="reference queries per sigma (extrapolated)")
     ap.add_argument("--repeats", type=int, default=2, help="fullformer runs (best CPU time reported)")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    ap.add_argument("--quick", action="store_true", help="5k faces, cpu_small, 300 ref queries, 1 repeat")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.faces, args.preset, args.ref_queries, args.repeats = 5000, "cpu_small", 300, 1
 
     with tempfile.TemporaryDirectory() as tmp:
         obj = Path(tmp) / "model_normalized.obj"

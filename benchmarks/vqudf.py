@@ -1,6 +1,7 @@
 """VQUDF speed and memory: training steps/s + peak memory, and time to extract a dense point cloud.
 
     python benchmarks/vqudf.py                                   # cpu-small on CPU
+    python benchmarks/vqudf.py --quick                           # 4 steps after 1 warm-up, 10k points
     python benchmarks/vqudf.py --run runs/vqudf                  # + extraction timing with a trained model
     python benchmarks/vqudf.py --device cuda --preset paper --batch 4
 
@@ -23,7 +24,8 @@ import torch
 def bench_train(preset: str, device: torch.device, batch: int, steps: int, warmup: int, overrides: list[str]):
     from fullformer.config import load_config
     from fullformer.device import amp_dtype, autocast, peak_memory_mb
-    from fullformer.models.vqudf import VQUDF, VQUDFConfig, udf_loss
+    from fullformer.models.vqudf import VQUDF, udf_loss
+    from fullformer.runs import VQUDFConfig
 
     cfg = load_config(VQUDFConfig, preset, overrides)
     torch.manual_seed(0)
@@ -68,7 +70,7 @@ def bench_train(preset: str, device: torch.device, batch: int, steps: int, warmu
 def bench_extract(run: str | None, input_path: str | None, device: torch.device, n_points: int, batch_size: int):
     from fullformer.data.cache import load_entry
     from fullformer.extract import dense_point_cloud, vqudf_udf_fn
-    from fullformer.models.vqudf import load_vqudf
+    from fullformer.runs import load_vqudf
 
     if run is None:
         return {"extract": "skipped (pass --run RUN for a trained field)"}
@@ -102,11 +104,14 @@ def main():
     ap.add_argument("--extract-points", type=int, default=100_000)
     ap.add_argument("--extract-batch", type=int, default=50_000)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--quick", action="store_true", help="4 steps after 1 warm-up, 10k extraction points")
     args = ap.parse_args()
+    if args.quick:
+        args.steps, args.warmup, args.extract_points = 4, 1, min(args.extract_points, 10_000)
     if args.threads:
         torch.set_num_threads(args.threads)
     from fullformer.config import load_config
-    from fullformer.models.vqudf import VQUDFConfig
+    from fullformer.runs import VQUDFConfig
 
     device = torch.device(args.device)
     batch = args.batch or load_config(VQUDFConfig, args.preset, args.overrides).train.batch_size

@@ -8,32 +8,33 @@ Two ways to run the same file (it imports nothing from the project; it talks JSO
 JOB.json::
 
     {"models": [{"id": "...", "path": ".../model_normalized.obj"}, ...],
-     "params": {"n_points": 10000, "seed": 0, "directions": 6, "min_hit_fraction": 1.0,
-                "eps": 1e-4, "min_cavity": 0.04, "points_dir": null, "fault_injection": null}}
+     "params": {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.01,
+                "pocket_depth": 0.03, "min_cavity_radius": 0.03, "margin": 1.75, "fill": "auto",
+                "points_dir": null, "fault_injection": null}}
 
 For every model, in order, the script appends to RESULTS.jsonl (flushed + fsynced, so a crash loses nothing
 finished) first ``{"event": "start", "id": ...}`` and then one result row::
 
     {"event": "result", "id", "n_points", "n_interior", "interior_ratio", "faces", "parts",
      "bbox": [[xmin, ymin, zmin], [xmax, ymax, zmax]], "seconds", "cpu_seconds", "blender_version",
-     "backend": "blender",
+     "backend": "blender", "method": "closing", "fill": "scipy" | "numpy",
      "error": null | "reason"}
 
 The "start" line lets the parent (curation/blender.py) name the culprit when Blender crashes or hangs.
 
-Method. The OBJ is imported with ``bpy.ops.wm.obj_import`` without axis conversion (so coordinates are the
-file's own), all mesh objects are joined into one triangle list (world transforms applied), N points are
-sampled area-weighted with a seeded numpy generator, and a point is *interior* when at least
-``ceil(min_hit_fraction * D)`` of the D rays cast from it (D = 6 axis directions, or 14 / 26 with the cube
-diagonals / edge diagonals) hit geometry, and the mean distance to those hits is at least
-``min_cavity * bbox_diagonal`` (0 disables it; it keeps small enclosed pockets such as a rim inside a tyre
-from counting as interior). A ray starting exactly on the surface would hit its own face, so
-the ray origin is moved ``eps * bbox_diagonal`` along the ray direction (not along the normal: that needs no
-normals and is what the open3d backend does too, so both backends classify a given point the same way).
+Method. Blender imports the OBJ (``bpy.ops.wm.obj_import``, no axis conversion, so coordinates are the
+file's own) and joins all mesh objects into one triangle list (world transforms applied, loop triangles).
+N points are sampled area-weighted with a seeded numpy generator and classified by the toolkit's interior
+definition (``fullformer/geometry/interior.py``: surface splat on a voxel grid, closing of the free space
+with a ball of radius r, flood fill from the border, shallow pockets, significant cavities). This file
+carries a numpy-only TWIN of that algorithm, because a ``blender`` binary's Python has numpy but not scipy:
+the functions between the "twin" markers below are verbatim copies of the module's (a test checks that and
+the point-by-point agreement). Only the flood fill differs: ``scipy.ndimage.label`` when scipy imports
+(the bpy module in the toolkit's venv), a numpy breadth-first fill otherwise (``params.fill`` = "numpy"
+forces it).
 
-``params.points_dir``: when set, the sample points (N, 3) float32, per-point hit counts, summed hit distances
-and interior flags
-are also written to ``points_dir/<id>.npz`` (the backend-agreement test scores the same points with open3d).
+``params.points_dir``: when set, the sample points (N, 3) float32 and their interior flags are also
+written to ``points_dir/<id>.npz`` (the backend-agreement test scores the same points with open3d).
 ``params.fault_injection``: ``{"crash": [ids], "hang": [ids]}`` -- test-only hooks that make the process die
 (os._exit) or sleep forever on those ids, to exercise the parent's crash/timeout recovery.
 """
@@ -46,36 +47,279 @@ import time
 
 import numpy as np
 
-# bpy / mathutils are imported inside the functions that need them, so that the pure-numpy helpers
-# (direction_set, required_hits, sample_surface) can be imported by curation/interior_open3d.py without
-# Blender: both backends then share one sampler and one definition of the direction sets.
+DEFAULTS = {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.01, "pocket_depth": 0.03,
+            "min_cavity_radius": 0.03, "margin": 1.75}
+METHOD = "closing"
+
+# ============================================================================ twin: begin
+# Verbatim copies of fullformer/geometry/interior.py (tests/test_interior.py compares the source).
+SPLAT_SPACING = 0.5  # lattice spacing in voxels (the module's SPLAT_SPACING)
 
 
-# ----------------------------------------------------------------------------- directions
-def direction_set(count):
-    """Unit ray directions (count, 3): 6 = +-axes, 14 = + 8 cube corners, 26 = + 12 cube edge midpoints."""
-    axes = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
-    corners = [(x, y, z) for x in (1, -1) for y in (1, -1) for z in (1, -1)]
-    edges = [v for v in ((a, b, c) for a in (1, 0, -1) for b in (1, 0, -1) for c in (1, 0, -1))
-             if sum(1 for t in v if t != 0) == 2]
-    sets = {6: axes, 14: axes + corners, 26: axes + corners + edges}
-    if count not in sets:
-        raise ValueError(f"directions must be 6, 14 or 26, got {count}")
-    dirs = np.asarray(sets[count], dtype=np.float64)
-    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+def sample_surface_seeded(vertices, faces, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted uniform surface samples from ``np.random.default_rng(seed)``.
+
+    vertices (V, 3) float, faces (F, 3) int -> points (n, 3) float64 (mesh units) and their face indices
+    (n,) int64. The Blender script's twin draws exactly the same points for the same seed, which is how the
+    two backends are compared point by point.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    areas = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    total = areas.sum()
+    if not np.isfinite(total) or total <= 0:
+        raise ValueError("zero surface area")
+    rng = np.random.default_rng(seed)
+    cdf = np.cumsum(areas) / total
+    face = np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(areas) - 1)
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1.0  # fold the unit square onto the triangle
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    points = a[face] + u[:, None] * (b[face] - a[face]) + v[:, None] * (c[face] - a[face])
+    return points, face.astype(np.int64)
 
 
-def required_hits(n_directions, min_hit_fraction):
-    """Smallest number of hitting rays that makes a point interior."""
-    return max(1, min(n_directions, int(math.ceil(min_hit_fraction * n_directions - 1e-9))))
+def grid_frame(vertices: np.ndarray, resolution: int, closing_radius: float):
+    """Grid for a mesh -> (origin (3,), voxel edge h, shape (3,), voxels per bbox diagonal).
+
+    Voxels of edge h = longest bbox side / resolution cover the bbox plus a free border of
+    ceil(closing_radius * diagonal / h) + 3 voxels, so a ball can roll all the way round the model.
+    """
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    ext = hi - lo
+    longest = float(ext.max())
+    if not np.isfinite(longest) or longest <= 0:
+        raise ValueError("degenerate bbox (all vertices coincide or are not finite)")
+    h = longest / int(resolution)
+    per_diag = float(np.linalg.norm(ext)) / h
+    pad = int(math.ceil(closing_radius * per_diag)) + 3
+    shape = tuple(int(s) for s in np.ceil(ext / h).astype(np.int64) + 1 + 2 * pad)
+    return lo - pad * h, h, shape, per_diag
 
 
-def is_interior(hits, dist_sum, need, min_cavity):
-    """Interior flags (N,) bool: enough rays hit AND the mean hit distance (the size of the enclosing
-    cavity, in mesh units) is at least ``min_cavity``; that second test keeps small enclosed pockets
-    (a rim inside a tyre, a wheel arch) from counting as cabin interior."""
-    mean_dist = dist_sum / np.maximum(hits, 1)
-    return (hits >= need) & (mean_dist >= min_cavity)
+def splat_triangles(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, h: float,
+                    shape: tuple) -> np.ndarray:
+    """(shape) bool grid, True in every voxel that holds a point of a barycentric lattice on a triangle.
+
+    The lattice has n+1 points per edge with n = ceil(longest edge / (SPLAT_SPACING * h)); triangles are
+    grouped by n so the work is vectorised. Voxel (i, j, k) covers origin + h * [i, i+1) x [j, j+1) x [k, k+1).
+    """
+    a = ((vertices[faces[:, 0]] - origin) / h).astype(np.float32)  # voxel units from here on
+    e1 = ((vertices[faces[:, 1]] - vertices[faces[:, 0]]) / h).astype(np.float32)
+    e2 = ((vertices[faces[:, 2]] - vertices[faces[:, 0]]) / h).astype(np.float32)
+    longest = np.sqrt(np.maximum(np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1)), ((e2 - e1) ** 2).sum(1)))
+    n_sub = np.maximum(1, np.ceil(longest / SPLAT_SPACING).astype(np.int64))
+    grid = np.zeros(shape, dtype=bool)
+    flat = grid.reshape(-1)
+    hi = np.asarray(shape, dtype=np.int64) - 1
+    strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.int64)
+    for n in np.unique(n_sub):
+        sel = np.nonzero(n_sub == n)[0]
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        w1 = (i[keep] / n).astype(np.float32)[None, :, None]  # barycentric weights of vertices 1 and 2
+        w2 = (j[keep] / n).astype(np.float32)[None, :, None]
+        step = max(1, int(2_000_000 // w1.shape[1]))  # bounds the (faces x samples x 3) temporary
+        for s in range(0, len(sel), step):
+            f = sel[s:s + step]
+            pts = a[f][:, None] + w1 * e1[f][:, None] + w2 * e2[f][:, None]
+            idx = np.floor(pts.reshape(-1, 3)).astype(np.int64)
+            np.clip(idx, 0, hi, out=idx)
+            flat[idx @ strides] = True
+    return grid
+
+
+def squared_distance_truncated(feature: np.ndarray, k: int) -> np.ndarray:
+    """Exact squared Euclidean distance (voxels^2) from every voxel centre to the nearest True voxel centre
+    of ``feature``, for distances <= k; farther voxels get a value > k^2 (capped at 3 k^2 + 1).
+
+    Separable min-plus transform (one pass per axis over offsets -k..k): a feature within distance k of a
+    voxel is within k along every axis, so three truncated 1D passes find it exactly. uint8 for k <= 9,
+    uint16 up to k = 100.
+    """
+    k = int(k)
+    if not 1 <= k <= 100:
+        raise ValueError(f"truncation k must be in [1, 100], got {k}")
+    dtype = np.uint8 if 4 * k * k + 1 <= 255 else np.uint16
+    cap = dtype(3 * k * k + 1)
+    cur = np.where(feature, dtype(0), cap).astype(dtype)
+    for axis in range(3):
+        out = cur.copy()
+        n = cur.shape[axis]
+        for off in range(1, min(k, n - 1) + 1):
+            add = dtype(off * off)
+            lo_sl = [slice(None)] * 3
+            hi_sl = [slice(None)] * 3
+            lo_sl[axis], hi_sl[axis] = slice(None, -off), slice(off, None)
+            lo_sl, hi_sl = tuple(lo_sl), tuple(hi_sl)
+            # cur <= cap and cap + k^2 <= 4 k^2 + 1 fits the dtype: no overflow
+            np.minimum(out[hi_sl], cur[lo_sl] + add, out=out[hi_sl])
+            np.minimum(out[lo_sl], cur[hi_sl] + add, out=out[lo_sl])
+        np.minimum(out, cap, out=out)
+        cur = out
+    return cur
+
+
+def grow_within(region: np.ndarray, allowed: np.ndarray, steps: int) -> np.ndarray:
+    """``region`` grown by ``steps`` 6-neighbour steps without leaving ``allowed`` (geodesic dilation)."""
+    cur = region & allowed
+    for _ in range(int(steps)):
+        nxt = cur.copy()
+        nxt[1:] |= cur[:-1]
+        nxt[:-1] |= cur[1:]
+        nxt[:, 1:] |= cur[:, :-1]
+        nxt[:, :-1] |= cur[:, 1:]
+        nxt[:, :, 1:] |= cur[:, :, :-1]
+        nxt[:, :, :-1] |= cur[:, :, 1:]
+        nxt &= allowed
+        cur = nxt
+    return cur
+
+
+def border_mask(shape) -> np.ndarray:
+    """(shape) bool, True on the six faces of the grid."""
+    b = np.zeros(shape, dtype=bool)
+    b[0], b[-1], b[:, 0], b[:, -1], b[:, :, 0], b[:, :, -1] = True, True, True, True, True, True
+    return b
+
+
+def coarsen_any(grid: np.ndarray) -> np.ndarray:
+    """2x2x2 blocks -> one voxel, True when any voxel of the block is (odd sizes padded with False)."""
+    pad = [(0, s % 2) for s in grid.shape]
+    g = np.pad(grid, pad)
+    x, y, z = (s // 2 for s in g.shape)
+    return g.reshape(x, 2, y, 2, z, 2).any(axis=(1, 3, 5))
+
+
+def near_any(grid: np.ndarray, coords: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) bool: some True voxel centre of ``grid`` lies within ``radius`` of each point (exact).
+
+    coords (N, 3): positions in voxel units (voxel (i, j, k) has its centre at (i, j, k) + 0.5). A truncated
+    distance transform settles most points from their own voxel's centre (which is at most sqrt(3)/2 away);
+    only the points in the undecided band are checked against every voxel centre around them.
+    """
+    hi = np.asarray(grid.shape) - 1
+    m = int(math.ceil(radius)) + 1
+    # points beyond the grid are moved onto its outer layers (free air), so no index below leaves the grid
+    c = np.clip(np.asarray(coords, dtype=np.float64) - 0.5, m, hi - m)
+    own = np.floor(c + 0.5).astype(np.int64)  # the voxel holding each point
+    k = int(math.ceil(radius + 1.0)) + 1
+    d_own = np.sqrt(squared_distance_truncated(grid, k)[own[:, 0], own[:, 1], own[:, 2]].astype(np.float64))
+    slack = 0.5 * math.sqrt(3.0) + 1e-9
+    found = d_own <= radius - slack
+    todo = np.nonzero((d_own <= radius + slack) & ~found)[0]
+    if len(todo):
+        ct = c[todo]
+        base = np.floor(ct).astype(np.int64)
+        r2 = float(radius) ** 2
+        hit = np.zeros(len(todo), dtype=bool)
+        rng = np.arange(-m + 1, m + 1)
+        for off in np.stack(np.meshgrid(rng, rng, rng, indexing="ij"), -1).reshape(-1, 3):
+            # nearest a centre base + off can be to a point of the unit cell [base, base + 1)
+            gap = np.maximum(0, np.maximum(off - 1, -off))
+            if float((gap * gap).sum()) > r2:
+                continue
+            v = base + off
+            ok = ~hit & (((v - ct) ** 2).sum(axis=1) <= r2)
+            if ok.any():
+                vi = v[ok]
+                hit[np.nonzero(ok)[0][grid[vi[:, 0], vi[:, 1], vi[:, 2]]]] = True
+        found[todo] = hit
+    return found
+
+
+def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float, pocket_depth: float,
+                     min_cavity_radius: float, margin: float, coords: np.ndarray,
+                     fill) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 3-5 of the definition on a splat -> (interior (N,), exterior (N,), near_cavity (N,)) bools.
+
+    coords (N, 3): the points in voxel units (``(p - origin) / h``). ``fill(mask, seeds)`` returns the
+    voxels of ``mask`` 6-connected to ``seeds`` (scipy here, a numpy BFS in the Blender twin).
+    """
+    r = closing_radius * per_diag
+    free = ~surface
+    centres = squared_distance_truncated(surface, int(math.ceil(r)) + 1) > r * r
+    outside = fill(centres, border_mask(surface.shape))
+    # the balls themselves: centres > r from every surface voxel centre, so they hold no surface voxel
+    air = free & (squared_distance_truncated(outside, int(math.ceil(r)) + 1) <= r * r)
+    air = grow_within(air, free, int(round(pocket_depth * per_diag)))
+    enclosed = free & ~air
+    # significant cavities: enclosed space that holds a ball of min_cavity_radius, tested on a 2x coarser
+    # grid (a coarse voxel is free only when all 8 fine ones are), so large radii stay cheap
+    coarse_free = ~coarsen_any(surface)
+    rc = 0.5 * min_cavity_radius * per_diag
+    big = squared_distance_truncated(~coarse_free, int(math.ceil(rc)) + 1) >= rc * rc
+    seeds = np.repeat(np.repeat(np.repeat(big, 2, 0), 2, 1), 2, 2)[:surface.shape[0], :surface.shape[1],
+                                                                   :surface.shape[2]]
+    cavity = fill(enclosed, seeds & enclosed)
+    exterior = near_any(air, coords, margin)
+    near_cavity = near_any(cavity, coords, margin + 1.0)
+    return near_cavity & ~exterior, exterior, near_cavity
+
+
+# ============================================================================ twin: end
+def fill_numpy(mask, seeds):
+    """Voxels of ``mask`` 6-connected (inside ``mask``) to ``seeds & mask``: breadth-first, numpy only.
+
+    Same answer as the module's scipy-based ``connected_to``; slower, for Pythons without scipy."""
+    shape = mask.shape
+    padded = np.zeros(tuple(s + 2 for s in shape), dtype=bool)  # a False rim: no neighbour index wraps
+    padded[1:-1, 1:-1, 1:-1] = mask
+    flat = padded.reshape(-1)
+    sy, sx = padded.shape[2], padded.shape[1] * padded.shape[2]
+    steps = np.array([1, -1, sy, -sy, sx, -sx], dtype=np.int64)
+    seeded = np.zeros_like(padded)
+    seeded[1:-1, 1:-1, 1:-1] = seeds & mask
+    frontier = np.flatnonzero(seeded)
+    visited = np.zeros(flat.shape, dtype=bool)
+    visited[frontier] = True
+    while len(frontier):
+        nb = (frontier[:, None] + steps[None, :]).reshape(-1)
+        nb = nb[flat[nb] & ~visited[nb]]
+        nb = np.unique(nb)
+        visited[nb] = True
+        frontier = nb
+    return visited.reshape(padded.shape)[1:-1, 1:-1, 1:-1]
+
+
+def fill_scipy(mask, seeds):
+    """The module's ``connected_to`` (scipy.ndimage.label, 6-connectivity)."""
+    from scipy import ndimage
+
+    labels, n = ndimage.label(mask)
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[labels[seeds & mask]] = True
+    keep[0] = False
+    return keep[labels]
+
+
+def choose_fill(kind="auto"):
+    """("scipy" | "numpy", function): scipy when it imports (and kind is not "numpy")."""
+    if kind not in ("auto", "numpy", "scipy"):
+        raise ValueError(f"fill must be auto, numpy or scipy, got {kind!r}")
+    if kind != "numpy":
+        try:
+            import scipy.ndimage  # noqa: F401
+
+            return "scipy", fill_scipy
+        except ImportError:
+            if kind == "scipy":
+                raise
+    return "numpy", fill_numpy
+
+
+def classify_points(vertices, triangles, points, params, fill=fill_numpy):
+    """(N,) bool interior flags of points (N, 3) on the mesh (vertices (V, 3), triangles (F, 3)), mesh units."""
+    p = dict(DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS and v is not None})
+    vertices = np.asarray(vertices, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64)
+    origin, h, shape, per_diag = grid_frame(vertices, int(p["resolution"]), float(p["closing_radius"]))
+    surface = splat_triangles(vertices, triangles, origin, h, shape)
+    coords = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - origin) / h
+    interior, _, _ = classify_on_grid(surface, per_diag, float(p["closing_radius"]), float(p["pocket_depth"]),
+                                      float(p["min_cavity_radius"]), float(p["margin"]), coords, fill)
+    return interior
 
 
 # ----------------------------------------------------------------------------- scene handling
@@ -124,72 +368,10 @@ def import_triangles(path):
 
 
 # ----------------------------------------------------------------------------- scoring
-def sample_surface(vertices, triangles, n_points, seed):
-    """Area-weighted uniform surface samples, seeded -> (points (n_points, 3), face normals (n_points, 3))."""
-    a, b, c = (vertices[triangles[:, k]] for k in range(3))
-    cross = np.cross(b - a, c - a)
-    areas = 0.5 * np.linalg.norm(cross, axis=1)
-    total = areas.sum()
-    if not np.isfinite(total) or total <= 0:
-        raise RuntimeError("zero surface area")
-    rng = np.random.default_rng(seed)
-    cdf = np.cumsum(areas) / total
-    face = np.minimum(np.searchsorted(cdf, rng.random(n_points), side="right"), len(areas) - 1)
-    u, v = rng.random(n_points), rng.random(n_points)
-    flip = u + v > 1.0  # fold the unit square onto the triangle
-    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
-    points = a[face] + u[:, None] * (b[face] - a[face]) + v[:, None] * (c[face] - a[face])
-    normals = cross[face] / np.maximum(2.0 * areas[face], 1e-30)[:, None]
-    return points, normals
-
-
-def count_hits(tree, points, normals, directions, eps, need):
-    """Per-point ray hits (N,) int32 and summed hit distances (N,) float64, with early exit.
-
-    Every point casts first along the directions closest to its face normal (both signs: ShapeNet normals
-    are not reliably oriented), because an outer-hull point's outward ray is the one that misses. A point
-    leaves the candidate set as soon as it can no longer reach ``need`` hits, so hull points cost ~2 rays
-    instead of D. Counts are exact for points that stayed candidates to the end and lower bounds otherwise
-    (enough to decide interior = hits >= need). ``normals`` may be None (fixed direction order).
-    """
-    from mathutils import Vector
-
-    n_points, n_dirs = len(points), len(directions)
-    hits = np.zeros(n_points, dtype=np.int32)
-    dist_sum = np.zeros(n_points, dtype=np.float64)
-    misses = np.zeros(n_points, dtype=np.int32)
-    allowed_misses = n_dirs - need
-    if normals is None:
-        order = np.broadcast_to(np.arange(n_dirs), (n_points, n_dirs))
-    else:
-        order = np.argsort(-np.abs(normals @ directions.T), axis=1, kind="stable")
-    alive = np.arange(n_points)
-    ray_cast = tree.ray_cast
-    for step in range(n_dirs):
-        if len(alive) == 0:
-            break
-        step_dirs = order[alive, step]
-        for k in np.unique(step_dirs):
-            idx = alive[step_dirs == k]
-            d = directions[k]
-            dv = Vector(d)
-            origins = (points[idx] + eps * d).tolist()
-            # ray_cast -> (location, normal, index, distance); a miss gives distance None -> nan.
-            dist = np.fromiter(((ray_cast(o, dv)[3] or np.nan) for o in origins), dtype=np.float64,
-                               count=len(idx))
-            hit = np.isfinite(dist)
-            hits[idx[hit]] += 1
-            dist_sum[idx[hit]] += dist[hit]
-            misses[idx[~hit]] += 1
-        alive = alive[misses[alive] <= allowed_misses]
-    return hits, dist_sum
-
-
-def score_model(model, params, directions, version):
-    from mathutils.bvhtree import BVHTree
-
+def score_model(model, params, version, fill_name, fill):
     t0, c0 = time.perf_counter(), time.process_time()
     row = {"event": "result", "id": model["id"], "backend": "blender", "blender_version": version,
+           "method": METHOD, "fill": fill_name,
            "n_points": 0, "n_interior": 0, "interior_ratio": None, "faces": None, "parts": None,
            "bbox": None, "seconds": None, "error": None}
     try:
@@ -198,21 +380,16 @@ def score_model(model, params, directions, version):
         if not np.all(np.isfinite(vertices)):
             raise RuntimeError("NaN or infinite vertex coordinates")
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-        diag = float(np.linalg.norm(hi - lo))
-        n_points = int(params.get("n_points", 10000))
-        points, normals = sample_surface(vertices, triangles, n_points, int(params.get("seed", 0)))
-        tree = BVHTree.FromPolygons(vertices.tolist(), triangles.tolist(), all_triangles=True, epsilon=0.0)
-        need = required_hits(len(directions), float(params.get("min_hit_fraction", 1.0)))
-        hits, dist_sum = count_hits(tree, points, normals, directions, float(params.get("eps", 1e-4)) * diag,
-                                    need)
-        interior = is_interior(hits, dist_sum, need, float(params.get("min_cavity", 0.0)) * diag)
+        n_points = int(params.get("n_points", DEFAULTS["n_points"]))
+        points, _ = sample_surface_seeded(vertices, triangles, n_points, int(params.get("seed", 0)))
+        interior = classify_points(vertices, triangles, points, params, fill)
         n_interior = int(interior.sum())
         row.update(n_points=n_points, n_interior=n_interior, interior_ratio=n_interior / n_points,
-                   faces=int(len(triangles)), parts=int(parts), bbox=[lo.tolist(), hi.tolist()])
+                   faces=len(triangles), parts=int(parts), bbox=[lo.tolist(), hi.tolist()])
         if params.get("points_dir"):
             os.makedirs(params["points_dir"], exist_ok=True)
             np.savez(os.path.join(params["points_dir"], model["id"] + ".npz"),
-                     points=points.astype(np.float32), hits=hits, dist_sum=dist_sum, interior=interior)
+                     points=points.astype(np.float32), interior=interior)
     except Exception as exc:  # one bad model must not stop the batch
         row["error"] = f"{model['path']}: blender: {type(exc).__name__}: {str(exc).strip()}"
     row["seconds"] = round(time.perf_counter() - t0, 4)
@@ -236,7 +413,7 @@ def main(argv):
     with open(args.job) as fh:
         job = json.load(fh)
     params = job.get("params", {})
-    directions = direction_set(int(params.get("directions", 6)))
+    fill_name, fill = choose_fill(params.get("fill") or "auto")
     faults = params.get("fault_injection") or {}
     version = bpy.app.version_string
     with open(args.out, "a") as out:
@@ -246,7 +423,7 @@ def main(argv):
                 os._exit(3)
             if model["id"] in faults.get("hang", ()):
                 time.sleep(1e6)
-            append_line(out, score_model(model, params, directions, version))
+            append_line(out, score_model(model, params, version, fill_name, fill))
     clear_scene()
 
 

@@ -17,13 +17,11 @@ Only the culprit ever becomes an error row; results already written are never re
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import logging
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,30 +32,8 @@ SCRIPTS_DIR = Path(__file__).resolve().parent.parent / "blender_scripts"
 SCORE_SCRIPT = SCRIPTS_DIR / "score_interior.py"
 
 
-class BlenderNotFound(RuntimeError):
-    """Neither the bpy module nor a ``blender`` binary is available."""
-
-
-def find_blender(prefer: str = "auto") -> tuple[str, str | None]:
-    """How to run Blender here: ("module", None) for the bpy module in ``sys.executable``, or
-    ("binary", path) for a ``blender`` executable on PATH. ``prefer`` is auto | module | binary."""
-    has_module = importlib.util.find_spec("bpy") is not None
-    binary = shutil.which("blender")
-    if prefer in ("auto", "module") and has_module:
-        return "module", None
-    if prefer in ("auto", "binary") and binary:
-        return "binary", binary
-    raise BlenderNotFound(
-        f"no Blender found (prefer={prefer!r}): install the bpy module (pip install bpy==5.0.1) or put a "
-        "`blender` executable on PATH, or use the open3d backend (--backend open3d)")
-
-
-def blender_command(script: Path, script_args: list[str], prefer: str = "auto") -> list[str]:
-    """The command line that runs ``script`` inside Blender's Python with ``script_args``."""
-    kind, binary = find_blender(prefer)
-    if kind == "module":
-        return [sys.executable, str(script), *script_args]
-    return [binary, "-b", "--factory-startup", "--python", str(script), "--", *script_args]
+# How Blender is found and started has one home (the renderer needs it too, and fullformer cannot import curation).
+from fullformer.render_blender import BlenderNotFound, blender_command, find_blender  # noqa: E402,F401
 
 
 def blender_version(prefer: str = "auto") -> str | None:

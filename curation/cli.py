@@ -7,6 +7,7 @@ from __future__ import annotations
 import click
 
 from .cli_curate import filter_cmd, publish_cmd, split_cmd, verify_cmd
+from .cli_hulls import hulls_cmd
 from .cli_prep import export_cmd, sample_udf_cmd
 
 
@@ -41,3 +42,4 @@ def prep():
 
 prep.add_command(sample_udf_cmd)
 prep.add_command(export_cmd)
+prep.add_command(hulls_cmd)

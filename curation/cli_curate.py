@@ -3,6 +3,8 @@ import json
 
 import click
 
+from .cli_prep import check_workers_option
+
 
 @click.command("filter")
 @click.option("--shapenet-dir", default=None, type=click.Path(exists=True, file_okay=False),
@@ -14,23 +16,29 @@ import click
 @click.option("--synset", default="02958343", show_default=True, help="Synset to score (cars: 02958343).")
 @click.option("--backend", type=click.Choice(["blender", "open3d"]), default="blender", show_default=True)
 @click.option("--points", "n_points", default=10000, show_default=True, help="Surface samples per model.")
-@click.option("--workers", default=1, show_default=True, help="Parallel worker processes.")
+@click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,
+              help="Parallel worker processes (-1: one per CPU core).")
 @click.option("--min-interior-ratio", type=float, default=None,
-              help="Keep models with interior_ratio >= R (default 0.08 when no --target-count).")
+              help="Keep models with interior_ratio >= R (default 0.03 when no --target-count).")
 @click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
-@click.option("--directions", type=click.Choice(["6", "14", "26"]), default="6", show_default=True,
-              help="Rays per point: axes, + cube corners, + cube edges.")
-@click.option("--min-hit-fraction", type=float, default=1.0, show_default=True,
-              help="Share of a point's rays that must hit geometry for it to be interior.")
-@click.option("--min-cavity", type=float, default=0.04, show_default=True,
-              help="Minimum mean ray-hit distance of an interior point (fraction of the bbox diagonal; 0 = off).")
+@click.option("--resolution", default=256, show_default=True,
+              help="Interior definition: voxels along the bbox's longest side.")
+@click.option("--closing-radius", default=0.01, show_default=True,
+              help="Ball radius (fraction of the bbox diagonal): openings narrower than twice it stay closed.")
+@click.option("--pocket-depth", default=0.03, show_default=True,
+              help="Shallow pockets beyond the ball's reach (fraction of the diagonal) count as outside.")
+@click.option("--min-cavity-radius", default=0.03, show_default=True,
+              help="An enclosed cavity counts when a ball this large (fraction of the diagonal) fits in it.")
+@click.option("--margin", default=1.75, show_default=True, help="Touch tolerance in voxels.")
 @click.option("--seed", default=0, show_default=True, help="Sampling seed.")
 @click.option("--timeout", "timeout_s", default=120.0, show_default=True, help="Per-model timeout (s), Blender.")
 @click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
 def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
-               directions, min_hit_fraction, min_cavity, seed, timeout_s, rescore_errors):
+               resolution, closing_radius, pocket_depth, min_cavity_radius, margin, seed, timeout_s, rescore_errors):
     """Score every model's interior_ratio (Blender or open3d) and select cars with interiors."""
     import logging
+
+    from fullformer.geometry.interior import InteriorParams
 
     from .filter import run_filter
 
@@ -42,8 +50,9 @@ def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, work
     try:
         summary = run_filter(shapenet_dir, out_dir, synset=synset, backend=backend, n_points=n_points,
                              workers=workers, min_interior_ratio=min_interior_ratio, target_count=target_count,
-                             directions=int(directions), min_hit_fraction=min_hit_fraction,
-                             min_cavity=min_cavity, seed=seed,
+                             interior=InteriorParams(resolution=resolution, closing_radius=closing_radius,
+                                                     pocket_depth=pocket_depth, min_cavity_radius=min_cavity_radius,
+                                                     margin=margin), seed=seed,
                              timeout_s=timeout_s, rescore_errors=rescore_errors, input_dir=input_dir)
     except (ValueError, FileNotFoundError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from exc
@@ -84,12 +93,13 @@ def publish_cmd(curation_dir, shapenet_dir, name, manifests_root):
 @click.option("--manifest", "manifest_path", required=True, type=click.Path(exists=True),
               help="manifest.json (or its folder).")
 @click.option("--shapenet-dir", required=True, type=click.Path(exists=True, file_okay=False))
-def verify_cmd(manifest_path, shapenet_dir):
-    """Check a ShapeNet copy against a published manifest (missing / changed files)."""
+@click.option("--strict", is_flag=True, help="Model folders the manifest does not list are an error, not a warning.")
+def verify_cmd(manifest_path, shapenet_dir, strict):
+    """Check a ShapeNet copy against a published manifest (missing / changed / unlisted files)."""
     from .manifest import ManifestError, verify
 
     try:
-        report = verify(manifest_path, shapenet_dir)
+        report = verify(manifest_path, shapenet_dir, strict=strict)
     except ManifestError as exc:
         raise click.ClickException(str(exc)) from exc
     for item in report["missing"]:
@@ -99,7 +109,10 @@ def verify_cmd(manifest_path, shapenet_dir):
                    f"expected {item['expected'][:12]}...)")
     for problem in report["split_lists"]:
         click.echo(f"SPLIT {problem}")
+    for item in report["extra"]:  # warning unless --strict
+        click.echo(f"{'EXTRA' if strict else 'WARNING extra'} {item['id']}: {item['path']} (not in the manifest)")
     click.echo(f"{report['n_verified']}/{report['n_models']} models verified"
-               f"{'' if report['ok'] else ' -- DIFFERENCES FOUND'}")
+               + (f", {len(report['extra'])} unlisted model(s) under the synset" if report["extra"] else "")
+               + ('' if report['ok'] else ' -- DIFFERENCES FOUND'))
     if not report["ok"]:
         raise SystemExit(1)

@@ -1,7 +1,17 @@
 """`fullformer-prep sample-udf`: parse arguments, call :func:`curation.prep.run_sample_udf`, print the summary."""
 import click
 
-PRESETS = ("full_cars", "shapenet_cars", "planes", "chairs", "cpu_small")
+PRESETS = ("full_cars", "shapenet_cars", "planes", "chairs", "cpu-small")
+
+
+def check_workers_option(ctx, param, value):
+    """click callback for every ``--workers``: >= 1, or -1 for one per core (a usage error otherwise)."""
+    from .prep import check_workers
+
+    try:
+        return check_workers(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
 
 
 @click.command("sample-udf")
@@ -17,15 +27,20 @@ PRESETS = ("full_cars", "shapenet_cars", "planes", "chairs", "cpu_small")
 @click.option("--preset", default="full_cars", show_default=True,
               help=f"Preprocessing preset ({', '.join(PRESETS)}) or a YAML file.")
 @click.option("--synset", default=None, help="ShapeNet synset to process (default: the preset's / manifest's).")
-@click.option("--workers", default=1, show_default=True, type=int, help="Parallel joblib worker processes.")
-@click.option("--seed", default=0, show_default=True, type=int, help="Sampling seed (same seed, same entries).")
+@click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,
+              help="Parallel joblib worker processes (-1: one per CPU core).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
+              help="Sampling seed (same seed, same entries).")
+@click.option("--allow-changed", is_flag=True,
+              help="With --manifest: process models whose file no longer matches the manifest's sha256 "
+                   "(default: refuse them, with a row in errors.jsonl).")
 @click.option("--points-per-sigma", default=None, type=int,
               help="Override the preset's boundary query points per sigma (entries become a new preset tag).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override any preset field, e.g. --set n_surface_points=50000 (repeatable).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, synset, workers, seed, points_per_sigma,
-                   overrides, no_progress):
+def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, synset, workers, seed, allow_changed,
+                   points_per_sigma, overrides, no_progress):
     """Sample surface points, voxel input and exact UDF queries per model into CACHE/<id>.npz.
 
     Valid entries are skipped, stale ones redone; failures go to CACHE/errors.jsonl and the batch goes on.
@@ -45,7 +60,7 @@ def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, sy
     try:
         summary = run_sample_udf(shapenet_dir, out_dir, preset=preset, manifest=manifest, split=split,
                                  workers=workers, seed=seed, progress=not no_progress, overrides=overrides,
-                                 synset=synset, input_dir=input_dir)
+                                 synset=synset, input_dir=input_dir, allow_changed=allow_changed)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(format_summary(summary))

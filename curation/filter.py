@@ -13,8 +13,10 @@ Re-running resumes: ids that already have a row in ``scores.jsonl`` are skipped 
 recomputed from all rows (so a new threshold needs no rescoring). Scoring parameters are fixed per OUT:
 resuming with different ones raises ValueError.
 
-interior_ratio = n_interior / n_points, the fraction of N area-weighted surface samples from which rays in
-all D directions (or ``min_hit_fraction`` of them) hit geometry; see ``blender_scripts/score_interior.py``.
+interior_ratio = n_interior / n_points, the fraction of N seeded area-weighted surface samples that are
+interior by THE definition, :mod:`fullformer.geometry.interior` (not on the outer shell: a closing of the
+free space with a ball of radius ``closing_radius`` x bbox diagonal, flood-filled from outside). Every score
+row carries ``method`` and ``interior_params`` (the definition's parameters), and so does curation.json.
 """
 from __future__ import annotations
 
@@ -25,36 +27,35 @@ import time
 from pathlib import Path
 
 from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
+from fullformer.geometry.interior import InteriorParams
 from fullformer.provenance import provenance
 
 from .shapenet import CAR_SYNSET, model_source, write_id_map
 
 logger = logging.getLogger(__name__)
+INTERIOR_KEYS = ("resolution", "closing_radius", "pocket_depth", "min_cavity_radius", "margin")
 
-# Default threshold, chosen on the synthetic set (data_manifests/README.md, "Choosing the parameters"): with
-# the default ray test, hull-only cars score <= 0.055 (pockets around the wheels) and cars with cabins
-# >= 0.11 even with open windows; 0.08 sits in the middle of that empty gap.
-DEFAULT_MIN_INTERIOR_RATIO = 0.08
+# Default threshold (data_manifests/README.md, "Choosing the parameters"): with the geometric definition,
+# hull-only cars score 0.00-0.01 (benchmarks/interior.py) and cars with a closed cabin 0.09 and up, so 0.03
+# sits in the empty gap without depending on how detailed a cabin is.
+DEFAULT_MIN_INTERIOR_RATIO = 0.03
 BACKENDS = ("blender", "open3d")
 # Parameters that change the scores: a resumed run must use the same ones.
-SCORING_KEYS = ("synset", "backend", "n_points", "directions", "min_hit_fraction", "min_cavity", "seed", "eps",
-                "precheck")
-# Minimum mean ray-hit distance (fraction of the bbox diagonal) for an interior point; chosen on the
-# synthetic set (README): it drops rims enclosed by their tyres (~0.05 of a hull-only car's surface).
-DEFAULT_MIN_CAVITY = 0.04
+SCORING_KEYS = ("synset", "backend", "n_points", "seed", "method", "resolution", "closing_radius", "pocket_depth",
+                "min_cavity_radius", "margin", "precheck")
 
 
 def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
     """Score one batch of {"id", "path"} in this (worker) process -> rows in batch order."""
-    from fullformer.meshio import MeshError, load_mesh
+    from fullformer.meshio import MeshError, validate_mesh_file
 
     rows: dict[str, dict] = {}
+    interior = {k: cfg[k] for k in INTERIOR_KEYS}
     if cfg["backend"] == "open3d":
         from .interior_open3d import score_model_open3d
 
         for m in batch:
-            rows[m["id"]] = score_model_open3d(m, cfg["n_points"], cfg["seed"], cfg["directions"],
-                                               cfg["min_hit_fraction"], cfg["eps"], cfg["min_cavity"])
+            rows[m["id"]] = score_model_open3d(m, cfg["n_points"], cfg["seed"], InteriorParams(**interior))
     else:
         from .blender import error_row, run_script_batch
 
@@ -64,14 +65,14 @@ def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
                 # Blender's importer skips broken lines silently; the toolkit's loader names the problem.
                 c0 = time.process_time()
                 try:
-                    load_mesh(m["path"], merge_vertices=False)
+                    validate_mesh_file(m["path"])  # the one verdict filter and prep share
                 except MeshError as exc:
                     rows[m["id"]] = error_row(m, str(exc))
                     continue
                 finally:
                     precheck_cpu[m["id"]] = round(time.process_time() - c0, 4)
             to_blender.append(m)
-        params = {k: cfg[k] for k in ("n_points", "seed", "directions", "min_hit_fraction", "eps", "min_cavity")}
+        params = {"n_points": cfg["n_points"], "seed": cfg["seed"], **interior}
         params["points_dir"] = cfg.get("points_dir")
         params["fault_injection"] = cfg.get("fault_injection")
         for row in run_script_batch(to_blender, params, timeout_s=cfg["timeout_s"], work_dir=cfg["work_dir"]):
@@ -81,6 +82,8 @@ def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
     out = []
     for m in batch:
         row = {"id": m["id"], "synset": cfg["synset"], **{k: v for k, v in rows[m["id"]].items() if k != "id"}}
+        row["method"] = cfg["method"]  # error rows too: every row says how it was (or was to be) scored
+        row["interior_params"] = dict(interior)
         out.append(row)
     return out
 
@@ -139,18 +142,16 @@ def _drop_torn_tail(path: Path) -> None:
 
 def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "blender", n_points: int = 10000,
                workers: int = 1, min_interior_ratio: float | None = None, target_count: int | None = None,
-               directions: int = 6, min_hit_fraction: float = 1.0, min_cavity: float = DEFAULT_MIN_CAVITY,
-               seed: int = 0, timeout_s: float = 120.0,
-               eps: float = 1e-4, batch_size: int | None = None, precheck: bool = True,
+               interior: InteriorParams | None = None, seed: int = 0, timeout_s: float = 120.0,
+               batch_size: int | None = None, precheck: bool = True,
                rescore_errors: bool = False, progress: bool = True, points_dir=None,
                fault_injection: dict | None = None, input_dir=None) -> dict:
     """Score ``shapenet_dir/<synset>/*`` into ``out_dir/scores.jsonl`` (resumable) and select ids.
 
     backend: "blender" (blender_scripts/score_interior.py in child processes) or "open3d" (in-process).
-    n_points: surface samples per model; directions: 6, 14 or 26 rays per point; min_hit_fraction: share of
-    rays that must hit for a point to be interior (1.0 = all); min_cavity: minimum mean hit distance of an
-    interior point, as a fraction of the bbox diagonal (0 = off); seed: sampling seed; eps: ray origin offset
-    as a fraction of the bbox diagonal; timeout_s: per model (Blender backend); workers: parallel batches
+    n_points: surface samples per model; interior: the definition's parameters
+    (:class:`fullformer.geometry.interior.InteriorParams`, defaults when None); seed: sampling seed;
+    timeout_s: per model (Blender backend); workers: parallel batches
     (joblib); precheck: validate each file with fullformer.meshio.load_mesh before Blender sees it;
     points_dir / fault_injection: passed to the Blender script (per-point dumps; test-only crash/hang hooks).
 
@@ -161,10 +162,7 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if directions not in (6, 14, 26):
-        raise ValueError(f"directions must be 6, 14 or 26, got {directions}")
-    if not 0.0 < min_hit_fraction <= 1.0:
-        raise ValueError(f"min_hit_fraction must be in (0, 1], got {min_hit_fraction}")
+    interior = interior or InteriorParams()
     if n_points < 1:
         raise ValueError(f"n_points must be >= 1, got {n_points}")
     t0 = time.perf_counter()
@@ -175,10 +173,8 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     work_dir = out_dir / ".work"
     work_dir.mkdir(exist_ok=True)
 
-    scoring = {"synset": synset, "backend": backend, "n_points": int(n_points), "directions": int(directions),
-               "min_hit_fraction": float(min_hit_fraction), "min_cavity": float(min_cavity), "seed": int(seed),
-               "eps": float(eps),
-               "precheck": bool(precheck)}
+    scoring = {"synset": synset, "backend": backend, "n_points": int(n_points), "seed": int(seed),
+               **interior.record(), "precheck": bool(precheck)}
     _drop_torn_tail(scores_path)
     previous = read_jsonl(scores_path)
     if meta_path.exists() and previous:

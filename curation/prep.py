@@ -7,7 +7,11 @@ near-surface UDF, evaluation points) and writes the entry atomically (:func:`ful
   stale one (source file changed, preset edited or overridden, other seed, unreadable file) is redone. A run
   killed midway loses only the models in flight.
 - **Failures**: a model that cannot be processed is appended to ``OUT/errors.jsonl`` (model id, path, error)
-  and the batch goes on.
+  and the batch goes on. The file holds one row per failed model: a re-run replaces a model's row, and a
+  model that succeeds later loses it. With a manifest, a file whose sha256 differs from the manifest's fails
+  (``allow_changed`` processes it with a warning).
+- **Kill safety**: local worker processes end when the batch process dies (even by SIGKILL) and write
+  nothing after its death (:func:`fullformer.fileio.stop_with_parent`); a re-run finishes the rest.
 - **Splits**: with a manifest, ``OUT/splits.json`` records each processed model's split, merged with the
   file already there (running ``--split train`` then ``--split val`` keeps both). Without a manifest, new
   models go to ``train`` unless splits.json already places them.
@@ -53,7 +57,7 @@ from fullformer.data.cache import (SPLITS_FILE, SPLIT_NAMES, entry_path, entry_s
                                    save_entry, write_splits)
 from fullformer.data.preprocess import (PrepConfig, load_prep_config, preprocess_mesh, preset_tag,
                                         shapenet_ids_from_path)
-from fullformer.fileio import append_jsonl, write_json_atomic
+from fullformer.fileio import append_jsonl, read_jsonl, stop_with_parent, write_json_atomic, write_text_atomic
 from fullformer.meshio import file_sha256, load_mesh
 from fullformer.provenance import provenance
 
@@ -65,11 +69,11 @@ SUMMARY_FILE = "prep_summary.json"
 
 def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, split: str = "all",
                    workers: int = 1, seed: int = 0, progress: bool = True, model_paths=None,
-                   overrides=None, synset: str | None = None, input_dir=None) -> dict:
+                   overrides=None, synset: str | None = None, input_dir=None, allow_changed: bool = False) -> dict:
     """Preprocess a dataset into ``out_dir`` (one ``.npz`` per model). Returns the run summary.
 
     shapenet_dir: ShapeNetCore v2 layout ``DIR/<synset>/<id>/models/model_normalized.obj``.
-    preset: a preset name (``full_cars``, ``shapenet_cars``, ``planes``, ``chairs``, ``cpu_small``), a YAML
+    preset: a preset name (``full_cars``, ``shapenet_cars``, ``planes``, ``chairs``, ``cpu-small``), a YAML
         path, a dict or a :class:`PrepConfig`; ``overrides``: ``["n_boundary_per_sigma=50000", ...]``.
     manifest: a published ``manifest.json`` (or its folder); its ``split`` ids are processed (``all``: every
         split). Without a manifest every model of the synset (``synset`` or the preset's) under
@@ -77,10 +81,15 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
     model_paths: explicit mesh paths instead of discovery (ids from the ShapeNet layout or the file stem).
     input_dir: any tree of mesh files instead of ``shapenet_dir`` (pass ``shapenet_dir=None``; ids from relative
         paths, map in ``out_dir/input_ids.json``; :mod:`curation.shapenet`).
+    allow_changed: with a manifest, a model whose file no longer matches the manifest's sha256 fails (its
+        errors.jsonl row says so); ``allow_changed=True`` processes it with a warning (counted as ``changed``).
+    workers: >= 1 processes, or -1 for one per core; seed: >= 0. Bad values raise ValueError before any work.
     Returns {"done", "skipped", "failed", "total", "seconds", "seconds_per_model", "preset", "out_dir", ...};
     ``seconds_per_model`` is the mean wall time of the models actually processed.
     """
     t_start = time.perf_counter()
+    check_workers(workers)
+    check_seed(seed)
     cfg = preset if isinstance(preset, PrepConfig) else load_prep_config(preset, overrides=overrides)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -98,17 +107,20 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
     from joblib import Parallel, delayed
     from tqdm import tqdm
 
-    counts = {"done": 0, "skipped": 0, "failed": 0}
+    counts = {"done": 0, "skipped": 0, "failed": 0, "changed": 0}
     processed_seconds = []
     in_cache: dict[str, str | None] = {}  # model id -> split, for the models whose entry now exists
     run_id = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    tasks = (delayed(_prep_one)(job, cfg, str(out_dir), seed, n_threads) for job in jobs)
+    owner = os.getpid()  # local workers stop when this process dies (fileio.stop_with_parent)
+    tasks = (delayed(_prep_one)(job, cfg, str(out_dir), seed, n_threads, owner, allow_changed) for job in jobs)
     results = Parallel(n_jobs=workers, return_as="generator_unordered")(tasks)
     bar = tqdm(total=len(jobs), desc=f"sample-udf {cfg.name}", unit="model", disable=not progress)
     try:
         for result in results:
             counts[result["status"]] += 1
+            counts["changed"] += bool(result.get("changed"))
             if result["status"] == "failed":
+                # appended (fsynced) as it happens; compacted to one row per model when the batch ends
                 append_jsonl(out_dir / ERRORS_FILE, {
                     "model_id": result["id"], "path": result["path"], "error": result["error"],
                     "preset": tag, "seed": seed, "run_utc": run_id})
@@ -123,6 +135,7 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, spl
         bar.close()
         # Also after an interrupt: the entries written so far get their splits.
         _merge_splits(out_dir, in_cache)
+        _compact_errors(out_dir / ERRORS_FILE, succeeded=set(in_cache))
 
     seconds = time.perf_counter() - t_start
     summary = {
@@ -174,9 +187,12 @@ def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_pat
             write_id_map(out_dir, source, refs)
         return [{"id": r.id, "synset": r.synset, "path": str(r.path), "split": None} for r in refs], source.record()
 
-    from .manifest import load_manifest, manifest_split_ids
+    from .manifest import check_synset, load_manifest, manifest_split_ids
 
-    source_synset = synset or load_manifest(manifest).get("source", {}).get("synset") or cfg.synset
+    loaded = load_manifest(manifest)  # validates the synset and every id before any path is built
+    source_synset = synset or loaded.get("source", {}).get("synset") or cfg.synset
+    check_synset(source_synset, manifest)
+    expected_sha = {m["id"]: m.get("sha256") for m in loaded["models"]}
     source = model_source(shapenet_dir, input_dir, source_synset)
     path_of = source.resolver()
     wanted = SPLIT_NAMES if split == "all" else (split,)
@@ -184,19 +200,33 @@ def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_pat
     for name in wanted:
         for model_id in manifest_split_ids(manifest, name):
             jobs.append({"id": model_id, "synset": source_synset, "split": name,
-                         "path": str(path_of(model_id))})
+                         "path": str(path_of(model_id)), "sha256": expected_sha.get(model_id) or None})
     return sorted(jobs, key=lambda j: j["id"]), source.record()
 
 
-def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: int) -> dict:
-    """Worker task: skip a valid entry, else preprocess and save. Never raises for a bad model."""
+def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: int, owner_pid: int | None = None,
+              allow_changed: bool = False) -> dict:
+    """Worker task: skip a valid entry, else preprocess and save. Never raises for a bad model.
+
+    owner_pid: the batch process; a worker process it started stops when it dies (and writes nothing after).
+    """
+    if owner_pid is not None:
+        stop_with_parent(owner_pid)
     t = time.perf_counter()
     result = {"id": job["id"], "path": job["path"], "split": job["split"]}
     path = Path(job["path"])
     try:
         if not path.is_file():
-            load_mesh(path)  # raises MeshError naming the problem (missing, a directory, ...)
+            load_mesh(path)  # raises MeshError naming the problem (missing, a directory, a pipe, ...)
         sha = file_sha256(path)
+        expected = job.get("sha256")
+        if expected and sha != expected:
+            problem = (f"{path}: file changed since the manifest was published (sha256 {sha[:12]}..., manifest "
+                       f"{expected[:12]}...)")
+            if not allow_changed:
+                raise ManifestMismatch(problem + "; refused (pass --allow-changed to process it anyway)")
+            logging.getLogger(__name__).warning("%s; processing it anyway (--allow-changed)", problem)
+            result["changed"] = True
         target = entry_path(out_dir, job["id"])
         status = entry_status(target, sha, preset_tag(cfg), seed)
         if status == "valid":
@@ -207,8 +237,44 @@ def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: in
                                 n_threads=n_threads, source_sha256=sha)
         save_entry(target, entry)
     except Exception as exc:  # noqa: BLE001 -- any per-model failure is recorded, the batch goes on
-        return {**result, "status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+        message = str(exc) if str(path) in str(exc) else f"{path}: {exc}"  # every row names its file
+        return {**result, "status": "failed", "error": f"{type(exc).__name__}: {message}"}
     return {**result, "status": "done", "seconds": time.perf_counter() - t}
+
+
+class ManifestMismatch(ValueError):
+    """A model file's bytes differ from the sha256 its manifest records."""
+
+
+def check_workers(workers) -> int:
+    """``workers`` as joblib gets it: >= 1 processes, or -1 for one per core. Raises ValueError otherwise."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or not (workers >= 1 or workers == -1):
+        raise ValueError(f"workers must be >= 1, or -1 for one per CPU core, got {workers!r}")
+    return workers
+
+
+def check_seed(seed) -> int:
+    """Sampling seeds are >= 0 (numpy's SeedSequence refuses negative ones). Raises ValueError otherwise."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return seed
+
+
+def _compact_errors(path: Path, succeeded: set) -> None:
+    """errors.jsonl -> one row per failed model (its latest failure); models that now have a valid entry lose
+    their old rows. Rewritten atomically; a run killed before this keeps its appended rows, and the next
+    run compacts them."""
+    if not path.exists():
+        return
+    latest: dict[str, dict] = {}
+    for row in read_jsonl(path):
+        latest.pop(row.get("model_id"), None)  # re-insert: file order follows the latest failure
+        latest[row.get("model_id")] = row
+    rows = [r for i, r in latest.items() if i not in succeeded]
+    if not rows:
+        path.unlink()
+        return
+    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def _merge_splits(out_dir: Path, in_cache: dict) -> None:

@@ -202,3 +202,50 @@ def load_cloud_array(path, key: str | None = None) -> np.ndarray:
         raise MeshError(path, f"{int(bad.sum())} of {len(arr)} clouds have NaN or infinite coordinates "
                               f"(first: index {int(np.argmax(bad))})")
     return np.ascontiguousarray(arr, dtype=np.float32)
+
+
+# --- a cloud as the encoder's input ----------------------------------------------------------------------
+
+CLOUD_FRAMES = ("bbox", "toolkit")
+
+
+def cloud_to_entry(points, prep_cfg, seed: int = 0, frame: str = "bbox", source: str = "cloud"):
+    """A point cloud (N, 3) -> a :class:`fullformer.data.cache.CacheEntry` voxelized like the training input.
+
+    frame: "bbox" (the cloud's own bbox is centred and scaled to longest side 1, as a mesh's bbox is in
+    preprocessing; right for a complete scan in any units) or "toolkit" (the cloud is already in the toolkit
+    frame, e.g. a partial cloud placed where the full shape would be: its own bbox would stretch it).
+    The training input is ``prep_cfg.n_input_points`` surface samples snapped to the nearest of R^3 nodes; a
+    cloud with more points is subsampled to that count (seeded, without replacement) so its grid is as dense
+    as the training grids; a cloud with fewer is used as it is (repeating points would add no node).
+    What was done is in ``entry.meta["cloud_input"]``. The entry has no UDF samples (S = 0); its
+    ``surface_points`` are the cloud in the frame (the reference for the reconstruction's Chamfer distance).
+    """
+    from .data.cache import CacheEntry, pack_voxels
+    from .frame import FrameTransform, frame_transform_for
+    from .geometry.voxel import voxelize_points
+
+    if frame not in CLOUD_FRAMES:
+        raise ValueError(f"unknown cloud frame {frame!r}; choose one of {CLOUD_FRAMES}")
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    transform = frame_transform_for(pts) if frame == "bbox" else FrameTransform.identity()
+    pts_frame = transform.to_frame(pts).astype(np.float32)
+    outside = int((np.abs(pts_frame) > 0.5 + 1e-6).any(axis=1).sum())
+    n_in = int(prep_cfg.n_input_points)
+    if len(pts_frame) > n_in:
+        used = pts_frame[np.sort(np.random.default_rng(seed).choice(len(pts_frame), n_in, replace=False))]
+        how = f"subsampled {len(pts_frame)} -> {n_in} (seeded, without replacement), as dense as training"
+    else:
+        used = pts_frame
+        how = f"used as is ({len(pts_frame)} <= {n_in} training input points)"
+    occupancy = voxelize_points(used, prep_cfg.voxel_resolution)
+    info = {"source": source, "frame": frame, "n_cloud_points": int(len(pts)), "n_input_points": int(len(used)),
+            "resampled": len(pts_frame) > n_in, "resampling": how, "voxel_resolution": int(prep_cfg.voxel_resolution),
+            "occupied_nodes": int(occupancy.sum()), "points_outside_frame": outside}
+    return CacheEntry(
+        model_id=Path(source).stem, synset="", preset="cloud", seed=int(seed), source_sha256="",
+        frame_center=np.asarray(transform.center, dtype=np.float64), frame_scale=float(transform.scale),
+        input_points=used, voxel_resolution=int(prep_cfg.voxel_resolution), voxels_packed=pack_voxels(occupancy),
+        sigmas=np.zeros((0,), np.float32), boundary_points=np.zeros((0, 0, 3), np.float32),
+        boundary_udf=np.zeros((0, 0), np.float32), surface_points=pts_frame, surface_fps=pts_frame[:0],
+        meta={"cloud_input": info})

@@ -70,7 +70,7 @@ class TrainConfig:
         check("weight_decay", self.weight_decay, ge=0.0)
         check("batch_size", self.batch_size, ge=1, allowed="an integer >= 1")
         check("grad_clip", self.grad_clip, ge=0.0, allowed=">= 0 (0 disables clipping)")
-        check("max_steps", self.max_steps, ge=0, allowed="an integer >= 0")
+        check("max_steps", self.max_steps, ge=1, allowed="an integer >= 1")
         check("max_minutes", self.max_minutes, gt=0.0, allowed="> 0 minutes, or null for no limit")
         for key in ("val_every", "val_max_batches", "checkpoint_every", "keep_checkpoint_every", "num_workers"):
             check(key, getattr(self, key), ge=0, allowed="an integer >= 0")
@@ -101,7 +101,7 @@ class TrainConfig:
 def check_run_budget(max_steps=None, max_minutes=None) -> None:
     """Range-check the CLI's --max-steps / --max-minutes (they override train.max_steps / max_minutes)."""
     try:
-        check("--max-steps", max_steps, ge=0, allowed="an integer >= 0")
+        check("--max-steps", max_steps, ge=1, allowed="an integer >= 1")
         check("--max-minutes", max_minutes, gt=0.0, allowed="> 0 minutes")
     except RangeError as exc:
         raise ConfigError(str(exc)) from None

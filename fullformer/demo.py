@@ -36,7 +36,7 @@ class DemoConfig:
     filter_points: int = 10000
     filter_min_interior_ratio: float = 0.08
     workers: int = 2
-    prep_preset: str = "cpu_small"
+    prep_preset: str = "cpu-small"
     vqudf_preset: str = "cpu-small"
     vqudf_overrides: list[str] = field(default_factory=list)
     gpt_preset: str = "cpu-small"
@@ -90,6 +90,8 @@ def run_demo(out_dir, config: DemoConfig | str | None = "default", minutes: floa
 
 def _run_stages(out: Path, cfg: DemoConfig, progress: bool) -> dict:
     summaries = run_stages(out, pipeline_stages(cfg, DemoPaths(out), progress), progress)
+    from .demo_report import write_report
+
     report = write_report(out, cfg, summaries)
     _say(progress, f"report: {report}")
     return summaries
@@ -249,7 +251,7 @@ def _reconstruct(cfg: DemoConfig, p: DemoPaths) -> dict:
 
 
 def _encode(cfg: DemoConfig, p: DemoPaths) -> dict:
-    from .data.tokens import encode_cache
+    from .encode import encode_cache
 
     return encode_cache(p.vqudf, p.cache, p.tokens)
 
@@ -274,62 +276,3 @@ def _evaluate(cfg: DemoConfig, p: DemoPaths) -> dict:
     result = evaluate(p.samples, p.cache, p.report, frame="none", n_points=cfg.eval_points,
                       split=cfg.reference_split)
     return {"metrics": result["metrics"], "report": str(p.report / "metrics.md")}
-
-
-# --- report ------------------------------------------------------------------------------------------------
-
-def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:
-    """Write OUT/REPORT.md linking every picture the stages produced."""
-    p = DemoPaths(out)
-
-    def rel(path) -> str:
-        return str(Path(path).resolve().relative_to(out.resolve()))
-
-    lines = ["# FullFormer demo report", "",
-             "A small end-to-end run on a synthetic ShapeNet-style car set (CPU presets; not the paper's scale).",
-             ""]
-    stage_rows = [f"| {name} | {s.get('seconds', 0):.1f} |" for name, s in summaries.items()]
-    lines += ["## Stages", "", "| stage | seconds |", "|---|---|", *stage_rows, ""]
-
-    f = summaries.get("filter", {})
-    sp = summaries.get("split", {})
-    hist = next(iter(sorted(p.manifests.glob("*/*.png"))), None)
-    lines += ["## 1. Curation (Blender interior filter)", "",
-              f"Scored {f.get('n_scored', '?')} of {f.get('n_models', '?')} cars with backend "
-              f"`{cfg.filter_backend}` ({f.get('models_per_s', '?')} models/s, {f.get('n_errors', 0)} errors), "
-              f"selected {f.get('n_selected', '?')} with interior_ratio >= {cfg.filter_min_interior_ratio}; "
-              f"split train / val / test = {sp.get('train', '?')} / {sp.get('val', '?')} / {sp.get('test', '?')}.",
-              ""]
-    if hist:
-        lines += [f"![interior-ratio histogram]({rel(hist)})", ""]
-
-    pr = summaries.get("prep", {})
-    lines += ["## 2. Preprocessing", "",
-              f"`{cfg.prep_preset}` preset: done {pr.get('done', '?')}, skipped {pr.get('skipped', '?')}, "
-              f"failed {pr.get('failed', '?')}.", ""]
-
-    lines += ["## 3. VQUDF training", ""]
-    for run, title in ((p.vqudf, "VQUDF"), (p.gpt, "transformer")):
-        for png in sorted(run.glob("*.png")):
-            lines += [f"![{title} training curves]({rel(png)})", ""]
-        if title == "VQUDF":
-            rec = summaries.get("reconstruct", {}).get("reconstructions", [])
-            if rec:
-                lines += ["### Reconstructions next to their ground truth", "",
-                          "| model | Chamfer (squared, frame units) |", "|---|---|"]
-                lines += [f"| {r['id']} | {r['chamfer']:.5f} |" for r in rec]
-                lines += [""] + [f"![reconstruction {r['id']}]({rel(r['png'])})" for r in rec] + [""]
-            lines += ["## 4. Transformer training", ""]
-
-    lines += ["## 5. Generated samples (with cut-away views of the interior)", ""]
-    for png in sorted(p.samples.glob("*.png"))[: 2 * cfg.n_samples]:
-        lines += [f"![{png.stem}]({rel(png)})"]
-    lines += [""]
-
-    lines += ["## 6. Metrics", ""]
-    md = p.report / "metrics.md"
-    if md.exists():
-        lines += [md.read_text(), ""]
-    path = out / "REPORT.md"
-    write_text_atomic(path, "\n".join(lines) + "\n")
-    return path

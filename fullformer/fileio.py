@@ -8,12 +8,71 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+# Checks run right before an atomic rename; one that raises cancels the write (the temp file is removed).
+# A batch worker registers one that refuses to write once its parent process is gone
+# (:func:`stop_with_parent`), so no output appears after the parent's death.
+_COMMIT_GUARDS: list = []
+
+
+class ParentGone(RuntimeError):
+    """Raised in a worker process whose parent (the batch that started it) has died."""
+
+
+def stop_with_parent(parent_pid: int, poll_s: float = 0.2) -> bool:
+    """Make this worker process end when ``parent_pid`` (its parent) dies; idempotent. Returns True if armed.
+
+    Only arms in a direct child of ``parent_pid`` (a local joblib/loky worker; remote Dask/Ray workers and
+    the in-process sequential backend are left alone). On Linux the kernel kills the worker at the parent's
+    death (``prctl(PR_SET_PDEATHSIG, SIGKILL)``, immediate even inside C code); elsewhere a daemon thread
+    polls ``os.getppid()``. Either way every atomic write checks the parent first.
+    """
+    global _GUARDED_PARENT
+    if parent_pid == os.getpid() or os.getppid() != parent_pid:
+        return False
+    if _GUARDED_PARENT == parent_pid:
+        return True
+    _GUARDED_PARENT = parent_pid
+
+    def parent_alive() -> None:
+        if os.getppid() != parent_pid:
+            raise ParentGone(f"parent process {parent_pid} is gone; not writing")
+
+    _COMMIT_GUARDS.append(parent_alive)
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            armed = False
+    if not armed:
+        import threading
+
+        def watch():
+            while os.getppid() == parent_pid:
+                time.sleep(poll_s)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
+    if os.getppid() != parent_pid:  # died while arming
+        os._exit(1)
+    return True
+
+
+_GUARDED_PARENT: int | None = None
 
 
 @contextlib.contextmanager
@@ -29,6 +88,8 @@ def atomic_path(path, suffix: str | None = None):
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs get the usual permissions
+        for guard in _COMMIT_GUARDS:
+            guard()
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

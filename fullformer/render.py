@@ -38,12 +38,17 @@ def cutaway_points(points: np.ndarray):
     """Drop the near half across the shorter horizontal axis (x or z).
 
     Returns (kept points (M, 3), view tuple (h, v, depth, sign), label)."""
+    keep, view, label = cutaway_mask(points)
+    return points[keep], view, label
+
+
+def cutaway_mask(points: np.ndarray):
+    """(N,) bool of the points the cut-away keeps, its view tuple (h, v, depth, sign) and label."""
     extent = points.max(axis=0) - points.min(axis=0) if len(points) else np.ones(3)
     axis = 0 if extent[0] <= extent[2] else 2          # the axis across the shape (a car's width)
     center = 0.5 * (points[:, axis].max() + points[:, axis].min()) if len(points) else 0.0
-    kept = points[points[:, axis] <= center]
     horizontal = 2 if axis == 0 else 0
-    return kept, (horizontal, 1, axis, +1), f"cut-away ({'xyz'[axis]} > mid removed)"
+    return points[:, axis] <= center, (horizontal, 1, axis, +1), f"cut-away ({'xyz'[axis]} > mid removed)"
 
 
 def _project(points: np.ndarray, view: str):
@@ -56,8 +61,9 @@ def _project(points: np.ndarray, view: str):
     return points[:, h], points[:, v], s * points[:, d], view
 
 
-def _raster(u, v, depth, pixels: int, splat: int) -> np.ndarray:
+def _raster(u, v, depth, pixels: int, splat: int, colours: np.ndarray | None = None) -> np.ndarray:
     """Splat points into a (pixels, pixels, 3) float RGB image, nearest point wins (a z-buffer by draw order).
+    colours: (N, 3) RGB in [0, 1] per point (default: viridis by depth).
 
     Why not ``ax.scatter``: drawing 10^4..10^5 markers per panel is ~10x slower than this numpy splat."""
     import matplotlib
@@ -68,8 +74,9 @@ def _raster(u, v, depth, pixels: int, splat: int) -> np.ndarray:
     lim = FRAME_HALF_EXTENT_VIEW
     col = np.clip(((u + lim) / (2 * lim) * (pixels - 1)).astype(np.int64), 0, pixels - 1)
     row = np.clip(((lim - v) / (2 * lim) * (pixels - 1)).astype(np.int64), 0, pixels - 1)
-    span = np.ptp(depth) or 1.0
-    colours = matplotlib.colormaps["viridis"]((depth - depth.min()) / span)[:, :3]
+    if colours is None:
+        span = np.ptp(depth) or 1.0
+        colours = matplotlib.colormaps["viridis"]((depth - depth.min()) / span)[:, :3]
     order = np.argsort(depth)  # far first, near last: later writes win
     for dr in range(splat):
         for dc in range(splat):
@@ -131,6 +138,67 @@ def _render_grid(rows, path, views, max_points, pixels, dpi, title, row_height) 
     if title:
         fig.suptitle(title, fontsize=9)
     fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05, hspace=0.15)
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+# --- meshes ----------------------------------------------------------------------------------------------
+
+MESH_BASE_COLOUR = np.array([0.62, 0.70, 0.82])  # light steel blue, shaded by the headlight
+
+
+def _shade_mesh_view(points: np.ndarray, normals: np.ndarray, view: str):
+    """-> (u, v, depth, RGB colours, label) of surface samples shaded by a headlight along the view direction.
+
+    Two-sided Lambert (|n . view|): a UDF mesh has no orientation, so both sides of a sheet are lit."""
+    if view == "iso":
+        u, v, depth = _iso_project(points)
+        _, _, n_depth = _iso_project(normals)
+        label = "iso"
+    elif view == "cutaway":
+        keep, (h, vv, d, sgn), label = cutaway_mask(points)
+        points, normals = points[keep], normals[keep]
+        u, v, depth, n_depth = points[:, h], points[:, vv], sgn * points[:, d], normals[:, d]
+    else:
+        h, vv, d, sgn = VIEWS[view]
+        u, v, depth, n_depth, label = points[:, h], points[:, vv], sgn * points[:, d], normals[:, d], view
+    light = 0.2 + 0.8 * np.abs(n_depth)
+    return u, v, depth, np.clip(MESH_BASE_COLOUR[None] * light[:, None], 0, 1), label
+
+
+def render_mesh_views(mesh, path, title: str | None = None, views=DEFAULT_VIEWS, n_samples: int = 300_000,
+                      pixels: int = 240, dpi: int = 100, seed: int = 0) -> Path:
+    """Write a PNG with one shaded panel per view of a triangle mesh (trimesh.Trimesh, frame units),
+    including the cut-away that shows the cabin. The surface is drawn as ``n_samples`` area-uniform samples
+    coloured by their face's headlight shading (the point splatter's z-buffer, so 10^5-face meshes render in
+    about a second)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .fileio import atomic_path
+    from .geometry.sampling import sample_surface
+
+    points, face = sample_surface(mesh.vertices, mesh.faces, n_samples, np.random.default_rng(seed),
+                                  return_faces=True)
+    normals = np.asarray(mesh.face_normals)[face]
+    fig, axes = plt.subplots(1, len(views), figsize=(2.4 * len(views), 2.6), squeeze=False)
+    lim = FRAME_HALF_EXTENT_VIEW
+    for c, view in enumerate(views):
+        u, v, depth, colours, label = _shade_mesh_view(points, normals, view)
+        axes[0, c].imshow(_raster(u, v, depth, pixels, 2, colours), extent=(-lim, lim, -lim, lim),
+                          interpolation="nearest")
+        axes[0, c].set_xticks([])
+        axes[0, c].set_yticks([])
+        axes[0, c].set_title(label, fontsize=8)
+    axes[0, 0].set_ylabel(f"{len(mesh.faces)} faces", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi)

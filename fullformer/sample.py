@@ -90,8 +90,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
     from .extract import dense_point_cloud, vqudf_udf_fn
     from .generate import SamplingSettings, generate
     from .meshio import write_ply_points
-    from .models.gpt import load_gpt
-    from .models.vqudf import load_vqudf
+    from .runs import load_gpt, load_vqudf
     from .provenance import provenance
     from .render import render_views
     from .train.checkpoint import load_checkpoint, resolve_checkpoint

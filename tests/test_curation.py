@@ -9,16 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from corrupt import GOOD_OBJ, write_corrupt_corpus
+
 from curation.filter import run_filter, select_ids
 from curation.manifest import load_manifest, manifest_split_ids, publish, verify
 from curation.split import run_split, split_ids
 from fullformer.fileio import read_jsonl
 
 CARS = "02958343"
-# The recommended accuracy setting (data_manifests/README.md): 26 directions, 90% of rays, cavity 0.03.
-ACCURATE = dict(directions=26, min_hit_fraction=0.9, min_cavity=0.03)
 
 
 def _auc(pos, neg) -> float:
@@ -35,18 +33,18 @@ def _labels_by_id(synth_labels):
 
 
 def _check_separation(rows, labels):
-    pos = [rows[i]["interior_ratio"] for i, lab in labels.items() if lab["has_interior"] == "1"]
+    """Glazed cars: AUC 1.0 between cabins and hulls, every hull <= 0.03. Open-window cars (whole panes
+    missing, openings far wider than 2 x closing radius) show their cabin to the outside, which the
+    definition calls exterior: they score like hulls (data_manifests/README.md says so)."""
+    glazed = {i: lab for i, lab in labels.items() if lab["windows"] == "glazed"}
+    pos = [rows[i]["interior_ratio"] for i, lab in glazed.items() if lab["has_interior"] == "1"]
     neg = [rows[i]["interior_ratio"] for i, lab in labels.items() if lab["has_interior"] == "0"]
     assert pos and neg
-    assert _auc(pos, neg) >= 0.98, (sorted(pos), sorted(neg))
-    # open and glazed alike: every class/window combination present scores on the right side
-    for windows in ("open", "glazed"):
-        p = [rows[i]["interior_ratio"] for i, lab in labels.items()
-             if lab["has_interior"] == "1" and lab["windows"] == windows]
-        n = [rows[i]["interior_ratio"] for i, lab in labels.items()
-             if lab["has_interior"] == "0" and lab["windows"] == windows]
-        if p and n:
-            assert _auc(p, n) >= 0.98, (windows, p, n)
+    assert _auc(pos, neg) == 1.0, (sorted(pos), sorted(neg))
+    assert max(neg) <= 0.03 and min(pos) >= 0.05, (neg, pos)
+    exposed = [rows[i]["interior_ratio"] for i, lab in labels.items()
+               if lab["windows"] == "open" and lab["has_interior"] == "1"]
+    assert all(r <= 0.03 for r in exposed), exposed
 
 
 # ----------------------------------------------------------------------------- scoring quality
@@ -58,21 +56,18 @@ def test_open3d_interior_ratio_separates_and_matches_true_fraction(synth_root, s
     rows = _scores(tmp_path / "fast")
     _check_separation(rows, labels)
     selected = (tmp_path / "fast" / "selected.txt").read_text().split()
-    assert sorted(selected) == sorted(i for i, lab in labels.items() if lab["has_interior"] == "1")
-
-    run_filter(synth_root, tmp_path / "acc", backend="open3d", n_points=10000, workers=2, progress=False,
-               **ACCURATE)
-    rows = _scores(tmp_path / "acc")
-    _check_separation(rows, labels)
+    assert sorted(selected) == sorted(i for i, lab in labels.items()
+                                      if lab["has_interior"] == "1" and lab["windows"] == "glazed")
     glazed = [(rows[i]["interior_ratio"], float(lab["interior_area_fraction"])) for i, lab in labels.items()
               if lab["has_interior"] == "1" and lab["windows"] == "glazed"]
     assert glazed
-    errors = [abs(r - t) for r, t in glazed]
-    assert max(errors) <= 0.03, glazed
+    assert max(abs(r - t) for r, t in glazed) <= 0.03, glazed
+    row = next(iter(rows.values()))
+    assert row["method"] == "closing" and row["interior_params"]["closing_radius"] == 0.01
 
 
 def test_blender_backend_separates_and_agrees_with_open3d_on_same_points(synth_root, synth_labels, tmp_path):
-    from curation.interior_open3d import classify_points
+    from fullformer.geometry.interior import classify_points
     from fullformer.meshio import load_mesh
 
     labels = _labels_by_id(synth_labels)
@@ -87,13 +82,13 @@ def test_blender_backend_separates_and_agrees_with_open3d_on_same_points(synth_r
     agree, total = 0, 0
     for model_id in labels:
         dump = np.load(points_dir / f"{model_id}.npz")
-        mesh = load_mesh(synth_root / CARS / model_id / "models" / "model_normalized.obj")
-        # same points, same rule (6 directions, all hits, default cavity) -> open3d's verdict
-        _, interior = classify_points(mesh.vertices, mesh.faces, dump["points"], 6, 1.0, 1e-4, 0.04)
+        mesh = load_mesh(synth_root / CARS / model_id / "models" / "model_normalized.obj", merge_vertices=False)
+        # same points, same definition -> the in-process backend's verdict
+        interior = classify_points(mesh.vertices, mesh.faces, dump["points"].astype(np.float64))
         agree += int((interior == dump["interior"]).sum())
         total += len(interior)
         assert dump["interior"].sum() == rows[model_id]["n_interior"]
-    assert agree / total >= 0.99, agree / total
+    assert agree / total >= 0.995, agree / total
 
 
 def test_real_meshes_hull_only_and_with_inner_copy(pymeshlab_meshes, tmp_path):
@@ -121,9 +116,9 @@ def test_real_meshes_hull_only_and_with_inner_copy(pymeshlab_meshes, tmp_path):
     models = [{"id": "nested", "path": str(nested_path)},
               {"id": "bunny", "path": str(pymeshlab_meshes / "bunny.obj")},
               {"id": "cow", "path": str(pymeshlab_meshes / "cow.obj")}]
-    params = {"n_points": 3000, "seed": 0, "directions": 6, "min_hit_fraction": 1.0, "min_cavity": 0.04}
+    params = {"n_points": 3000, "seed": 0}  # the definition's defaults
     blender_rows = {r["id"]: r for r in run_script_batch(models, params, timeout_s=120)}
-    for rows in (blender_rows, {m["id"]: score_model_open3d(m, 3000, 0, 6, 1.0, 1e-4, 0.04) for m in models}):
+    for rows in (blender_rows, {m["id"]: score_model_open3d(m, 3000, 0) for m in models}):
         assert all(r["error"] is None for r in rows.values()), rows
         assert abs(rows["nested"]["interior_ratio"] - expected) <= 0.03, (rows["nested"], expected)
         assert rows["bunny"]["interior_ratio"] <= 0.02
@@ -201,6 +196,18 @@ def test_resume_scores_only_missing_models_and_checks_parameters(tmp_path):
     assert third["n_scored"] == 0 and third["n_selected"] == 2
     with pytest.raises(ValueError, match="n_points"):
         run_filter(root, out, backend="open3d", n_points=400, progress=False)
+    from fullformer.geometry.interior import InteriorParams
+
+    with pytest.raises(ValueError, match="closing_radius"):
+        run_filter(root, out, backend="open3d", n_points=300, progress=False,
+                   interior=InteriorParams(closing_radius=0.02))
+    # a folder scored by the old ray rule (no method recorded) is never resumed with the new one
+    meta = json.loads((out / "curation.json").read_text())
+    meta["scoring"] = {k: v for k, v in meta["scoring"].items() if k not in ("method", "resolution")}
+    meta["scoring"].update(directions=6, min_hit_fraction=1.0, min_cavity=0.04)
+    (out / "curation.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="method"):
+        run_filter(root, out, backend="open3d", n_points=300, progress=False)
 
 
 def test_selection_threshold_and_top_n_ties_by_id():
@@ -209,7 +216,7 @@ def test_selection_threshold_and_top_n_ties_by_id():
             {"id": "e", "interior_ratio": None, "error": "broken"}]
     assert select_ids(rows, target_count=2)[0] == ["a", "b"]  # tie at 0.2: 'a' before 'c'
     assert select_ids(rows, min_interior_ratio=0.2)[0] == ["a", "b", "c"]
-    assert select_ids(rows)[0] == ["a", "b", "c"]  # default threshold 0.08
+    assert select_ids(rows)[0] == ["a", "b", "c"]  # default threshold 0.03
     with pytest.raises(ValueError):
         select_ids(rows, min_interior_ratio=0.1, target_count=1)
 

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from fullformer.data.tokens import (TokenError, TokenSet, grid_to_sequence, load_token_set, save_token_set,
-                                    sequence_to_grid, split_path, token_cell, cell_position)
+from fullformer.data.tokens import (TokenError, TokenSet, cell_position, grid_to_sequence, load_token_set,
+                                    save_token_set, sequence_to_grid, split_path, token_cell)
 from fullformer.frame import cell_centers, inside_frame
 from fullformer.generate import SamplingSettings, filter_logits, generate
-from fullformer.models.gpt import GPT, GPTModelConfig, load_gpt, make_inputs, sequence_loss
+from fullformer.models.gpt import GPT, GPTModelConfig, make_inputs, sequence_loss
+from fullformer.runs import load_gpt
 
 QUIET = ["train.progress=false", "train.device=cpu"]
 
@@ -191,12 +192,25 @@ def test_corrupt_token_file_is_a_clear_error(markov_tokens, tmp_path):
         load_token_set(tmp_path / "range.npz")
 
 
-def test_vocabulary_mismatch_is_caught_before_training(markov_tokens, tmp_path):
+def test_vocabulary_comes_from_the_token_set_and_a_stated_mismatch_is_caught_before_training(markov_tokens,
+                                                                                               tmp_path):
+    import yaml
+
+    from fullformer.config import ConfigError
     from fullformer.train.transformer_task import train_transformer
 
-    with pytest.raises(TokenError, match="vocabulary mismatch.*codebook_size 8"):
-        train_transformer("cpu-small", markov_tokens, tmp_path / "run", overrides=QUIET)
-    assert not (tmp_path / "run").exists()
+    for override, needle in (("model.codebook_size=64", r"model\.codebook_size=64, but the token set .* 8"),
+                             ("model.grid_size=8", r"model\.grid_size=8, but the token set .* 3")):
+        with pytest.raises(ConfigError, match=needle):
+            train_transformer("cpu-small", markov_tokens, tmp_path / "run", overrides=QUIET + [override])
+        assert not (tmp_path / "run").exists()
+    # the preset states none of the three: they come from the token set (V = 8, K = 3) into the run's records
+    train_transformer("cpu-small", markov_tokens, tmp_path / "ok", max_steps=1, overrides=QUIET + [
+        "model.n_layer=1", "model.n_embd=32", "model.n_head=2", "train.batch_size=2", "train.val_every=0"])
+    _, cfg, _ = load_gpt(tmp_path / "ok")
+    assert (cfg.model.codebook_size, cfg.model.grid_size, cfg.model.block_size) == (V, K, K ** 3 + 2)
+    saved = yaml.safe_load((tmp_path / "ok" / "config.yaml").read_text())["model"]
+    assert (saved["codebook_size"], saved["grid_size"], saved["block_size"]) == (V, K, K ** 3 + 2)
 
 
 # --- end to end: cache -> VQUDF -> encode -> GPT -> `fullformer sample` ---------------------------------------
@@ -223,12 +237,14 @@ def _write_tiny_cache(root, n=6, resolution=32, n_query=1024, seed=0):
         bp = np.stack([surf[rng.integers(0, len(surf), n_query)] + rng.normal(0, s, (n_query, 3))
                        for s in sigmas]).astype(np.float32)
         udf = unsigned_distance(mesh.vertices, mesh.faces, bp.reshape(-1, 3)).reshape(3, n_query)
+        up = np.random.default_rng([seed, i, 19]).uniform(-0.5, 0.5, (n_query, 3)).astype(np.float32)  # far field
         mid = f"{i:032x}"
         save_entry(entry_path(root, mid), CacheEntry(
             model_id=mid, synset="02958343", preset="test", seed=seed, source_sha256="0" * 64,
             frame_center=tf.center, frame_scale=tf.scale, input_points=surf, voxel_resolution=resolution,
             voxels_packed=pack_voxels(occ), sigmas=sigmas, boundary_points=bp, boundary_udf=udf,
-            surface_points=surf, surface_fps=surf[:2048]))
+            surface_points=surf, surface_fps=surf[:2048], uniform_points=up,
+            uniform_udf=unsigned_distance(mesh.vertices, mesh.faces, up).astype(np.float32)))
         ids.append(mid)
     write_splits(root, {"train": ids[:4], "val": ids[4:5], "test": ids[5:]})
 
@@ -304,7 +320,7 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
 def test_stale_tokens_and_mismatched_checkpoints_are_clear_errors(pipeline, tmp_path):
     import shutil
 
-    from fullformer.models.vqudf import load_vqudf
+    from fullformer.runs import load_vqudf
     from fullformer.sample import SampleError, check_compatible, sample_shapes
     from fullformer.train.transformer_task import train_transformer
     from fullformer.train.vqudf_task import train_vqudf
@@ -330,15 +346,17 @@ def test_stale_tokens_and_mismatched_checkpoints_are_clear_errors(pipeline, tmp_
 
 def test_paper_preset_builds_and_runs_a_short_sequence():
     from fullformer.config import load_config
-    from fullformer.models.gpt import GPTConfig
+    from fullformer.runs import GPTConfig, fill_from_tokens
 
     cfg = load_config(GPTConfig, "paper")
+    assert cfg.model.codebook_size is None and cfg.model.block_size is None  # declared by the token set
+    cfg = fill_from_tokens(cfg, codebook_size=8192, grid_size=16)  # the paper VQUDF's token set
     m = cfg.model
-    assert (m.n_layer, m.n_head, m.codebook_size, m.grid_size) == (12, 8, 8192, 16)
-    assert (m.start_id, m.end_id) == (8192, 8193) and m.block_size >= 16 ** 3 + 2 and cfg.train.lr == 4.5e-6
+    assert (m.n_layer, m.n_head, m.codebook_size, m.grid_size, m.keep) == (12, 8, 8192, 16, 1.0)
+    assert (m.start_id, m.end_id) == (8192, 8193) and m.block_size == 16 ** 3 + 2 and cfg.train.lr == 4.5e-6
     torch.manual_seed(0)
     model = GPT(m).eval()
-    assert model.num_parameters() > 100e6
+    assert model.num_parameters() > 40e6
     codes = torch.randint(0, 8192, (1, 7))
     with torch.no_grad():
         inputs, _ = make_inputs(codes, m)

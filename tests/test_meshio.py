@@ -159,7 +159,9 @@ def _cube_obj(path, scale=1.0, outlier=None):
     vertices = cube.vertices * scale
     if outlier is not None:
         vertices[0] = outlier
-    trimesh.Trimesh(vertices, cube.faces, process=False).export(str(path))
+    # written by hand: trimesh's exporter rounds to fixed decimals (1e-30 would become 0)
+    path.write_text("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in vertices.tolist())
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in cube.faces.tolist()))
     return path
 
 

@@ -310,6 +310,15 @@ def test_udf_dataset_shapes_mix_and_reproducibility(small_cache):
     assert not np.array_equal(ds[1]["points"], item["points"])
     other = UDFDataset(small_cache, n_points=50, sigma_fractions=(0, 0, 1))
     assert np.isin(other[0]["udf"].numpy(), load_entry(entry_path(small_cache, other.ids[0])).boundary_udf[2]).all()
+    # issue 19: a share of uniform queries in the box, and fixed far-field queries for validation
+    mixed = UDFDataset(small_cache, split="train", n_points=1000, seed=0, uniform_fraction=0.25, n_far_points=100)
+    assert mixed.counts.tolist() == [8, 367, 375, 250]
+    it = mixed[1]
+    uni = it["points"].numpy()[750:]
+    match = (uni[:, None] == entry.uniform_points[None]).all(-1)
+    assert match.any(1).all() and np.array_equal(it["udf"].numpy()[750:], entry.uniform_udf[match.argmax(1)])
+    assert np.array_equal(it["far_points"].numpy(), entry.uniform_points[:100])
+    assert np.array_equal(it["far_udf"].numpy(), entry.uniform_udf[:100])
 
 
 def test_udf_dataset_rejects_bad_entries_at_construction(small_cache, tmp_path):

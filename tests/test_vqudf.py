@@ -15,7 +15,8 @@ import torch
 from fullformer.config import ConfigError, load_config
 from fullformer.data.cache import CacheError, entry_path, load_entry, save_entry, write_splits
 from fullformer.models.quantizer import VectorQuantizer
-from fullformer.models.vqudf import VQUDF, VQUDFConfig
+from fullformer.models.vqudf import VQUDF
+from fullformer.runs import VQUDFConfig
 
 FAST = ["train.progress=false", "train.val_every=0", "train.log_every=1"]
 
@@ -140,6 +141,27 @@ def test_dense_point_cloud_on_a_sphere_is_seeded_and_handles_no_surface():
     assert empty.shape == (0, 3)
 
 
+def test_decoder_stays_fp32_under_bf16_autocast():
+    """Issue 16 item 2: query coordinates, grid_sample and the distance output stay float32 under autocast."""
+    from fullformer.models.decoder import ImplicitUDFDecoder
+
+    torch.manual_seed(0)
+    dec = ImplicitUDFDecoder(8, hidden=(64, 64)).eval()
+    grid = torch.randn(1, 8, 16, 16, 16) * 4.0                  # a rough grid: the output depends on position
+    surf = torch.rand(1, 2000, 3) - 0.5
+    pts = surf + 0.003 * torch.randn_like(surf)                  # sigma = 0.003 queries
+    with torch.no_grad():
+        ref = dec(grid, pts)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = dec(grid, pts)
+            out_bf16_grid = dec(grid.bfloat16(), pts)            # the encoder's output dtype under autocast
+        ref_bf16_grid = dec(grid.bfloat16().float(), pts)
+        rounded = dec(grid, pts.bfloat16().float())              # what casting the coordinates would do
+    assert out.dtype == torch.float32 and out_bf16_grid.dtype == torch.float32
+    assert (out - ref).abs().max() < 1e-4 and (out_bf16_grid - ref_bf16_grid).abs().max() < 1e-4
+    assert (rounded - ref).abs().max() > 1e-4                    # the test can tell: bf16 coordinates differ
+
+
 # --- training: errors before training, paper wiring, resume -------------------------------------------
 
 def test_unknown_key_and_bad_cache_fail_before_training(cache, tmp_path):
@@ -168,7 +190,7 @@ def test_paper_preset_one_training_step_at_reduced_resolution(cache, tmp_path):
         "model.input_resolution=32", "data.n_points=256", "data.val_n_points=256", "train.num_workers=0",
         "model.quantizer.kmeans_iters=1"])
     assert summary["steps"] == 1 and np.isfinite(summary["final_train_loss"])
-    from fullformer.models.vqudf import load_vqudf
+    from fullformer.runs import load_vqudf
 
     model, cfg, sha = load_vqudf(tmp_path / "paper")
     assert model.encoder.out_channels == 497 and model.grid_size == 16
@@ -244,7 +266,7 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     from scipy.spatial import cKDTree
 
     from fullformer.meshio import load_mesh, read_points
-    from fullformer.models.vqudf import load_vqudf
+    from fullformer.runs import load_vqudf
     from fullformer.reconstruct import reconstruct
     from fullformer.train.vqudf_task import train_vqudf
 
@@ -258,6 +280,9 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
         torch.set_num_threads(threads)
     assert summary["steps"] == OVERFIT_STEPS
     assert (run / "curves.png").stat().st_size > 0 and (run / "config.yaml").exists()
+    with open(run / "log.csv") as fh:  # the far-field check runs at every validation (issue 19)
+        val_rows = [r for r in csv.DictReader(fh) if r["split"] == "val"]
+    assert val_rows and all(r["far_false_rate"] != "" and r["far_false_share"] != "" for r in val_rows)
     # codebook usage over the whole synthetic set (eval-mode encoding of every shape)
     model, _, _ = load_vqudf(run)
     used = set()
@@ -271,6 +296,8 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     entry = load_entry(entry_path(cache, seated["id"]))
     res = reconstruct(run, entry_path(cache, seated["id"]), tmp_path / "rec.ply", n_points=20000)
     print("overfit reconstruction:", res["chamfer"], res["seconds"])
+    print("far field:", res["far_field"], "extraction:", res["extraction"])
+    assert res["far_field"]["n_far"] > 0 and res["extraction"]["method"] == "default"
     assert res["n_points"] == 20000 and res["chamfer"] < CD_BAR, res
     pts = read_points(tmp_path / "rec.ply")
     seats = _seat_points(_car_mesh(synth_root, seated), entry)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import click
 
+from .complete import complete
 from .demo import demo
 from .encode import encode
 from .evaluate import evaluate
 from .reconstruct import reconstruct
+from .render import render
 from .sample import sample
 from .train import train
 
@@ -21,5 +23,5 @@ def main():
     """
 
 
-for _cmd in (train, encode, sample, reconstruct, evaluate, demo):
+for _cmd in (train, encode, sample, reconstruct, evaluate, demo, complete, render):
     main.add_command(_cmd)

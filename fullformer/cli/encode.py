@@ -13,7 +13,8 @@ def encode(vqudf_run, cache_dir, out_dir, device, batch_size):
     """Encode every cached shape into VQUDF token sequences (TOKENS/<split>.npz, tied to the checkpoint)."""
     import logging
 
-    from ..data.tokens import TokenError, encode_cache
+    from ..data.tokens import TokenError
+    from ..encode import encode_cache
     from ..train.checkpoint import CheckpointError
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

@@ -10,8 +10,8 @@ def training_run_options(command):
                      help="Preset name (cpu-small, paper) or YAML path; optional with --resume "
                           "(reuses RUN/config.yaml)."),
         click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Run folder to write."),
-        click.option("--max-steps", type=int, default=None, help="Stop after this many optimizer steps."),
-        click.option("--max-minutes", type=float, default=None,
+        click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Stop after this many optimizer steps."),
+        click.option("--max-minutes", type=click.FloatRange(min=0, min_open=True), default=None,
                      help="Stop (with a checkpoint) after this many minutes."),
         click.option("--resume", is_flag=True, help="Continue from RUN/checkpoints/last.pt."),
         click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",

@@ -15,7 +15,10 @@ import click
 @click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter")
 @click.option("--batch-size", default=8, show_default=True, type=int)
 @click.option("--device", default="auto", show_default=True)
-def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device):
+@click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
+              help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure exactly.")
+def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device,
+           extraction):
     """Generate new shapes: tokens -> UDF -> dense point clouds (.ply/.npz) with PNG previews (resumable)."""
     import logging
 
@@ -27,7 +30,8 @@ def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, 
     try:
         rec = sample_shapes(vqudf_run, transformer_run, n, out_dir, seed=seed, n_points=n_points,
                             batch_size=batch_size, temperature=temperature, top_k=top_k or None,
-                            top_p=top_p if top_p < 1.0 else None, device=device)
+                            top_p=top_p if top_p < 1.0 else None, device=device,
+                            extract_options={"method": "ndf"} if extraction == "ndf" else None)
     except (SampleError, TokenError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     pts = [s["n_points"] for s in rec["samples"]]

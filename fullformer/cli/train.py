@@ -1,6 +1,7 @@
-"""`fullformer train {vqudf,transformer}`."""
+"""`fullformer train {vqudf,transformer,completion}`."""
 import click
 
+from .train_completion import completion
 from .train_transformer import transformer
 from .train_vqudf import vqudf
 
@@ -12,3 +13,4 @@ def train():
 
 train.add_command(vqudf)
 train.add_command(transformer)
+train.add_command(completion)

@@ -47,7 +47,7 @@ class PrepConfig:
 
     preset_dir: ClassVar[str] = "prep"
 
-    name: str = "cpu_small"
+    name: str = "cpu-small"
     synset: str = "02958343"           # default ShapeNet synset the batch job processes
     n_input_points: int = 3000         # surface points voxelized into the encoder input
     voxel_resolution: int = 32         # R: grid nodes per axis
@@ -68,7 +68,7 @@ class PrepConfig:
             raise ValueError(f"PrepConfig.sigmas must be positive, got {self.sigmas}")
 
 
-def load_prep_config(preset="cpu_small", overrides=None) -> PrepConfig:
+def load_prep_config(preset="cpu-small", overrides=None) -> PrepConfig:
     """A :class:`PrepConfig` from a preset name, YAML path or dict, with ``key=value`` overrides."""
     return load_config(PrepConfig, preset, overrides=overrides)
 

@@ -1,4 +1,6 @@
-"""Token sequences: the one grid <-> sequence order, the token-set file format, and ``encode_cache``.
+"""Token sequences: the one grid <-> sequence order and the token-set file format.
+
+(Making a token set, which runs a VQUDF over a cache, lives above the data layer: :mod:`fullformer.encode`.)
 
 **Order.** VQUDF quantizes a shape into a ``(K, K, K)`` grid of code indices laid out ``[ix, iy, iz]`` (the
 layout of :mod:`fullformer.frame`). The sequence is that grid flattened **row-major over (ix, iy, iz)**:
@@ -39,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_path, write_json_atomic
+from ..fileio import atomic_path
 
 logger = logging.getLogger(__name__)
 
@@ -201,95 +203,3 @@ def check_recorded_checkpoint(ts: TokenSet) -> None:
                        ts.path, ts.vqudf_checkpoint or "(none)")
         return
     check_fresh(ts, checkpoint_sha256(ckpt), what=f"{ckpt} (now)")
-
-
-# --- encoding a cache ---------------------------------------------------------------------------------------
-
-def encode_cache(vqudf_run, cache_dir, out_dir, device: str = "auto", batch_size: int = 8,
-                 progress: bool = True) -> dict:
-    """Encode every cached shape of every split with the frozen VQUDF of ``vqudf_run`` into ``out_dir``.
-
-    A split already encoded by the same checkpoint from the same ids is kept (resume). Entries that fail to
-    load are recorded in the summary and ``meta_json`` and skipped. Returns the summary (also written to
-    ``out_dir/tokens.json``).
-    """
-    import torch
-    from tqdm import tqdm
-
-    from ..data.cache import CacheError, entry_path, load_entry, read_splits, unpack_voxels
-    from ..device import select_device
-    from ..models.vqudf import load_vqudf
-    from ..provenance import provenance
-
-    dev = select_device(device)
-    model, cfg, sha = load_vqudf(vqudf_run, dev)
-    model.eval()
-    ckpt_path = _vqudf_checkpoint_path(vqudf_run, sha)
-    v, k, r = int(model.codebook_size), int(model.grid_size), int(model.input_resolution)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    splits = read_splits(cache_dir)
-    summary = {"vqudf_run": str(vqudf_run), "vqudf_sha256": sha, "vqudf_checkpoint": ckpt_path,
-               "cache_dir": str(cache_dir), "codebook_size": v, "grid_size": k, "splits": {}, "failures": []}
-    for split in SPLIT_NAMES:
-        ids = list(splits.get(split, []))
-        path = split_path(out_dir, split)
-        if path.exists():
-            try:
-                old = load_token_set(path)
-                if old.vqudf_sha256 == sha and set(old.ids) | set(old.meta.get("failed_ids", [])) == set(ids):
-                    logger.info("%s: up to date (%d sequences), skipped", path, len(old))
-                    summary["splits"][split] = {"n": len(old), "skipped": True}
-                    summary["failures"] += old.meta.get("failures", [])
-                    continue
-            except TokenError as exc:
-                logger.warning("re-encoding %s: %s", path, exc)
-        done_ids, seqs, failures = [], [], []
-        bar = tqdm(total=len(ids), desc=f"encode {split}", disable=not progress, unit="shape")
-        for start in range(0, len(ids), batch_size):
-            batch_ids, vox = [], []
-            for mid in ids[start:start + batch_size]:
-                try:
-                    raw = load_entry(entry_path(cache_dir, mid), keys=("voxels_packed", "voxel_resolution"))
-                    res = int(raw["voxel_resolution"])
-                    if res != r:
-                        raise CacheError(f"{entry_path(cache_dir, mid)}: voxel resolution {res}, VQUDF expects {r}")
-                    vox.append(unpack_voxels(raw["voxels_packed"], res))
-                    batch_ids.append(mid)
-                except CacheError as exc:
-                    logger.error("skipping %s: %s", mid, exc)
-                    failures.append({"id": mid, "split": split, "error": str(exc)})
-            if vox:
-                x = torch.from_numpy(np.stack(vox).astype(np.float32)).to(dev)
-                with torch.no_grad():
-                    _, indices, _, _ = model.quantize(model.encode(x))
-                seqs.append(grid_to_sequence(indices).cpu().numpy().astype(np.int32))
-                done_ids += batch_ids
-            bar.update(len(ids[start:start + batch_size]))
-        bar.close()
-        sequences = np.concatenate(seqs) if seqs else np.zeros((0, k ** 3), dtype=np.int32)
-        meta = provenance(None, vqudf_config=_as_dict(cfg), vqudf_run=str(vqudf_run), cache_dir=str(cache_dir),
-                          failures=failures, failed_ids=[f["id"] for f in failures])
-        save_token_set(path, TokenSet(split=split, ids=done_ids, sequences=sequences, codebook_size=v, grid_size=k,
-                                      vqudf_sha256=sha, vqudf_checkpoint=ckpt_path, meta=meta))
-        summary["splits"][split] = {"n": len(done_ids), "skipped": False}
-        summary["failures"] += failures
-        logger.info("%s: %d sequences of %d tokens (%d failures)", path, len(done_ids), k ** 3, len(failures))
-    write_json_atomic(out_dir / SUMMARY_FILE, summary)
-    return summary
-
-
-def _as_dict(cfg):
-    import dataclasses
-
-    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else cfg
-
-
-def _vqudf_checkpoint_path(vqudf_run, sha: str) -> str:
-    """The checkpoint file of ``vqudf_run`` (absolute path), recorded so a later check can re-hash it."""
-    from ..train.checkpoint import checkpoint_sha256, resolve_checkpoint
-
-    path = resolve_checkpoint(vqudf_run).resolve()
-    if checkpoint_sha256(path) != sha:  # the run moved on while we were loading it
-        raise TokenError(f"{path}: checkpoint changed while encoding (sha256 mismatch); re-run encode")
-    return str(path)

@@ -19,6 +19,7 @@ starts with a :class:`~fullformer.data.cache.CacheError` naming it.
 """
 from __future__ import annotations
 
+import logging
 import zipfile
 from pathlib import Path
 
@@ -27,6 +28,8 @@ import torch
 from torch.utils.data import Dataset
 
 from .cache import CACHE_KEYS, SCHEMA_VERSION, CacheError, entry_path, load_entry, read_splits, unpack_voxels
+
+logger = logging.getLogger(__name__)
 
 ITEM_KEYS = ("voxels_packed", "voxel_resolution", "boundary_points", "boundary_udf", "model_id")
 UNIFORM_KEYS = ("uniform_points", "uniform_udf")
@@ -70,7 +73,8 @@ class UDFDataset(Dataset):
     cache_dir: folder of ``<id>.npz`` entries + ``splits.json``; split: train | val | test | all;
     n_points: M query points per item; sigma_fractions: share of each cached sigma (must match the number of
     sigmas in the cache); uniform_fraction: share of the M drawn from the uniform queries in the box;
-    n_far_points: F fixed uniform queries added per item for the far-field check (0: none); seed: base seed
+    n_far_points: up to F fixed uniform queries added per item for the far-field check (0: none; fewer, with
+    a warning, when an entry holds fewer; ``self.n_far_points`` is the count used); seed: base seed
     of the per-item sampling; ids: explicit model ids (overrides split).
     """
 
@@ -113,7 +117,7 @@ class UDFDataset(Dataset):
 
     def _validate_all(self):
         """Check every entry's keys, schema version and shapes (headers only, fast); returns (R, sigmas)."""
-        resolution, sigmas, first = None, None, None
+        resolution, sigmas, first, min_uniform = None, None, None, None
         for path in self.paths:
             if not path.is_file():
                 raise CacheError(f"{path}: cache entry listed in splits.json is missing")
@@ -127,11 +131,11 @@ class UDFDataset(Dataset):
             bp, bu, vp = header["boundary_points"][0], header["boundary_udf"][0], header["voxels_packed"][0]
             if len(bp) != 3 or bp[0] != s or bp[2] != 3 or bu != bp[:2] or bp[1] < 1:
                 raise CacheError(f"{path}: boundary_points {bp} / boundary_udf {bu} do not match {s} sigmas")
-            need_uniform = max(self.n_far_points, 1 if self.uniform_fraction > 0 else 0)
-            n_uniform = header["uniform_points"][0][0]
-            if n_uniform < need_uniform:
-                raise CacheError(f"{path}: {n_uniform} uniform queries, {need_uniform} needed (far-field check "
-                                 f"n_far_points / uniform_fraction); re-run prep with a larger n_uniform")
+            n_uniform = int(header["uniform_points"][0][0])
+            if self.uniform_fraction > 0 and n_uniform == 0:
+                raise CacheError(f"{path}: no uniform queries (uniform_points is empty) but uniform_fraction="
+                                 f"{self.uniform_fraction}; re-run prep (schema v{SCHEMA_VERSION}, n_uniform > 0)")
+            min_uniform = n_uniform if min_uniform is None else min(min_uniform, n_uniform)
             if vp != ((r ** 3 + 7) // 8,):
                 raise CacheError(f"{path}: voxels_packed has shape {vp}, expected ({(r ** 3 + 7) // 8},) for R={r}")
             if s != len(self.sigma_fractions):
@@ -142,6 +146,11 @@ class UDFDataset(Dataset):
             elif r != resolution or not np.allclose(small["sigmas"], sigmas):
                 raise CacheError(f"{path}: R={r}, sigmas {small['sigmas'].tolist()} differ from {first} "
                                  f"(R={resolution}, sigmas {sigmas.tolist()}): mixed presets in one split")
+        if self.n_far_points > (min_uniform or 0):
+            # up to n_far_points: every item needs the same count (batches), so the smallest entry decides
+            logger.warning("%s: far-field check on %d uniform queries per shape (asked %d; the cache has no more)",
+                           self.cache_dir, min_uniform or 0, self.n_far_points)
+            self.n_far_points = int(min_uniform or 0)
         return resolution, sigmas
 
     def set_epoch(self, epoch: int) -> None:

@@ -35,7 +35,7 @@ Public API::
     classify_points(vertices (V,3), faces (F,3), points (N,3), params=None) -> (N,) bool, True = interior
     interior_face_mask(vertices, faces, params=None) -> (F,) bool
     sample_surface_seeded(vertices, faces, n, seed) -> (points (n,3), face index (n,))  (the scorers' sampler)
-    exterior_distance(vertices, faces, points, params) -> (N,) float, distance to the exterior centres / h
+    classify_points_detail(...) -> {"interior", "exterior", "near_cavity"} (N,) bool each
 """
 from __future__ import annotations
 
@@ -44,10 +44,25 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["InteriorParams", "METHOD", "classify_points", "interior_face_mask", "sample_surface_seeded",
-           "exterior_distance", "splat_triangles", "surface_grid", "exterior_centres", "interior_from_grid"]
+__all__ = [
+    "METHOD",
+    "InteriorParams",
+    "classify_on_grid",
+    "classify_points",
+    "classify_points_detail",
+    "connected_to",
+    "grid_frame",
+    "grow_within",
+    "interior_face_mask",
+    "near_any",
+    "sample_surface_seeded",
+    "splat_triangles",
+    "squared_distance_truncated",
+    "surface_grid",
+]
 
 METHOD = "closing"
+SPLAT_SPACING = 0.5  # lattice spacing in voxels: <= 1/2 leaves no voxel gap a 6-connected fill could pass
 
 
 @dataclass(frozen=True)
@@ -57,12 +72,19 @@ class InteriorParams:
     resolution: voxels along the bbox's longest side (>= 32; 256 default).
     closing_radius: ball radius r as a fraction of the bbox diagonal (0.01 default): openings narrower than
         2 r do not expose what is behind them.
+    min_cavity_radius: an enclosed cavity counts only when a ball of this radius (fraction of the bbox
+        diagonal, 0.03 default) fits in it; smaller pockets (a tyre's tube around its rim, the wedge where a
+        wheel touches an arch, overlapping parts) are not an interior.
+    pocket_depth: how far (fraction of the bbox diagonal, 0.03 default) outside air reaches, through free
+        space, beyond where the balls reach: pockets that shallow are outside (a tyre in a deep arch).
     margin: tolerance in voxels added to r when deciding whether a ball touches a point (1.75 default; it
         absorbs the splat's quantisation, about one voxel).
     """
 
     resolution: int = 256
     closing_radius: float = 0.01
+    min_cavity_radius: float = 0.03
+    pocket_depth: float = 0.03
     margin: float = 1.75
 
     def __post_init__(self):
@@ -70,6 +92,11 @@ class InteriorParams:
             raise ValueError(f"InteriorParams.resolution must be >= 32, got {self.resolution}")
         if not 0.0 < float(self.closing_radius) < 0.5:
             raise ValueError(f"InteriorParams.closing_radius must be in (0, 0.5), got {self.closing_radius}")
+        if not float(self.closing_radius) <= float(self.min_cavity_radius) < 0.5:
+            raise ValueError("InteriorParams.min_cavity_radius must be in [closing_radius, 0.5), got "
+                             f"{self.min_cavity_radius}")
+        if not 0.0 <= float(self.pocket_depth) < 0.5:
+            raise ValueError(f"InteriorParams.pocket_depth must be in [0, 0.5), got {self.pocket_depth}")
         if not 0.0 <= float(self.margin) <= 16.0:
             raise ValueError(f"InteriorParams.margin must be in [0, 16] voxels, got {self.margin}")
 
@@ -104,129 +131,230 @@ def sample_surface_seeded(vertices, faces, n: int, seed: int) -> tuple[np.ndarra
 
 
 # ----------------------------------------------------------------------------- grid
-def _grid_frame(vertices: np.ndarray, params: InteriorParams):
-    """(origin (3,), voxel edge h, shape (3,), r in voxels, border pad in voxels) for a mesh."""
+# Everything from here to classify_on_grid is numpy only and is copied verbatim into the Blender script's
+# twin (blender_scripts/score_interior.py); only the flood fill differs (scipy.ndimage.label here).
+def grid_frame(vertices: np.ndarray, resolution: int, closing_radius: float):
+    """Grid for a mesh -> (origin (3,), voxel edge h, shape (3,), voxels per bbox diagonal).
+
+    Voxels of edge h = longest bbox side / resolution cover the bbox plus a free border of
+    ceil(closing_radius * diagonal / h) + 3 voxels, so a ball can roll all the way round the model.
+    """
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     ext = hi - lo
     longest = float(ext.max())
     if not np.isfinite(longest) or longest <= 0:
         raise ValueError("degenerate bbox (all vertices coincide or are not finite)")
-    h = longest / int(params.resolution)
-    r_vox = float(params.closing_radius) * float(np.linalg.norm(ext)) / h
-    pad = int(math.ceil(r_vox)) + 3
-    shape = np.ceil(ext / h).astype(np.int64) + 1 + 2 * pad
-    origin = lo - pad * h
-    return origin, h, tuple(int(s) for s in shape), r_vox, pad
+    h = longest / int(resolution)
+    per_diag = float(np.linalg.norm(ext)) / h
+    pad = int(math.ceil(closing_radius * per_diag)) + 3
+    shape = tuple(int(s) for s in np.ceil(ext / h).astype(np.int64) + 1 + 2 * pad)
+    return lo - pad * h, h, shape, per_diag
 
 
 def splat_triangles(vertices: np.ndarray, faces: np.ndarray, origin: np.ndarray, h: float,
                     shape: tuple) -> np.ndarray:
     """(shape) bool grid, True in every voxel that holds a point of a barycentric lattice on a triangle.
 
-    The lattice has n+1 points per edge with n = ceil(longest edge / (h / 2)); triangles are grouped by n
-    so the work is vectorised. Voxel (i, j, k) covers origin + h * [i, i+1) x [j, j+1) x [k, k+1).
+    The lattice has n+1 points per edge with n = ceil(longest edge / (SPLAT_SPACING * h)); triangles are
+    grouped by n so the work is vectorised. Voxel (i, j, k) covers origin + h * [i, i+1) x [j, j+1) x [k, k+1).
     """
-    tri = vertices[faces]  # (F, 3, 3)
-    edges = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
-    longest = np.linalg.norm(edges, axis=2).max(axis=1)
-    n_sub = np.maximum(1, np.ceil(longest / (0.5 * h)).astype(np.int64))
+    a = ((vertices[faces[:, 0]] - origin) / h).astype(np.float32)  # voxel units from here on
+    e1 = ((vertices[faces[:, 1]] - vertices[faces[:, 0]]) / h).astype(np.float32)
+    e2 = ((vertices[faces[:, 2]] - vertices[faces[:, 0]]) / h).astype(np.float32)
+    longest = np.sqrt(np.maximum(np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1)), ((e2 - e1) ** 2).sum(1)))
+    n_sub = np.maximum(1, np.ceil(longest / SPLAT_SPACING).astype(np.int64))
     grid = np.zeros(shape, dtype=bool)
     flat = grid.reshape(-1)
-    dims = np.asarray(shape, dtype=np.int64)
+    hi = np.asarray(shape, dtype=np.int64) - 1
     strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.int64)
     for n in np.unique(n_sub):
         sel = np.nonzero(n_sub == n)[0]
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
         keep = i + j <= n
-        w1, w2 = i[keep] / n, j[keep] / n  # (S,) barycentric weights of vertices 1 and 2
-        # chunks keep the (faces x samples x 3) temporary below ~24 MB
-        step = max(1, int(1_000_000 // len(w1)))
+        w1 = (i[keep] / n).astype(np.float32)[None, :, None]  # barycentric weights of vertices 1 and 2
+        w2 = (j[keep] / n).astype(np.float32)[None, :, None]
+        step = max(1, int(2_000_000 // w1.shape[1]))  # bounds the (faces x samples x 3) temporary
         for s in range(0, len(sel), step):
-            t = tri[sel[s:s + step]]
-            pts = t[:, None, 0] + w1[None, :, None] * (t[:, None, 1] - t[:, None, 0]) + \
-                w2[None, :, None] * (t[:, None, 2] - t[:, None, 0])
-            idx = np.floor((pts.reshape(-1, 3) - origin) / h).astype(np.int64)
-            np.clip(idx, 0, dims - 1, out=idx)
+            f = sel[s:s + step]
+            pts = a[f][:, None] + w1 * e1[f][:, None] + w2 * e2[f][:, None]
+            idx = np.floor(pts.reshape(-1, 3)).astype(np.int64)
+            np.clip(idx, 0, hi, out=idx)
             flat[idx @ strides] = True
     return grid
 
 
+def squared_distance_truncated(feature: np.ndarray, k: int) -> np.ndarray:
+    """Exact squared Euclidean distance (voxels^2) from every voxel centre to the nearest True voxel centre
+    of ``feature``, for distances <= k; farther voxels get a value > k^2 (capped at 3 k^2 + 1).
+
+    Separable min-plus transform (one pass per axis over offsets -k..k): a feature within distance k of a
+    voxel is within k along every axis, so three truncated 1D passes find it exactly. uint8 for k <= 9,
+    uint16 up to k = 100.
+    """
+    k = int(k)
+    if not 1 <= k <= 100:
+        raise ValueError(f"truncation k must be in [1, 100], got {k}")
+    dtype = np.uint8 if 4 * k * k + 1 <= 255 else np.uint16
+    cap = dtype(3 * k * k + 1)
+    cur = np.where(feature, dtype(0), cap).astype(dtype)
+    for axis in range(3):
+        out = cur.copy()
+        n = cur.shape[axis]
+        for off in range(1, min(k, n - 1) + 1):
+            add = dtype(off * off)
+            lo_sl = [slice(None)] * 3
+            hi_sl = [slice(None)] * 3
+            lo_sl[axis], hi_sl[axis] = slice(None, -off), slice(off, None)
+            lo_sl, hi_sl = tuple(lo_sl), tuple(hi_sl)
+            # cur <= cap and cap + k^2 <= 4 k^2 + 1 fits the dtype: no overflow
+            np.minimum(out[hi_sl], cur[lo_sl] + add, out=out[hi_sl])
+            np.minimum(out[lo_sl], cur[hi_sl] + add, out=out[lo_sl])
+        np.minimum(out, cap, out=out)
+        cur = out
+    return cur
+
+
+def grow_within(region: np.ndarray, allowed: np.ndarray, steps: int) -> np.ndarray:
+    """``region`` grown by ``steps`` 6-neighbour steps without leaving ``allowed`` (geodesic dilation)."""
+    cur = region & allowed
+    for _ in range(int(steps)):
+        nxt = cur.copy()
+        nxt[1:] |= cur[:-1]
+        nxt[:-1] |= cur[1:]
+        nxt[:, 1:] |= cur[:, :-1]
+        nxt[:, :-1] |= cur[:, 1:]
+        nxt[:, :, 1:] |= cur[:, :, :-1]
+        nxt[:, :, :-1] |= cur[:, :, 1:]
+        nxt &= allowed
+        cur = nxt
+    return cur
+
+
+def border_mask(shape) -> np.ndarray:
+    """(shape) bool, True on the six faces of the grid."""
+    b = np.zeros(shape, dtype=bool)
+    b[0], b[-1], b[:, 0], b[:, -1], b[:, :, 0], b[:, :, -1] = True, True, True, True, True, True
+    return b
+
+
+def coarsen_any(grid: np.ndarray) -> np.ndarray:
+    """2x2x2 blocks -> one voxel, True when any voxel of the block is (odd sizes padded with False)."""
+    pad = [(0, s % 2) for s in grid.shape]
+    g = np.pad(grid, pad)
+    x, y, z = (s // 2 for s in g.shape)
+    return g.reshape(x, 2, y, 2, z, 2).any(axis=(1, 3, 5))
+
+
+def near_any(grid: np.ndarray, coords: np.ndarray, radius: float) -> np.ndarray:
+    """(N,) bool: some True voxel centre of ``grid`` lies within ``radius`` of each point (exact).
+
+    coords (N, 3): positions in voxel units (voxel (i, j, k) has its centre at (i, j, k) + 0.5). A truncated
+    distance transform settles most points from their own voxel's centre (which is at most sqrt(3)/2 away);
+    only the points in the undecided band are checked against every voxel centre around them.
+    """
+    hi = np.asarray(grid.shape) - 1
+    m = int(math.ceil(radius)) + 1
+    # points beyond the grid are moved onto its outer layers (free air), so no index below leaves the grid
+    c = np.clip(np.asarray(coords, dtype=np.float64) - 0.5, m, hi - m)
+    own = np.floor(c + 0.5).astype(np.int64)  # the voxel holding each point
+    k = int(math.ceil(radius + 1.0)) + 1
+    d_own = np.sqrt(squared_distance_truncated(grid, k)[own[:, 0], own[:, 1], own[:, 2]].astype(np.float64))
+    slack = 0.5 * math.sqrt(3.0) + 1e-9
+    found = d_own <= radius - slack
+    todo = np.nonzero((d_own <= radius + slack) & ~found)[0]
+    if len(todo):
+        ct = c[todo]
+        base = np.floor(ct).astype(np.int64)
+        r2 = float(radius) ** 2
+        hit = np.zeros(len(todo), dtype=bool)
+        rng = np.arange(-m + 1, m + 1)
+        for off in np.stack(np.meshgrid(rng, rng, rng, indexing="ij"), -1).reshape(-1, 3):
+            # nearest a centre base + off can be to a point of the unit cell [base, base + 1)
+            gap = np.maximum(0, np.maximum(off - 1, -off))
+            if float((gap * gap).sum()) > r2:
+                continue
+            v = base + off
+            ok = ~hit & (((v - ct) ** 2).sum(axis=1) <= r2)
+            if ok.any():
+                vi = v[ok]
+                hit[np.nonzero(ok)[0][grid[vi[:, 0], vi[:, 1], vi[:, 2]]]] = True
+        found[todo] = hit
+    return found
+
+
+def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float, pocket_depth: float,
+                     min_cavity_radius: float, margin: float, coords: np.ndarray,
+                     fill) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 3-5 of the definition on a splat -> (interior (N,), exterior (N,), near_cavity (N,)) bools.
+
+    coords (N, 3): the points in voxel units (``(p - origin) / h``). ``fill(mask, seeds)`` returns the
+    voxels of ``mask`` 6-connected to ``seeds`` (scipy here, a numpy BFS in the Blender twin).
+    """
+    r = closing_radius * per_diag
+    free = ~surface
+    centres = squared_distance_truncated(surface, int(math.ceil(r)) + 1) > r * r
+    outside = fill(centres, border_mask(surface.shape))
+    # the balls themselves: centres > r from every surface voxel centre, so they hold no surface voxel
+    air = free & (squared_distance_truncated(outside, int(math.ceil(r)) + 1) <= r * r)
+    air = grow_within(air, free, int(round(pocket_depth * per_diag)))
+    enclosed = free & ~air
+    # significant cavities: enclosed space that holds a ball of min_cavity_radius, tested on a 2x coarser
+    # grid (a coarse voxel is free only when all 8 fine ones are), so large radii stay cheap
+    coarse_free = ~coarsen_any(surface)
+    rc = 0.5 * min_cavity_radius * per_diag
+    big = squared_distance_truncated(~coarse_free, int(math.ceil(rc)) + 1) >= rc * rc
+    seeds = np.repeat(np.repeat(np.repeat(big, 2, 0), 2, 1), 2, 2)[:surface.shape[0], :surface.shape[1],
+                                                                   :surface.shape[2]]
+    cavity = fill(enclosed, seeds & enclosed)
+    exterior = near_any(air, coords, margin)
+    near_cavity = near_any(cavity, coords, margin + 1.0)
+    return near_cavity & ~exterior, exterior, near_cavity
+
+
+def connected_to(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """Voxels of ``mask`` 6-connected (inside ``mask``) to a True voxel of ``seeds & mask``. (shape) bool."""
+    from scipy import ndimage
+
+    labels, n = ndimage.label(mask)  # default structure: 6-connectivity
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[labels[seeds & mask]] = True
+    keep[0] = False
+    return keep[labels]
+
+
 def surface_grid(vertices, faces, params: InteriorParams):
-    """Splat of a mesh on its interior grid -> (grid bool, origin, h, r_vox)."""
+    """Splat of a mesh on its interior grid -> (surface (X, Y, Z) bool, origin (3,), h, voxels per diagonal)."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(faces) == 0:
         raise ValueError("mesh has no faces")
     if not np.all(np.isfinite(vertices)):
         raise ValueError("NaN or infinite vertex coordinates")
-    origin, h, shape, r_vox, _ = _grid_frame(vertices, params)
-    return splat_triangles(vertices, faces, origin, h, shape), origin, h, r_vox
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError(f"face index out of range [0, {len(vertices)})")
+    origin, h, shape, per_diag = grid_frame(vertices, params.resolution, params.closing_radius)
+    return splat_triangles(vertices, faces, origin, h, shape), origin, h, per_diag
 
 
-def exterior_centres(surface: np.ndarray, r_vox: float) -> np.ndarray:
-    """Ball centres reachable from the grid border: free voxels farther than r_vox (voxels) from every surface
-    voxel, 6-connected to the border. (shape) bool."""
-    from scipy import ndimage
-
-    free_dist = ndimage.distance_transform_edt(~surface)
-    centres = free_dist > r_vox
-    labels, _ = ndimage.label(centres)  # default structure: 6-connectivity
-    border = np.unique(np.concatenate([labels[0].ravel(), labels[-1].ravel(), labels[:, 0].ravel(),
-                                       labels[:, -1].ravel(), labels[:, :, 0].ravel(),
-                                       labels[:, :, -1].ravel()]))
-    border = border[border > 0]
-    return np.isin(labels, border)
-
-
-def _trilinear(values: np.ndarray, coords: np.ndarray) -> np.ndarray:
-    """Trilinear interpolation of a (X, Y, Z) array at (N, 3) voxel-centre coordinates (clamped)."""
-    hi = np.asarray(values.shape) - 1
-    c = np.clip(coords, 0, hi)
-    i0 = np.minimum(np.floor(c).astype(np.int64), hi - 1)
-    f = c - i0
-    out = np.zeros(len(c))
-    for dx in (0, 1):
-        wx = f[:, 0] if dx else 1 - f[:, 0]
-        for dy in (0, 1):
-            wy = f[:, 1] if dy else 1 - f[:, 1]
-            for dz in (0, 1):
-                wz = f[:, 2] if dz else 1 - f[:, 2]
-                out += wx * wy * wz * values[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
-    return out
-
-
-def interior_from_grid(centres: np.ndarray, origin, h: float, r_vox: float, points, margin: float):
-    """(N,) bool interior flags and (N,) distance (voxels) from each point to the nearest exterior centre."""
-    from scipy import ndimage
-
-    dist = ndimage.distance_transform_edt(~centres).astype(np.float32)
-    coords = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - origin) / h - 0.5  # voxel-centre coords
-    d = _trilinear(dist, coords)
-    return d > r_vox + float(margin), d
-
-
-def exterior_distance(vertices, faces, points, params: InteriorParams | None = None) -> np.ndarray:
-    """(N,) float: distance from each point to the nearest exterior ball centre minus r, in voxels
-    (<= ``params.margin`` means on the outer shell)."""
+def classify_points_detail(vertices, faces, points, params: InteriorParams | None = None) -> dict:
+    """:func:`classify_points` with the intermediate flags: {"interior", "exterior", "near_cavity"} (N,) bool."""
     params = params or InteriorParams()
-    surface, origin, h, r_vox = surface_grid(vertices, faces, params)
-    _, d = interior_from_grid(exterior_centres(surface, r_vox), origin, h, r_vox, points, params.margin)
-    return d - r_vox
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    surface, origin, h, per_diag = surface_grid(vertices, faces, params)
+    interior, exterior, near_cavity = classify_on_grid(
+        surface, per_diag, params.closing_radius, params.pocket_depth, params.min_cavity_radius,
+        params.margin, (points - origin) / h, connected_to)
+    return {"interior": interior, "exterior": exterior, "near_cavity": near_cavity}
 
 
 def classify_points(vertices, faces, points, params: InteriorParams | None = None) -> np.ndarray:
     """(N,) bool, True = interior (not on the outer shell), for points (N, 3) in the mesh's own units.
 
     vertices (V, 3) float, faces (F, 3) int. The points need not lie on the mesh (but the definition is
-    meant for surface points). Raises ValueError for a mesh without faces, with non-finite vertices or a
-    degenerate bbox.
+    meant for surface points). Raises ValueError for a mesh without faces, with non-finite vertices, face
+    indices out of range or a degenerate bbox.
     """
-    params = params or InteriorParams()
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    surface, origin, h, r_vox = surface_grid(vertices, faces, params)
-    interior, _ = interior_from_grid(exterior_centres(surface, r_vox), origin, h, r_vox, points,
-                                     params.margin)
-    return interior
+    return classify_points_detail(vertices, faces, points, params)["interior"]
 
 
 # barycentric sample positions inside a face: the centroid and three points halfway to the vertices

@@ -30,6 +30,7 @@ import hashlib
 import json
 import logging
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -92,6 +93,9 @@ def _load_array_set(path: Path, n_points: int, seed: int, key: str | None) -> di
     except MeshError as exc:
         raise ValueError(str(exc)) from exc
     resampled = 0
+    if arr.shape[1] == 1:
+        warnings.warn(f"{path}: clouds of 1 point (resampled to {n_points} copies; their metrics are not "
+                      "meaningful)", stacklevel=2)
     if arr.shape[1] != n_points:
         resampled = len(arr)
         arr = np.stack([resample_cloud(c, n_points, np.random.default_rng([seed, i])) for i, c in enumerate(arr)])
@@ -159,6 +163,9 @@ def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None 
             logger.warning("skipping %s: %s", f, exc)
             failures.append({"file": str(f), "error": str(exc)})
             continue
+        if len(pts) == 1:  # resampling makes n_points copies of it: metrics that mean nothing, said aloud
+            warnings.warn(f"{f}: a cloud of 1 point (resampled to {n_points} copies of it; its metrics are not "
+                          "meaningful)", stacklevel=2)
         if len(pts) != n_points:
             resampled += 1
             pts = resample_cloud(pts, n_points, np.random.default_rng([seed, index]))

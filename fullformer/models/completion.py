@@ -22,15 +22,14 @@ docs/notes/completion.md.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import ClassVar
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 from .gpt import GPT, Block, GPTModelConfig, KVCache, make_inputs
-from ..train.loop import TrainConfig
+from .ranges import check
 
 CHECKPOINT_KIND = "completion"
 
@@ -41,14 +40,9 @@ class CompletionModelConfig(GPTModelConfig):
 
     n_encoder_layer: int = 2
 
-
-@dataclass
-class CompletionConfig:
-    """A completion run: ``model`` and ``train``. Presets in configs/completion/."""
-
-    preset_dir: ClassVar[str] = "completion"
-    model: CompletionModelConfig = field(default_factory=CompletionModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    def __post_init__(self):
+        super().__post_init__()
+        check("n_encoder_layer", self.n_encoder_layer, ge=1, allowed="an integer >= 1")
 
 
 class CompletionTransformer(nn.Module):
@@ -56,8 +50,6 @@ class CompletionTransformer(nn.Module):
 
     def __init__(self, cfg: CompletionModelConfig):
         super().__init__()
-        if cfg.n_encoder_layer < 1:
-            raise ValueError(f"n_encoder_layer must be >= 1, got {cfg.n_encoder_layer}")
         self.cfg = cfg
         self.decoder = GPT(cfg)
         n = cfg.sequence_length

@@ -7,6 +7,11 @@ p +- d along each axis, d = 0.0722 grid_sample units (NDF's number; = 0.0361 fra
 an MLP (NDF: 512-256-256-1, ReLU); a ReLU on the output keeps the UDF >= 0 (frame units). In training the
 output ReLU passes gradients straight through (``relu_passthrough_grad``) so it cannot die.
 
+Precision: the decoder always runs in float32, also under autocast (bf16/fp16 are for the encoder's
+convolutions). bf16 rounds a frame coordinate by up to ~1e-3 -- a third of the finest noise level
+sigma = 0.003 -- so casting query points, grid_sample or the MLP to the grid's dtype would blur the learned
+near-surface field; the MLP on M points is cheap next to the encoder.
+
 The K^3 grid's node (i, j, k) sits at frame position ``grid_node_coords(K)[[i, j, k]]`` (nodes span
 [-0.5, 0.5] including both ends), which is what align_corners=True sampling assumes.
 """
@@ -36,10 +41,15 @@ def neighbour_offsets(offset_grid_units: float = NDF_OFFSET_GRID_UNITS) -> torch
 
 
 def sample_grid(grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """grid (B, C, X, Y, Z), points (B, M, P, 3) frame units -> (B, M, P, C) trilinear features."""
+    """grid (B, C, X, Y, Z), points (B, M, P, 3) frame units -> (B, M, P, C) float32 trilinear features.
+
+    Coordinates and sampling are float32 whatever the grid's dtype or an active autocast (see the module
+    docstring)."""
     b, m, p, _ = points.shape
-    g = frame.to_grid_coords(points).reshape(b, m, p, 1, 3).to(grid.dtype)
-    out = F.grid_sample(grid, g, mode="bilinear", padding_mode="border", align_corners=True)  # (B, C, M, P, 1)
+    with torch.autocast(device_type=points.device.type, enabled=False):
+        g = frame.to_grid_coords(points.float()).reshape(b, m, p, 1, 3)
+        out = F.grid_sample(grid.float(), g, mode="bilinear", padding_mode="border",
+                            align_corners=True)  # (B, C, M, P, 1)
     return out[..., 0].permute(0, 2, 3, 1)
 
 
@@ -64,12 +74,16 @@ class ImplicitUDFDecoder(nn.Module):
         nn.init.constant_(self.out.bias, output_bias)
 
     def forward(self, grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """grid (B, C, K, K, K) any float dtype, points (B, M, 3) frame units -> (B, M) float32 UDF."""
         b, m, _ = points.shape
-        p = points[:, :, None, :] + self.offsets.to(points.dtype)  # (B, M, 7, 3)
-        feats = sample_grid(grid, p).reshape(b, m, -1)             # (B, M, 7 C)
-        if self.use_point_coords:
-            feats = torch.cat([feats, points.to(feats.dtype)], dim=-1)
-        raw = self.out(self.mlp(feats)).squeeze(-1)
+        # float32 end to end, autocast or not (module docstring: bf16 coordinates blur sigma = 0.003 detail)
+        with torch.autocast(device_type=points.device.type, enabled=False):
+            points = points.float()
+            p = points[:, :, None, :] + self.offsets.float()    # (B, M, 7, 3)
+            feats = sample_grid(grid, p).reshape(b, m, -1)      # (B, M, 7 C)
+            if self.use_point_coords:
+                feats = torch.cat([feats, points], dim=-1)
+            raw = self.out(self.mlp(feats)).squeeze(-1)
         udf = F.relu(raw)
         if self.relu_passthrough_grad and self.training:
             # Forward: ReLU (UDF >= 0). Backward: identity, so a unit pushed below 0 still feels the targets

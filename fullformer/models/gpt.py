@@ -15,29 +15,52 @@ code is replaced by a uniformly random code with probability ``1 - keep``; targe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import ClassVar
+from dataclasses import dataclass
+from typing import Optional
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..train.loop import TrainConfig
+from .ranges import RangeError, check
 
 
 @dataclass
 class GPTModelConfig:
-    """Architecture. ``codebook_size`` and ``grid_size`` must match the token set (checked at training)."""
+    """Architecture. ``codebook_size``, ``grid_size`` and ``block_size`` are declared once, by the token set
+    (so by the VQUDF checkpoint): leave them null in a preset and training fills them in
+    (:func:`fullformer.runs.fill_from_tokens`); a number given anyway must match the token set."""
 
-    codebook_size: int = 64       # V: VQUDF codes; vocab = V + 2 ([START] = V, [END] = V + 1)
-    grid_size: int = 8            # K: a shape is K^3 tokens
-    block_size: int = 514         # context length, >= K^3 + 1 (K^3 + 2 leaves room for [END])
+    codebook_size: Optional[int] = None  # V: VQUDF codes; vocab = V + 2 ([START] = V, [END] = V + 1)
+    grid_size: Optional[int] = None      # K: a shape is K^3 tokens
+    block_size: Optional[int] = None     # context length, >= K^3 + 1; null: K^3 + 2 ([START] + codes + [END])
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 128
     dropout: float = 0.0
     bias: bool = True
     keep: float = 1.0             # input-token keep rate in training (authors' code: 0.3); 1.0 = off
+
+    def __post_init__(self):
+        check("codebook_size", self.codebook_size, ge=1, allowed="an integer >= 1, or null (from the token set)")
+        check("grid_size", self.grid_size, ge=1, allowed="an integer >= 1, or null (from the token set)")
+        check("n_layer", self.n_layer, ge=1, allowed="an integer >= 1")
+        check("n_head", self.n_head, ge=1, allowed="an integer >= 1")
+        check("n_embd", self.n_embd, ge=1, allowed="an integer >= 1")
+        if self.n_embd % self.n_head:
+            raise RangeError("n_embd", self.n_embd, f"a multiple of n_head={self.n_head}")
+        check("dropout", self.dropout, ge=0.0, lt=1.0)
+        check("keep", self.keep, gt=0.0, le=1.0, allowed="(0, 1] (1 = no input corruption)")
+        if self.block_size is not None:
+            need = self.grid_size ** 3 + 1 if self.grid_size is not None else 2
+            check("block_size", self.block_size, ge=need,
+                  allowed=f"an integer >= K^3 + 1 = {need} ([START] + the codes)" if self.grid_size
+                  else "an integer >= 2, or null (K^3 + 2)")
+
+    @property
+    def complete(self) -> bool:
+        """Whether the token-set values are filled in (a model can be built)."""
+        return self.codebook_size is not None and self.grid_size is not None and self.block_size is not None
 
     @property
     def vocab_size(self) -> int:
@@ -54,15 +77,6 @@ class GPTModelConfig:
     @property
     def sequence_length(self) -> int:
         return self.grid_size ** 3
-
-
-@dataclass
-class GPTConfig:
-    """A transformer run: ``model`` (architecture) and ``train`` (optimisation). Presets in configs/gpt/."""
-
-    preset_dir: ClassVar[str] = "gpt"
-    model: GPTModelConfig = field(default_factory=GPTModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 class KVCache:
@@ -128,6 +142,9 @@ class Block(nn.Module):
 class GPT(nn.Module):
     def __init__(self, cfg: GPTModelConfig):
         super().__init__()
+        if not cfg.complete:
+            raise ValueError("GPT config lacks codebook_size / grid_size / block_size: fill them from the token "
+                             "set (fullformer.runs.fill_from_tokens) before building the model")
         if cfg.n_embd % cfg.n_head:
             raise ValueError(f"n_embd {cfg.n_embd} is not divisible by n_head {cfg.n_head}")
         if cfg.block_size < cfg.sequence_length + 1:
@@ -214,23 +231,6 @@ def sequence_loss(model, codes: torch.Tensor, keep: float = 1.0, cfg: GPTModelCo
     inputs, targets = make_inputs(codes, cfg, keep=keep, generator=generator)
     logits = model(inputs)
     return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), targets.reshape(-1))
-
-
-# --- loading a run ----------------------------------------------------------------------------------------
-
-def load_gpt(run_dir, device="cpu"):
-    """Load a trained transformer: ``(model.eval(), GPTConfig, checkpoint_sha256)``.
-
-    ``run_dir``: a run folder written by ``train_transformer`` (its ``checkpoints/last.pt``) or a ``.pt`` file.
-    """
-    from ..config import load_config
-    from ..train.checkpoint import checkpoint_sha256, load_checkpoint
-
-    ckpt = load_checkpoint(run_dir, map_location="cpu", kind=CHECKPOINT_KIND)
-    cfg = load_config(GPTConfig, ckpt["config"])
-    model = GPT(cfg.model)
-    model.load_state_dict({k.removeprefix("_orig_mod."): v for k, v in ckpt["model"].items()})
-    return model.to(device).eval(), cfg, checkpoint_sha256(ckpt["path"])
 
 
 CHECKPOINT_KIND = "gpt"

@@ -6,8 +6,12 @@ when ``l2_normalize``); the gradient passes straight through to the encoder. Los
 
     vq_loss = ||sg[z_e] - e||^2  +  beta * ||z_e - sg[e]||^2          (EMA mode: only the second term)
 
-Options against collapse: ``init="kmeans"`` (k-means on the first training batch's encoder outputs) or
-``"data"`` (random encoder outputs) instead of ``"random"`` (uniform +-1/V, taming's init); dead-code restart
+Options against collapse: ``init="kmeans"`` (k-means on encoder outputs) or ``"data"`` (random encoder
+outputs) instead of ``"random"`` (uniform +-1/V, taming's init). The data-driven inits wait until
+``init_vectors`` encoder outputs (default 2 x codebook_size) are gathered in the ring buffer, over as many
+training calls as that takes (at batch 1 and K=16 one call gives only 4096 vectors for 8192 codes), for at
+most ``init_max_batches`` calls; then they run on what there is if that is at least one vector per code,
+else the random init is kept; both cases log a warning. Until then the codebook is the random init; dead-code restart
 (every ``restart_every`` training calls, codes used fewer than ``dead_threshold`` times since the last check
 are replaced by random recent encoder outputs); EMA codebook updates (decay 0.99, Laplace smoothing) instead
 of the codebook loss; l2-normalised codes. Usage is counted over training calls until :meth:`reset_usage`
@@ -15,9 +19,16 @@ of the codebook loss; l2-normalised codes. Usage is counted over training calls 
 
 Randomness (k-means seeds, restarts) draws from torch's global RNG, which checkpoints save and restore.
 Under DDP, statistics are all-reduced and the codebook is broadcast from rank 0 after init/restart.
+
+No host-device sync per step: the statistics come back as 0-d tensors (the trainer converts them when it
+writes a log row), and the counters the control flow reads (initialised?, calls since the last restart
+check, ring-buffer fill) are mirrored in Python ints; their buffers stay the checkpointed truth and the
+mirrors are re-read after ``load_state_dict``. Only the dead-code check (every ``restart_every`` calls) and
+the one-time data init read a value back.
 """
 from __future__ import annotations
 
+import logging
 import math
 
 import torch
@@ -25,6 +36,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 INIT_MODES = ("kmeans", "data", "random")
+
+logger = logging.getLogger(__name__)
 
 
 def _dist_ready() -> bool:
@@ -61,22 +74,31 @@ def kmeans(x: torch.Tensor, k: int, iters: int = 10) -> torch.Tensor:
     return centroids
 
 
+def _resync_after_load(module, incompatible_keys) -> None:
+    module._sync_mirrors()
+
+
 class VectorQuantizer(nn.Module):
     """z_e (B, D, *grid) -> (z_q (B, D, *grid), indices (B, *grid) long, vq_loss scalar, stats dict).
 
-    stats (floats): codebook_loss, commitment_loss, perplexity (this batch), batch_usage (fraction of codes
-    used in this batch), restarted (codes restarted in this call).
+    stats (0-d float tensors, detached, on z_e's device: no host sync): codebook_loss, commitment_loss,
+    perplexity (this batch), batch_usage (fraction of codes used in this batch), restarted (codes restarted
+    in this call).
     """
 
     def __init__(self, codebook_size: int, dim: int, beta: float = 0.25, init: str = "kmeans",
                  kmeans_iters: int = 10, ema: bool = False, ema_decay: float = 0.99, eps: float = 1e-5,
                  restart_dead: bool = True, restart_every: int = 20, dead_threshold: float = 1.0,
-                 buffer_size: int = 16384, l2_normalize: bool = False):
+                 buffer_size: int = 16384, l2_normalize: bool = False, init_vectors: int = 0,
+                 init_max_batches: int = 64):
         super().__init__()
         if init not in INIT_MODES:
             raise ValueError(f"quantizer init must be one of {INIT_MODES}, got {init!r}")
         self.codebook_size, self.dim, self.beta = int(codebook_size), int(dim), float(beta)
         self.init_mode, self.kmeans_iters = init, int(kmeans_iters)
+        # vectors the data-driven init waits for (capped by the ring buffer that holds them)
+        self.init_vectors = min(int(init_vectors) or 2 * self.codebook_size, int(buffer_size))
+        self.init_max_batches = int(init_max_batches)
         self.ema, self.ema_decay, self.eps = bool(ema), float(ema_decay), float(eps)
         self.restart_dead, self.restart_every = bool(restart_dead), int(restart_every)
         self.dead_threshold, self.l2_normalize = float(dead_threshold), bool(l2_normalize)
@@ -96,6 +118,16 @@ class VectorQuantizer(nn.Module):
         self.register_buffer("recent", torch.zeros(int(buffer_size), d))  # ring buffer of encoder outputs
         self.register_buffer("recent_ptr", torch.zeros((), dtype=torch.long))
         self.register_buffer("recent_filled", torch.zeros((), dtype=torch.long))
+        self.register_buffer("init_calls", torch.zeros((), dtype=torch.long))  # training calls spent gathering
+        self._sync_mirrors()
+        self.register_load_state_dict_post_hook(_resync_after_load)
+
+    def _sync_mirrors(self) -> None:
+        """Python copies of the counters the control flow reads (one sync here, none per step)."""
+        self._initialized = bool(self.initialized)
+        self._calls_since_check = int(self.calls_since_check)
+        self._recent_ptr, self._recent_filled = int(self.recent_ptr), int(self.recent_filled)
+        self._init_calls = int(self.init_calls)
 
     # --- lookups ------------------------------------------------------------------------------------
 
@@ -122,12 +154,14 @@ class VectorQuantizer(nn.Module):
             z = z_e.float().movedim(1, -1).reshape(-1, self.dim)   # (N, D), fp32 for distances
             if self.l2_normalize:
                 z = F.normalize(z, dim=1)
-            restarted = 0
+            restarted = torch.zeros((), device=z.device)
+            stored = False
             if self.training:
                 with torch.no_grad():
-                    if not bool(self.initialized):
-                        self._data_init(z.detach())
-                    restarted = self._maybe_restart()
+                    if not self._initialized:
+                        self._gather_for_init(z.detach())
+                        stored = True
+                    restarted = self._maybe_restart(z.device)
             codes = self.codes()
             with torch.no_grad():
                 indices = _nearest(z.detach(), codes.detach())
@@ -142,20 +176,43 @@ class VectorQuantizer(nn.Module):
             counts = torch.bincount(indices, minlength=self.codebook_size)
             if self.training:
                 with torch.no_grad():
-                    self._track(z.detach(), indices, counts)
+                    self._track(z.detach(), indices, counts, store=not stored)
             probs = counts.float() / max(indices.numel(), 1)
             perplexity = torch.exp(-(probs * torch.log(probs.clamp_min(1e-12))).sum())
         z_q = z_q.reshape(shape[0], *shape[2:], self.dim).movedim(-1, 1).to(z_e.dtype)
-        stats = {
-            "codebook_loss": float(codebook_loss.detach()),
-            "commitment_loss": float(commitment.detach()),
-            "perplexity": float(perplexity),
-            "batch_usage": float((counts > 0).float().mean()),
-            "restarted": float(restarted),
+        stats = {  # tensors: converting here would wait for the device every step
+            "codebook_loss": codebook_loss.detach(),
+            "commitment_loss": commitment.detach(),
+            "perplexity": perplexity.detach(),
+            "batch_usage": (counts > 0).float().mean(),
+            "restarted": restarted.float(),
         }
         return z_q, indices.reshape(shape[0], *shape[2:]), vq_loss, stats
 
     # --- codebook health ----------------------------------------------------------------------------
+
+    def _gather_for_init(self, z: torch.Tensor) -> None:
+        """Add this call's encoder outputs to the ring buffer; initialise once enough are gathered (or the
+        wait is over). z: (N, D) fp32."""
+        self._store(z)
+        self._init_calls += 1
+        self.init_calls.fill_(self._init_calls)
+        have = self._recent_filled
+        if have >= self.init_vectors:
+            self._data_init(self.recent[:have])
+        elif self._init_calls >= self.init_max_batches:
+            if have >= self.codebook_size:
+                logger.warning("quantizer %s init: only %d of %d encoder outputs after %d training calls; "
+                               "initialising from those", self.init_mode, have, self.init_vectors, self._init_calls)
+                self._data_init(self.recent[:have])
+            else:
+                logger.warning("quantizer %s init: only %d encoder outputs for %d codes after %d training calls; "
+                               "keeping the random init", self.init_mode, have, self.codebook_size, self._init_calls)
+                self._mark_initialized()
+
+    def _mark_initialized(self) -> None:
+        self._initialized = True
+        self.initialized.fill_(True)
 
     def _data_init(self, z: torch.Tensor) -> None:
         if self.init_mode == "kmeans":
@@ -170,42 +227,53 @@ class VectorQuantizer(nn.Module):
             self.ema_embed_sum.copy_(new)
             self.ema_cluster_size.fill_(1.0)
         self._broadcast_codebook()
-        self.initialized.fill_(True)
+        self._mark_initialized()
 
-    def _maybe_restart(self) -> int:
-        """Replace codes unused for ``restart_every`` calls by random recent encoder outputs."""
-        if not self.restart_dead or self.restart_every <= 0:
-            return 0
-        self.calls_since_check += 1
-        if int(self.calls_since_check) < self.restart_every:
-            return 0
+    def _maybe_restart(self, device) -> torch.Tensor:
+        """Replace codes unused for ``restart_every`` calls by random recent encoder outputs; returns the
+        number restarted (0-d tensor). Only a check call (every ``restart_every`` calls) reads the dead
+        count back from the device; the other calls stay sync-free."""
+        zero = torch.zeros((), device=device)
+        if not self.restart_dead or self.restart_every <= 0 or not self._initialized:
+            return zero
+        self._calls_since_check += 1
+        self.calls_since_check.fill_(self._calls_since_check)
+        if self._calls_since_check < self.restart_every:
+            return zero
         counts = self.window_counts.clone()
         if _dist_ready():
             torch.distributed.all_reduce(counts)
+        self._calls_since_check = 0
         self.calls_since_check.zero_()
         self.window_counts.zero_()
         dead = counts < self.dead_threshold
-        n_dead, filled = int(dead.sum()), int(self.recent_filled)
+        n_dead, filled = int(dead.sum()), self._recent_filled
         if n_dead == 0 or filled == 0:
-            return 0
+            return zero
         pick = self.recent[torch.randint(filled, (n_dead,), device=self.recent.device)]
         self.codebook.data[dead] = pick.to(self.codebook.dtype)
         if self.ema:
             self.ema_embed_sum[dead] = pick
             self.ema_cluster_size[dead] = 1.0
         self._broadcast_codebook()
-        return n_dead
+        return torch.full((), float(n_dead), device=device)
 
-    def _track(self, z: torch.Tensor, indices: torch.Tensor, counts: torch.Tensor) -> None:
-        self.usage_counts += counts
-        self.window_counts += counts.float()
-        # ring buffer of recent encoder outputs (restart candidates)
+    def _store(self, z: torch.Tensor) -> None:
+        """Ring buffer of recent encoder outputs (restart candidates, the data init's sample)."""
         size = self.recent.shape[0]
         take = z[torch.randperm(z.shape[0], device=z.device)[:size]] if z.shape[0] > size else z
-        pos = (int(self.recent_ptr) + torch.arange(take.shape[0], device=z.device)) % size
+        pos = (self._recent_ptr + torch.arange(take.shape[0], device=z.device)) % size
         self.recent[pos] = take
-        self.recent_ptr.fill_((int(self.recent_ptr) + take.shape[0]) % size)
-        self.recent_filled.fill_(min(size, int(self.recent_filled) + take.shape[0]))
+        self._recent_ptr = (self._recent_ptr + take.shape[0]) % size
+        self._recent_filled = min(size, self._recent_filled + take.shape[0])
+        self.recent_ptr.fill_(self._recent_ptr)
+        self.recent_filled.fill_(self._recent_filled)
+
+    def _track(self, z: torch.Tensor, indices: torch.Tensor, counts: torch.Tensor, store: bool = True) -> None:
+        self.usage_counts += counts
+        self.window_counts += counts.float()
+        if store:
+            self._store(z)
         if self.ema:
             n = counts.float()
             sums = torch.zeros_like(self.ema_embed_sum).index_add_(0, indices, z)

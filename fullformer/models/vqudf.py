@@ -182,7 +182,8 @@ class VQUDF(nn.Module):
         self.quantizer = VectorQuantizer(
             q.codebook_size, q.code_dim, beta=q.beta, init=q.init, kmeans_iters=q.kmeans_iters, ema=q.ema,
             ema_decay=q.ema_decay, restart_dead=q.restart_dead, restart_every=q.restart_every,
-            dead_threshold=q.dead_threshold, buffer_size=q.buffer_size, l2_normalize=q.l2_normalize)
+            dead_threshold=q.dead_threshold, buffer_size=q.buffer_size, l2_normalize=q.l2_normalize,
+            init_vectors=q.init_vectors, init_max_batches=q.init_max_batches)
         self.decoder = ImplicitUDFDecoder(q.code_dim, cfg.decoder.hidden, cfg.decoder.offset_grid_units,
                                           cfg.decoder.use_point_coords,
                                           relu_passthrough_grad=cfg.decoder.relu_passthrough_grad)

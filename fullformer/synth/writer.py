@@ -1,6 +1,8 @@
 """Writing generated models in ShapeNetCore v2's layout.
 
-``<root>/<synset>/<model_id>/models/model_normalized.{obj,mtl,json}`` plus ``<root>/synth_labels.csv``.
+``<root>/<synset>/<model_id>/models/model_normalized.{obj,mtl,json}`` plus ``<root>/synth_labels.csv``, and
+``model_normalized.truth.json``: which faces are interior by construction (:func:`truth_json`,
+:func:`read_face_truth`).
 Every file is written atomically (temp file + ``os.replace``) and byte-deterministically (fixed float
 formatting, no timestamps).
 
@@ -73,11 +75,39 @@ def json_meta(model: SynthModel, model_id: str) -> dict:
     V = model.vertices
     return {
         "id": model_id,
-        "numVertices": int(len(V)),
+        "numVertices": len(V),
         "min": [float(x) for x in V.min(axis=0)],
         "max": [float(x) for x in V.max(axis=0)],
         "centroid": [round(float(x), 9) + 0.0 for x in V.mean(axis=0)],
     }
+
+
+def truth_json(model: SynthModel, model_id: str) -> dict:
+    """Per-part truth in the OBJ's face order: {"id", "n_faces", "parts": [{"name", "first_face", "n_faces",
+    "interior"}]} (faces are written grouped by part, in part order; see :func:`obj_text`)."""
+    counts = np.bincount(model.face_part, minlength=len(model.part_names)) if len(model.part_names) else []
+    parts, first = [], 0
+    for pid, name in enumerate(model.part_names):
+        n = int(counts[pid])
+        if n:
+            parts.append({"name": name, "first_face": first, "n_faces": n,
+                          "interior": bool(model.is_interior_part[pid])})
+        first += n
+    return {"id": model_id, "n_faces": int(model.n_faces), "parts": parts}
+
+
+def read_face_truth(obj_path) -> np.ndarray:
+    """(F,) bool per face of ``model_normalized.obj`` in file order: True = interior by construction.
+
+    Reads the ``model_normalized.truth.json`` next to it; raises FileNotFoundError naming the file."""
+    path = Path(obj_path).with_suffix(".truth.json")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no truth file (only fullformer.synth output has one)")
+    meta = json.loads(path.read_text())
+    truth = np.zeros(int(meta["n_faces"]), dtype=bool)
+    for part in meta["parts"]:
+        truth[part["first_face"]:part["first_face"] + part["n_faces"]] = part["interior"]
+    return truth
 
 
 def model_dir(root, synset: str, model_id: str) -> Path:
@@ -93,6 +123,7 @@ def write_model(root, synset: str, model_id: str, model: SynthModel) -> Path:
               f"family={lab.get('family')} variant={lab.get('variant')} synset={synset}")
     write_text_atomic(d / "model_normalized.mtl", mtl_text(model))
     write_text_atomic(d / "model_normalized.json", json.dumps(json_meta(model, model_id), indent=1) + "\n")
+    write_text_atomic(d / "model_normalized.truth.json", json.dumps(truth_json(model, model_id)) + "\n")
     obj = d / "model_normalized.obj"
     write_text_atomic(obj, obj_text(model, header))
     return obj

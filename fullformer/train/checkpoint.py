@@ -21,7 +21,8 @@ Checkpoint = one ``torch.save`` dict (``format_version`` :data:`FORMAT_VERSION`)
     step            optimizer steps done
     epoch           current epoch (0-based)
     batch_in_epoch  batches of ``epoch`` already consumed (resume skips them; data order depends on (seed, epoch))
-    rng             {"python", "numpy", "torch", "cuda"} generator states
+    rng             {"python", "numpy", "torch", "cuda"} generator states (lists and tensors: the file loads
+                    with ``torch.load(weights_only=True)``, so a shared checkpoint cannot run code)
     config          the plain config dict (``fullformer.config.config_to_dict``)
     task_state      task-specific extras (``TrainTask.state_dict()``)
     provenance      ``fullformer.provenance.provenance(...)`` (versions, host, time)
@@ -32,7 +33,9 @@ Saving is atomic (temp file + rename), so a killed run leaves the previous ``las
 from __future__ import annotations
 
 import hashlib
+import pickle
 import random
+import re
 from pathlib import Path
 
 import numpy as np
@@ -77,18 +80,26 @@ def resolve_checkpoint(run_dir_or_ckpt) -> Path:
 # --- RNG state -----------------------------------------------------------------------------------------
 
 def rng_state() -> dict:
-    """Generator states of python, numpy, torch (CPU) and every CUDA device."""
+    """Generator states of python, numpy, torch (CPU) and every CUDA device, as plain lists and tensors only,
+    so a checkpoint loads with ``torch.load(weights_only=True)`` (no pickled objects)."""
+    py_version, py_internal, py_gauss = random.getstate()
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
     return {
-        "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "python": [int(py_version), [int(x) for x in py_internal], py_gauss],
+        "numpy": [str(np_name), np.asarray(np_keys).astype(np.int64).tolist(), int(np_pos), int(np_has_gauss),
+                  float(np_gauss)],
         "torch": torch.get_rng_state(),
         "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
     }
 
 
 def set_rng_state(state: dict) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    """Restore :func:`rng_state` (lists) or the tuple form of format-1 files written before it."""
+    py_version, py_internal, py_gauss = state["python"]
+    random.setstate((int(py_version), tuple(int(x) for x in py_internal), py_gauss))
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = state["numpy"]
+    np.random.set_state((str(np_name), np.asarray(np_keys, dtype=np.uint32), int(np_pos), int(np_has_gauss),
+                         float(np_gauss)))
     torch.set_rng_state(state["torch"])
     if state.get("cuda") is not None and torch.cuda.is_available():
         cuda_states = state["cuda"]
@@ -131,8 +142,15 @@ def load_checkpoint(path, map_location="cpu", kind: str | None = None) -> dict:
     """Read and check a checkpoint (a ``.pt`` path or a run folder). ``kind`` (e.g. "vqudf") is enforced."""
     path = resolve_checkpoint(path)
     try:
-        # weights_only=False: the payload holds python/numpy RNG states; checkpoints are our own files.
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+        # weights_only=True: shared runs are loaded too, and a full unpickle would run any code a .pt holds.
+        # Our payload is tensors, numbers, strings, lists and dicts only (see rng_state), which it accepts.
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        found = re.search(r"GLOBAL (\S+)", str(exc))
+        what = f" ({found.group(1)})" if found else ""
+        raise CheckpointError(f"{path}: refused to load: the checkpoint holds a pickled object{what} besides "
+                              "tensors and plain data, and unpickling it could run arbitrary code; fullformer "
+                              "checkpoints never contain one (a tampered or foreign file)") from exc
     except Exception as exc:  # torch raises many types for torn/corrupt files
         raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc})") from exc
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:

@@ -196,6 +196,7 @@ class RunLog:
         self.path, self.enabled = Path(path), enabled
         self.rows: list[dict] = []
         self.columns = list(self.FIXED)
+        self._resumed: dict[tuple, int] = {}  # (step, epoch, split) of rows read back by load_until -> index
 
     def load_until(self, step: int) -> None:
         """Resume: keep the rows of steps <= ``step`` (later rows came from the interrupted tail)."""
@@ -209,14 +210,28 @@ class RunLog:
                 except (KeyError, ValueError):
                     continue  # a torn last line
                 self.rows.append({k: v for k, v in row.items() if v not in ("", None)})
-        for row in self.rows:
+        for i, row in enumerate(self.rows):
+            self._resumed[self._key(row)] = i
             for k in row:
                 if k not in self.columns:
                     self.columns.append(k)
         if self.enabled:
             self._rewrite()
 
+    @staticmethod
+    def _key(row: dict) -> tuple:
+        return str(row.get("step")), str(row.get("epoch")), str(row.get("split"))
+
     def add(self, row: dict) -> None:
+        # A row the interrupted run wrote after its last checkpoint at the same step (e.g. the epoch-end row
+        # that follows a checkpoint on an epoch's last batch) is written again on resume: replace, not repeat.
+        old = self._resumed.pop(self._key(row), None)
+        if old is not None:
+            self.rows[old] = row
+            if self.enabled:
+                self.columns += [k for k in row if k not in self.columns]
+                self._rewrite()
+            return
         self.rows.append(row)
         if not self.enabled:
             return
@@ -336,6 +351,10 @@ def run_training(task: TrainTask, train_cfg: TrainConfig, out_dir, max_steps: in
     final_train_loss, final_val_loss, checkpoint, device, amp, steps_per_s, peak_memory_mb, wall_s.
     """
     cfg = train_cfg
+    if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) < 1):
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    if max_minutes is not None and not max_minutes > 0:
+        raise ValueError(f"max_minutes must be > 0, got {max_minutes}")
     max_steps = int(cfg.max_steps if max_steps is None else max_steps)
     max_minutes = cfg.max_minutes if max_minutes is None else max_minutes
     out_dir = Path(out_dir)
@@ -470,7 +489,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             if cfg.grad_clip and cfg.grad_clip > 0:
                 scaler.unscale_(opt)
                 grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                metrics = {**metrics, "grad_norm": float(grad_norm)}
+                metrics = {**metrics, "grad_norm": grad_norm.detach()}
             scaler.step(opt)
             scaler.update()
             step += 1
@@ -478,14 +497,15 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             ctx.step = step
             last_train_loss = float(loss.detach())
             for k, v in {"loss": last_train_loss, **metrics}.items():
-                acc[k] = acc.get(k, 0.0) + float(v)
+                # tensors stay on the device until a log row is written (no host sync per step)
+                acc[k] = acc.get(k, 0.0) + (v.detach().float() if torch.is_tensor(v) else float(v))
             acc_n += 1
             if pbar is not None:
                 pbar.update(1)
                 pbar.set_postfix(loss=f"{last_train_loss:.4g}")
             if step % max(cfg.log_every, 1) == 0:
                 run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
-                             **_round({k: v / acc_n for k, v in acc.items()})})
+                             **_round({k: float(v) / acc_n for k, v in acc.items()})})
                 acc, acc_n = {}, 0
             if cfg.val_every and step % cfg.val_every == 0:
                 last_val = validate() or last_val
@@ -510,7 +530,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
         pbar.close()
     if acc_n:
         run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
-                     **_round({k: v / acc_n for k, v in acc.items()})})
+                     **_round({k: float(v) / acc_n for k, v in acc.items()})})
     if not (cfg.val_every and step % cfg.val_every == 0 and step > start_step):
         last_val = validate() or last_val
     save(step)

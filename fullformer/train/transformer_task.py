@@ -4,8 +4,9 @@ Data: the ``train`` / ``val`` splits of a token set (:mod:`fullformer.data.token
 (K^3,) code sequence. Loss: next-token cross-entropy over ``[START] codes -> codes [END]`` (nats per token),
 with the optional input corruption of :func:`fullformer.models.gpt.make_inputs` in training only.
 
-Checks before anything is written: the token set loads and validates, its vocabulary (codebook size) and
-grid size match the GPT config, and -- where the VQUDF checkpoint recorded in the token set still exists --
+Checks before anything is written: the token set loads and validates, the GPT config takes its vocabulary
+(codebook size), grid size and context length from it (:func:`fullformer.runs.fill_from_tokens`; a value the
+config states anyway must agree), and -- where the VQUDF checkpoint recorded in the token set still exists --
 that checkpoint is unchanged (else the token set is stale). The token set's VQUDF sha256 is stored in the
 checkpoint's ``task_state`` so ``fullformer sample`` can refuse a VQUDF that does not match.
 """
@@ -18,9 +19,10 @@ from pathlib import Path
 import torch
 from torch.utils.data import Dataset
 
-from ..config import ConfigError, config_to_dict, load_config
+from ..config import ConfigError, check_run_budget, config_to_dict, load_config
 from ..data.tokens import TokenError, TokenSet, check_recorded_checkpoint, load_tokens
-from ..models.gpt import CHECKPOINT_KIND, GPT, GPTConfig, sequence_loss
+from ..models.gpt import CHECKPOINT_KIND, GPT, sequence_loss
+from ..runs import GPTConfig, fill_from_tokens
 from .loop import TrainTask, run_training, seed_everything
 
 logger = logging.getLogger(__name__)
@@ -85,11 +87,11 @@ def check_vocabulary(cfg: GPTConfig, ts: TokenSet, config_name: str = "config") 
     if ts.codebook_size != m.codebook_size:
         raise TokenError(f"{ts.path}: vocabulary mismatch: token set has codebook_size {ts.codebook_size}, "
                          f"{config_name} has model.codebook_size {m.codebook_size} "
-                         f"(set --set model.codebook_size={ts.codebook_size})")
+                         "(leave model.codebook_size out of the config: the token set declares it)")
     if ts.grid_size != m.grid_size:
         raise TokenError(f"{ts.path}: grid mismatch: token set has K={ts.grid_size} ({ts.sequence_length} tokens), "
-                         f"{config_name} has model.grid_size {m.grid_size} (set --set model.grid_size={ts.grid_size}"
-                         f" model.block_size={ts.sequence_length + 2})")
+                         f"{config_name} has model.grid_size {m.grid_size} (leave model.grid_size and model.block_size "
+                         "out of the config: the token set declares them)")
 
 
 def train_transformer(config, tokens_dir, out_dir, max_steps=None, resume=False, max_minutes=None,
@@ -105,7 +107,12 @@ def train_transformer(config, tokens_dir, out_dir, max_steps=None, resume=False,
             raise ConfigError("no config given (and no RUN/config.yaml to resume from)")
         config = Path(out_dir) / "config.yaml"
     cfg = load_config(GPTConfig, config_to_dict(config) if isinstance(config, GPTConfig) else config, overrides)
+    cfg.train.check_device()
+    check_run_budget(max_steps, max_minutes)
     tokens = load_tokens(tokens_dir, splits=("train", "val"))
+    # codebook size, K and the context length are declared once, by the token set (its VQUDF checkpoint)
+    cfg = fill_from_tokens(cfg, tokens["train"].codebook_size, tokens["train"].grid_size,
+                           f"the token set {tokens['train'].path}")
     name = config if isinstance(config, (str, Path)) else "the config"
     for ts in tokens.values():
         check_vocabulary(cfg, ts, str(name))

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import torch
 
-from ..config import ConfigError, config_to_dict, load_config
+from ..config import ConfigError, check_run_budget, config_to_dict, load_config
 from ..data.cache import CacheError, entry_path, load_entry, read_splits
 from ..farfield import FAR_KEYS, far_field_counts, rates_from_counts
-from ..models.vqudf import VQUDF, VQUDFConfig, udf_loss
+from ..models.vqudf import VQUDF, udf_loss
+from ..runs import VQUDFConfig, resolve_for_cache
 from .loop import TrainTask, run_training, seed_everything
 
 logger = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ class VQUDFTask(TrainTask):
     curve_keys = ("udf_loss", "vq_loss", "perplexity", "codebook_usage") + FAR_KEYS
 
     def __init__(self, cfg: VQUDFConfig, cache_dir):
+        cfg = resolve_for_cache(cfg, cache_dir)  # model.input_resolution: null -> the cache's (declared once)
         self.cfg, self.cache_dir = cfg, Path(cache_dir)
         self.split_ids = check_cache(self.cache_dir, cfg.model.input_resolution)
         first = load_entry(entry_path(self.cache_dir, self.split_ids["train"][0]), keys=("preset", "meta_json"))
@@ -88,7 +90,8 @@ class VQUDFTask(TrainTask):
         rec = udf_loss(out["udf"], batch["udf"], self.cfg.loss)
         loss = rec + self.cfg.loss.vq_weight * out["vq_loss"]
         s = out["stats"]
-        metrics = {"udf_loss": float(rec.detach()), "vq_loss": float(out["vq_loss"].detach()),
+        # tensors: the loop converts them when it writes a log row (no host sync per step)
+        metrics = {"udf_loss": rec.detach(), "vq_loss": out["vq_loss"].detach(),
                    "perplexity": s["perplexity"], "batch_usage": s["batch_usage"], "restarted": s["restarted"]}
         if "far_points" in batch:  # validation batches only (val_dataset adds them)
             with torch.no_grad():
@@ -131,7 +134,9 @@ def train_vqudf(config, cache_dir, out_dir, max_steps=None, resume=False, max_mi
     plus ``codebook_usage`` (of the last finished epoch, when any).
     """
     cfg = resolve_config(config, overrides, run_dir=out_dir if resume else None)
+    cfg.train.check_device()
+    check_run_budget(max_steps, max_minutes)
     task = VQUDFTask(cfg, cache_dir)
     summary = run_training(task, cfg.train, out_dir, max_steps=max_steps, resume=resume, max_minutes=max_minutes)
-    summary["config"] = dataclasses.asdict(cfg)
+    summary["config"] = dataclasses.asdict(task.cfg)
     return summary

@@ -6,7 +6,7 @@ filter_backend: blender
 filter_points: 3000
 filter_min_interior_ratio: 0.08
 workers: 2
-prep_preset: cpu_small
+prep_preset: cpu-small
 vqudf_preset: cpu-small
 gpt_preset: cpu-small
 vqudf_minutes: 3.0

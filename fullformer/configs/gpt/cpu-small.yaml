@@ -1,17 +1,14 @@
-# Small latent transformer for 2 CPU cores: matches the cpu-small VQUDF (K=8 -> 512 tokens, 64 codes).
-# If your VQUDF differs, set model.codebook_size / model.grid_size / model.block_size (= K^3 + 2).
+# Small latent transformer for 2 CPU cores (demo, tests). codebook_size, grid_size and block_size come from
+# the token set (so from the VQUDF it was encoded with; cpu-small VQUDF: 64 codes, K = 8, 514 context).
 model:
-  codebook_size: 64
-  grid_size: 8
-  block_size: 514       # K^3 + 2: [START] + 512 codes (+ room for [END])
-  n_layer: 4
+  n_layer: 4                # [small]
   n_head: 4
   n_embd: 128
   dropout: 0.0
   bias: true
-  keep: 1.0             # input-token corruption off
+  keep: 1.0                 # input-token corruption off
 train:
-  lr: 3.0e-4
+  lr: 3.0e-4                # [small] nanoGPT's small-model rate
   betas: [0.9, 0.95]
   weight_decay: 0.0
   batch_size: 8

@@ -1,5 +1,5 @@
 # Small CPU preset (demo, tests): cars, 3000 points at 32^3, 3 x 20000 UDF queries.
-name: cpu_small
+name: cpu-small
 synset: "02958343"
 n_input_points: 3000
 voxel_resolution: 32

@@ -1,0 +1,327 @@
+"""Benchmark: does `fullformer complete` keep the hull and make an interior that belongs in it?
+
+    python benchmarks/completion.py --quick                        # < 1 min: the pipeline, tiny sizes
+    python benchmarks/completion.py --cars 40 --vqudf-minutes 10 --gpt-minutes 5 --work runs/bench_completion
+
+Pipeline (real components throughout, on CPU unless ``--device cuda``): ``--cars`` synthetic cars, all with
+cabins (:mod:`fullformer.synth`, the demo's schedule of body styles / glazed or open windows, interior forced
+on) -> real preprocessing (cpu-small preset) -> hull inputs by THE interior definition
+(:func:`fullformer.data.hulls.add_hull_inputs`) -> VQUDF (cpu-small, ``--vqudf-minutes``) -> tokens + hull
+tokens -> the completion transformer and, as a reference, the unconditional GPT (cpu-small,
+``--gpt-minutes`` each) on the same tokens. Split: 70 / 10 / 20 (train / val / test) by car index.
+
+On the test cars (hulls whose interiors are known), with ``--completions`` completions per hull; every cloud
+is a 2048-point farthest-point subset and is split into exterior / interior points by the same visibility
+rule (:mod:`fullformer.metrics.interior`) -- generated and true clouds alike, so the lines compare like with
+like. Chamfer: squared, sum of means, frame units^2, shown x 10^3.
+
+* **hull kept**: CD(exterior part of a completion, the input hull's surface samples) next to CD(VQUDF's own
+  reconstruction of the hull, the hull) -- goal: within 1.5x -- and CD(exterior of an unconditional sample,
+  the hull) (what ignoring the hull gives).
+* **interior made**: interior fraction of the completions vs the true cars'; interior MMD-CD / COV-CD of
+  the completions' interiors (first completion per hull) against the true interiors, next to the interiors
+  of unconditional samples and of the other test cars (leave-one-out) -- goal: MMD below both lines; and
+  the paired CD (completion of hull t vs car t's interior) next to the same for a random other car and an
+  unconditional sample.
+* **diversity**: mean pairwise CD between the completions of one hull (whole clouds and interiors).
+
+Writes ``WORK/results.json`` and prints a markdown table. Stages resume when re-run with the same ``--work``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SYNSET = "02958343"
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def make_cars(root: Path, n: int, seed: int) -> list[str]:
+    """``n`` synthetic cars with cabins written ShapeNet-style under ``root``; returns their ids."""
+    from fullformer.synth import car_schedule, make_car, model_id
+    from fullformer.synth.writer import write_model
+
+    ids = []
+    for i in range(n):
+        mid = model_id(seed, "car", i)
+        if not (root / SYNSET / mid / "models" / "model_normalized.obj").is_file():
+            o = dict(car_schedule(seed, i), has_interior=True)
+            write_model(root, SYNSET, mid, make_car(np.random.default_rng([int(seed), 1, i]), **o))
+        ids.append(mid)
+    return ids
+
+
+def prep_cars(root: Path, cache: Path, ids: list[str], overrides: list[str], seed: int) -> None:
+    from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
+    from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
+    from fullformer.meshio import file_sha256
+
+    cfg = load_prep_config("cpu-small", overrides)
+    for mid in ids:
+        path = root / SYNSET / mid / "models" / "model_normalized.obj"
+        if entry_status(entry_path(cache, mid), file_sha256(path), preset_tag(cfg), seed) != "valid":
+            save_entry(entry_path(cache, mid), preprocess_mesh(path, cfg, seed=seed, model_id=mid, n_threads=0))
+    n = len(ids)
+    n_test, n_val = max(1, round(0.2 * n)), max(1, round(0.1 * n))
+    write_splits(cache, {"train": ids[:n - n_test - n_val], "val": ids[n - n_test - n_val:n - n_test],
+                         "test": ids[n - n_test:]})
+
+
+def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev):
+    """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud."""
+    import torch
+
+    from fullformer.data.tokens import sequence_to_grid
+    from fullformer.extract import dense_point_cloud, vqudf_udf_fn
+    from fullformer.sample import _extract_inside_frame, _fps_subset
+
+    with torch.no_grad():
+        z_q = vqudf.decode_indices(sequence_to_grid(torch.as_tensor(codes).reshape(1, -1), vqudf.grid_size).to(dev))
+    points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, {})
+    return _fps_subset(points)
+
+
+def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
+    """-> (true car 2048 FPS (frame), hull surface samples 2048 (frame)) of one test car."""
+    from fullformer.data.cache import entry_path, load_entry
+    from fullformer.geometry.interior import interior_face_mask
+    from fullformer.geometry.sampling import SurfaceSampler
+    from fullformer.meshio import load_mesh
+
+    entry = load_entry(entry_path(cache, mid))
+    mesh = load_mesh(entry.meta["source_path"])
+    v = entry.transform.to_frame(mesh.vertices)
+    f = np.asarray(mesh.faces)
+    interior = interior_face_mask(v, f, interior_params)
+    hull = SurfaceSampler(v, f[~interior]).sample(2048, np.random.default_rng([seed, 3])).astype(np.float32)
+    return np.asarray(entry.surface_fps, np.float32), hull
+
+
+def _fixed(points, n, seed):
+    from fullformer.metrics.evaluate import resample_cloud
+
+    return resample_cloud(points, n, np.random.default_rng(seed)) if len(points) else np.zeros((n, 3), np.float32)
+
+
+def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, interior_params, n_interior: int = 512,
+             quick: bool = False) -> dict:
+    import torch
+
+    from fullformer.data.hulls import hull_tokens_dir
+    from fullformer.data.tokens import load_tokens
+    from fullformer.generate import generate
+    from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
+    from fullformer.metrics.generation import coverage, mmd
+    from fullformer.metrics.interior import interior_mask
+    from fullformer.runs import load_gpt, load_vqudf
+    from fullformer.train.completion_task import load_completion
+
+    vqudf, _, _ = load_vqudf(work / "vqudf", dev)
+    comp, _, _, _ = load_completion(work / "completion", dev)
+    gpt, _, _ = load_gpt(work / "gpt", dev)
+    full = load_tokens(work / "tokens", splits=("test",))["test"]
+    hull = load_tokens(hull_tokens_dir(work / "tokens"), splits=("test",))["test"]
+    ids = [m for m in hull.ids if m in full.ids]
+    T = len(ids)
+    _log(f"evaluating {T} test hulls x {n_completions} completions, {T} unconditional samples")
+
+    def split(cloud):
+        m = interior_mask(cloud)
+        return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
+
+    truth, hulls, recon, comps, unc = [], [], [], [], []
+    for t, mid in enumerate(ids):
+        car, h = _true_clouds(work / "cache", mid, seed, interior_params)
+        truth.append(car)
+        hulls.append(h)
+        hcodes = torch.as_tensor(hull.sequences[hull.ids.index(mid)]).reshape(1, -1)
+        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev))
+        codes = generate(comp.bind(hcodes.to(dev)), n_completions, seed=seed + t)
+        comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev) for j in range(n_completions)])
+        _log(f"  hull {t + 1}/{T} done")
+    ucodes = generate(gpt, T, seed=seed + 999)
+    unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev) for j in range(T)]
+
+    tr_split = [split(c) for c in truth]
+    co_split = [[split(c) for c in cs] for cs in comps]
+    un_split = [split(c) for c in unc]
+    r = {"n_test_hulls": T, "n_completions": n_completions}
+    # hull kept
+    r["hull_cd_completion"] = float(np.mean([chamfer_distance(s[0], hulls[t]) for t in range(T) for s in co_split[t]]))
+    r["hull_cd_vqudf_recon"] = float(np.mean([chamfer_distance(recon[t], hulls[t]) for t in range(T)]))
+    r["hull_cd_unconditional"] = float(np.mean([chamfer_distance(un_split[t][0], hulls[t]) for t in range(T)]))
+    r["hull_cd_true_car_exterior"] = float(np.mean([chamfer_distance(tr_split[t][0], hulls[t]) for t in range(T)]))
+    r["hull_ratio_vs_vqudf"] = r["hull_cd_completion"] / r["hull_cd_vqudf_recon"]
+    # interior made
+    r["interior_fraction_completion"] = float(np.mean([s[2] for cs in co_split for s in cs]))
+    r["interior_fraction_true"] = float(np.mean([s[2] for s in tr_split]))
+    r["interior_fraction_unconditional"] = float(np.mean([s[2] for s in un_split]))
+    r["interior_fraction_abs_error"] = float(np.mean([abs(np.mean([s[2] for s in co_split[t]]) - tr_split[t][2])
+                                                      for t in range(T)]))
+    true_int = np.stack([_fixed(s[1], n_interior, t) for t, s in enumerate(tr_split)])
+    comp_int = np.stack([_fixed(co_split[t][0][1], n_interior, t) for t in range(T)])
+    unc_int = np.stack([_fixed(s[1], n_interior, t) for t, s in enumerate(un_split)])
+    d_cr, d_ur = pairwise_chamfer(comp_int, true_int), pairwise_chamfer(unc_int, true_int)
+    d_rr = self_pairwise_chamfer(true_int)
+    np.fill_diagonal(d_rr, np.inf)  # other test cars: leave the car itself out
+    r["interior_mmd_completion"], r["interior_cov_completion"] = mmd(d_cr), coverage(d_cr)
+    r["interior_mmd_unconditional"], r["interior_cov_unconditional"] = mmd(d_ur), coverage(d_ur)
+    r["interior_mmd_other_cars"] = float(d_rr.min(axis=0).mean()) if T > 1 else float("nan")
+    r["interior_cov_other_cars"] = float(len(np.unique(d_rr.argmin(axis=1))) / T) if T > 1 else float("nan")
+    other = np.roll(np.arange(T), 1)  # a fixed derangement: car t is compared with car t-1
+    r["interior_paired_cd_completion"] = float(np.mean(np.diag(d_cr)))
+    r["interior_paired_cd_other_car"] = float(np.mean([d_rr[other[t], t] for t in range(T)])) if T > 1 else float("nan")
+    r["interior_paired_cd_unconditional"] = float(np.mean(np.diag(d_ur)))
+    # diversity
+    if n_completions > 1:
+        r["diversity_cd_whole"] = float(np.mean([self_pairwise_chamfer(np.stack(cs))[np.triu_indices(len(cs), 1)].mean()
+                                                 for cs in comps]))
+        r["diversity_cd_interior"] = float(np.mean([
+            self_pairwise_chamfer(np.stack([_fixed(s[1], n_interior, j) for j, s in enumerate(ss)]))[
+                np.triu_indices(len(ss), 1)].mean() for ss in co_split]))
+    r["goal_hull_within_1.5x"] = bool(r["hull_ratio_vs_vqudf"] <= 1.5)
+    r["goal_interior_mmd_below_both_lines"] = bool(r["interior_mmd_completion"] < min(
+        r["interior_mmd_unconditional"], r["interior_mmd_other_cars"]))
+    return r
+
+
+def format_table(r: dict) -> str:
+    s = 1e3
+
+    def f(k, scale=s, d=2):
+        v = r.get(k)
+        return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v * scale:.{d}f}"
+
+    rows = [
+        "| measure | completion | reference lines |",
+        "|---|---|---|",
+        f"| hull CD x1e3 (exterior part vs input hull) | {f('hull_cd_completion')} | VQUDF recon of the hull "
+        f"{f('hull_cd_vqudf_recon')} (ratio {r['hull_ratio_vs_vqudf']:.2f}, goal <= 1.5); unconditional "
+        f"{f('hull_cd_unconditional')}; true car {f('hull_cd_true_car_exterior')} |",
+        f"| interior fraction | {f('interior_fraction_completion', 1, 3)} (abs err per hull "
+        f"{f('interior_fraction_abs_error', 1, 3)}) | true cars {f('interior_fraction_true', 1, 3)}; "
+        f"unconditional {f('interior_fraction_unconditional', 1, 3)} |",
+        f"| interior MMD-CD x1e3 | {f('interior_mmd_completion')} | unconditional "
+        f"{f('interior_mmd_unconditional')}; other test cars {f('interior_mmd_other_cars')} |",
+        f"| interior COV-CD | {f('interior_cov_completion', 1, 2)} | unconditional "
+        f"{f('interior_cov_unconditional', 1, 2)}; other test cars {f('interior_cov_other_cars', 1, 2)} |",
+        f"| paired interior CD x1e3 (hull t -> car t) | {f('interior_paired_cd_completion')} | other car "
+        f"{f('interior_paired_cd_other_car')}; unconditional {f('interior_paired_cd_unconditional')} |",
+        f"| diversity CD x1e3 (pairs of completions of one hull) | whole {f('diversity_cd_whole')}, interior "
+        f"{f('diversity_cd_interior')} | |",
+    ]
+    return "\n".join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="tiny sizes: the pipeline in < 1 min")
+    ap.add_argument("--cars", type=int, default=40)
+    ap.add_argument("--vqudf-minutes", type=float, default=10.0)
+    ap.add_argument("--gpt-minutes", type=float, default=5.0, help="each: completion and unconditional GPT")
+    ap.add_argument("--completions", type=int, default=4, help="per test hull")
+    ap.add_argument("--points", type=int, default=10_000, help="dense cloud size before the 2048 FPS subset")
+    ap.add_argument("--work", type=Path, default=None, help="work folder (default: a temp dir); stages resume")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--interior-resolution", type=int, default=256,
+                    help="THE interior definition's grid (hull inputs and the test hulls)")
+    ap.add_argument("--prep-queries", type=int, default=20000, help="UDF queries per sigma (cpu-small: 20000)")
+    a = ap.parse_args(argv)
+
+    import logging
+
+    from fullformer.device import select_device
+    from fullformer.encode import encode_cache
+    from fullformer.data.hulls import add_hull_inputs, interior_faces_fn
+    from fullformer.fileio import write_json_atomic
+    from fullformer.geometry.interior import InteriorParams
+    from fullformer.train.completion_task import train_completion
+    from fullformer.train.transformer_task import train_transformer
+    from fullformer.train.vqudf_task import train_vqudf
+
+    logging.basicConfig(level=logging.WARNING)
+    t0 = time.time()
+    quiet = ["train.progress=false", f"train.device={a.device}"]
+    if a.quick:
+        n_cars, prep_over = 5, ["n_boundary_per_sigma=2000", "n_uniform=600", "n_surface_points=4096"]
+        vq = dict(max_steps=4, overrides=quiet + ["train.val_every=0", "train.checkpoint_every=0", "data.n_points=512",
+                                                  "data.val_far_points=500", "train.batch_size=2"])
+        small = ["model.n_layer=1", "model.n_embd=32", "model.n_head=2", "train.batch_size=2", "train.val_every=0",
+                 "train.checkpoint_every=0"]
+        gp = dict(max_steps=4, overrides=quiet + small)
+        cp = dict(max_steps=4, overrides=quiet + small + ["model.n_encoder_layer=1"])
+        n_comp, n_points, iparams = 2, 2000, InteriorParams(resolution=64)
+    else:
+        n_cars, prep_over = a.cars, [f"n_boundary_per_sigma={a.prep_queries}"]
+        vq = dict(max_minutes=a.vqudf_minutes, overrides=quiet + ["train.max_steps=100000"])
+        gp = dict(max_minutes=a.gpt_minutes, overrides=quiet + ["train.max_steps=100000"])
+        cp = dict(gp)
+        n_comp, n_points, iparams = a.completions, a.points, InteriorParams(resolution=a.interior_resolution)
+    tmp = None
+    if a.work is None:
+        tmp = tempfile.TemporaryDirectory(prefix="bench_completion_")
+        a.work = Path(tmp.name)
+    work = a.work
+    work.mkdir(parents=True, exist_ok=True)
+    dev = select_device(a.device)
+    timings = {}
+
+    def stage(name, done: bool, fn):
+        t = time.time()
+        if done:
+            _log(f"{name}: done before, kept")
+        else:
+            _log(f"{name} ...")
+            fn()
+        timings[name] = round(time.time() - t, 1)
+
+    ids = []
+    stage("synth cars", False, lambda: ids.extend(make_cars(work / "synth", n_cars, a.seed)))
+    stage("preprocess", False, lambda: prep_cars(work / "synth", work / "cache", ids, prep_over, a.seed))
+    hs = {}
+    stage("hull inputs", False, lambda: hs.update(add_hull_inputs(work / "cache", mask_fn=interior_faces_fn(iparams),
+                                                                  progress=False)))
+    _log(f"  hulls: {len(hs.get('added', [])) + len(hs.get('kept', []))} pairs, "
+         f"{len(hs.get('no_interior', []))} without interior, {len(hs.get('failures', []))} failures")
+    stage("train vqudf", (work / "vqudf" / "checkpoints" / "last.pt").is_file(),
+          lambda: train_vqudf("cpu-small", work / "cache", work / "vqudf", **vq))
+    stage("encode", False, lambda: encode_cache(work / "vqudf", work / "cache", work / "tokens", device=a.device,
+                                                progress=False))
+    stage("train completion", (work / "completion" / "checkpoints" / "last.pt").is_file(),
+          lambda: train_completion("cpu-small", work / "tokens", work / "completion", vqudf_run=work / "vqudf", **cp))
+    stage("train gpt", (work / "gpt" / "checkpoints" / "last.pt").is_file(),
+          lambda: train_transformer("cpu-small", work / "tokens", work / "gpt", **gp))
+    res = {}
+    stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, quick=a.quick)))
+    res.update(cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
+               work=str(work), device=str(dev))
+    for run in ("vqudf", "completion", "gpt"):
+        p = work / run / "summary.json"
+        if p.is_file():
+            s = json.loads(p.read_text())
+            res[f"{run}_training"] = {k: s.get(k) for k in ("steps", "final_train_loss", "final_val_loss", "wall_s")}
+    write_json_atomic(work / "results.json", res)
+    print(f"\ncompletion benchmark: {n_cars} synthetic cars with cabins, {res['n_test_hulls']} test hulls x "
+          f"{n_comp} completions, device {dev}, {res['total_seconds']} s\n")
+    print(format_table(res))
+    print(f"\ntraining: " + "; ".join(f"{k}: {v}" for k, v in res.items() if k.endswith("_training")))
+    print(f"stage seconds: {timings}")
+    print(f"goals: hull CD within 1.5x VQUDF's: {res['goal_hull_within_1.5x']}; interior MMD below both lines: "
+          f"{res['goal_interior_mmd_below_both_lines']}")
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

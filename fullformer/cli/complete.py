@@ -1,0 +1,37 @@
+"""`fullformer complete`: fill a hull-only shape with interiors that fit it."""
+import click
+
+
+@click.command(name="complete")
+@click.option("--vqudf", "vqudf_run", required=True, type=click.Path(exists=True), help="VQUDF run folder or .pt")
+@click.option("--completion", "completion_run", required=True, type=click.Path(exists=True),
+              help="completion run folder or .pt (`fullformer train completion`)")
+@click.option("--hull", "hull_path", required=True, type=click.Path(exists=True, dir_okay=False),
+              help="hull mesh (OBJ/OFF/PLY/STL/GLB) or a cache .npz")
+@click.option("--n", "n", default=4, show_default=True, type=int, help="number of completions")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--points", "n_points", default=100_000, show_default=True, type=int, help="dense cloud size")
+@click.option("--temperature", default=1.0, show_default=True, type=float)
+@click.option("--top-k", default=0, show_default=True, type=int, help="0: no top-k filter")
+@click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter")
+@click.option("--device", default="auto", show_default=True)
+def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, temperature, top_k, top_p, device):
+    """Complete HULL N times: clouds (.ply/.npz), PNG previews with a cut-away, a JSON per shape with how well
+    the hull was kept."""
+    import logging
+
+    from ..complete import CompletionError, complete_hull
+    from ..sample import SampleError
+    from ..train.checkpoint import CheckpointError
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        rec = complete_hull(vqudf_run, completion_run, hull_path, n, out_dir, seed=seed, n_points=n_points,
+                            temperature=temperature, top_k=top_k or None, top_p=top_p if top_p < 1.0 else None,
+                            device=device)
+    except (CompletionError, SampleError, CheckpointError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    for c in rec["completions"]:
+        click.echo(f"{out_dir}/{c['name']}: {c['n_points']} points, interior fraction {c['interior_fraction']}, "
+                   f"hull Chamfer {c.get('hull_chamfer')}")

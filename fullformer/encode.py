@@ -1,0 +1,111 @@
+"""Encoding a cache: the frozen VQUDF of a run turns every cached shape into its token sequence.
+
+Sits beside :mod:`fullformer.reconstruct` (both run a trained VQUDF over data); the token-set format and
+the grid <-> sequence order it writes are those of :mod:`fullformer.data.tokens`.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .config import config_to_dict
+from .data.tokens import (SPLIT_NAMES, SUMMARY_FILE, TokenError, TokenSet, grid_to_sequence, load_token_set,
+                          save_token_set, split_path)
+from .fileio import write_json_atomic
+
+logger = logging.getLogger(__name__)
+
+
+def encode_cache(vqudf_run, cache_dir, out_dir, device: str = "auto", batch_size: int = 8,
+                 progress: bool = True) -> dict:
+    """Encode every cached shape of every split with the frozen VQUDF of ``vqudf_run`` into ``out_dir``.
+
+    A split already encoded by the same checkpoint from the same ids is kept (resume). Entries that fail to
+    load are recorded in the summary and ``meta_json`` and skipped. Returns the summary (also written to
+    ``out_dir/tokens.json``).
+    """
+    from tqdm import tqdm
+
+    from .data.cache import CacheError, entry_path, load_entry, read_splits, unpack_voxels
+    from .device import select_device
+    from .provenance import provenance
+    from .runs import load_vqudf
+
+    dev = select_device(device)
+    model, cfg, sha = load_vqudf(vqudf_run, dev)
+    model.eval()
+    ckpt_path = _vqudf_checkpoint_path(vqudf_run, sha)
+    v, k, r = int(model.codebook_size), int(model.grid_size), int(model.input_resolution)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    splits = read_splits(cache_dir)
+    summary = {"vqudf_run": str(vqudf_run), "vqudf_sha256": sha, "vqudf_checkpoint": ckpt_path,
+               "cache_dir": str(cache_dir), "codebook_size": v, "grid_size": k, "splits": {}, "failures": []}
+    for split in SPLIT_NAMES:
+        ids = list(splits.get(split, []))
+        path = split_path(out_dir, split)
+        if path.exists():
+            try:
+                old = load_token_set(path)
+                if old.vqudf_sha256 == sha and set(old.ids) | set(old.meta.get("failed_ids", [])) == set(ids):
+                    logger.info("%s: up to date (%d sequences), skipped", path, len(old))
+                    summary["splits"][split] = {"n": len(old), "skipped": True}
+                    summary["failures"] += old.meta.get("failures", [])
+                    continue
+            except TokenError as exc:
+                logger.warning("re-encoding %s: %s", path, exc)
+        done_ids, seqs, failures = [], [], []
+        bar = tqdm(total=len(ids), desc=f"encode {split}", disable=not progress, unit="shape")
+        for start in range(0, len(ids), batch_size):
+            batch_ids, vox = [], []
+            for mid in ids[start:start + batch_size]:
+                try:
+                    raw = load_entry(entry_path(cache_dir, mid), keys=("voxels_packed", "voxel_resolution"))
+                    res = int(raw["voxel_resolution"])
+                    if res != r:
+                        raise CacheError(f"{entry_path(cache_dir, mid)}: voxel resolution {res}, VQUDF expects {r}")
+                    vox.append(unpack_voxels(raw["voxels_packed"], res))
+                    batch_ids.append(mid)
+                except CacheError as exc:
+                    logger.error("skipping %s: %s", mid, exc)
+                    failures.append({"id": mid, "split": split, "error": str(exc)})
+            if vox:
+                seqs.append(encode_voxels(model, vox, dev))
+                done_ids += batch_ids
+            bar.update(len(ids[start:start + batch_size]))
+        bar.close()
+        sequences = np.concatenate(seqs) if seqs else np.zeros((0, k ** 3), dtype=np.int32)
+        meta = provenance(None, vqudf_config=config_to_dict(cfg), vqudf_run=str(vqudf_run), cache_dir=str(cache_dir),
+                          failures=failures, failed_ids=[f["id"] for f in failures])
+        save_token_set(path, TokenSet(split=split, ids=done_ids, sequences=sequences, codebook_size=v, grid_size=k,
+                                      vqudf_sha256=sha, vqudf_checkpoint=ckpt_path, meta=meta))
+        summary["splits"][split] = {"n": len(done_ids), "skipped": False}
+        summary["failures"] += failures
+        logger.info("%s: %d sequences of %d tokens (%d failures)", path, len(done_ids), k ** 3, len(failures))
+    from .data.hulls import encode_hulls  # completion pairs: hull tokens by the same frozen VQUDF (TOKENS/hull/)
+    summary["hull"] = encode_hulls(model, sha, ckpt_path, cache_dir, out_dir, batch_size=batch_size, progress=progress)
+    write_json_atomic(out_dir / SUMMARY_FILE, summary)
+    return summary
+
+
+def encode_voxels(model, voxels, device):
+    """A list of (R, R, R) occupancy grids -> (N, K^3) int32 token sequences of the frozen VQUDF ``model``
+    (order: :func:`fullformer.data.tokens.grid_to_sequence`)."""
+    import torch
+
+    x = torch.from_numpy(np.stack(voxels).astype(np.float32)).to(device)
+    with torch.no_grad():
+        _, indices, _, _ = model.quantize(model.encode(x))
+    return grid_to_sequence(indices).cpu().numpy().astype(np.int32)
+
+
+def _vqudf_checkpoint_path(vqudf_run, sha: str) -> str:
+    """The checkpoint file of ``vqudf_run`` (absolute path), recorded so a later check can re-hash it."""
+    from .train.checkpoint import checkpoint_sha256, resolve_checkpoint
+
+    path = resolve_checkpoint(vqudf_run).resolve()
+    if checkpoint_sha256(path) != sha:  # the run moved on while we were loading it
+        raise TokenError(f"{path}: checkpoint changed while encoding (sha256 mismatch); re-run encode")
+    return str(path)

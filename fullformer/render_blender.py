@@ -1,0 +1,249 @@
+"""Figures with Blender (Cycles on the CPU, headless): point clouds as small spheres, meshes shaded smooth, soft
+sun light with a ground shadow, a fixed camera rig, and the cut-away view that shows the cabin.
+
+:func:`render_views` is what callers use (``fullformer render``, the demo report, ``sample`` previews): it
+renders with Blender when it is installed and falls back to the matplotlib previews of :mod:`fullformer.render`
+when Blender is missing or fails (the reason is logged and returned).
+
+How it runs: the geometry is brought to the toolkit frame (its own bbox centred, longest side 1: every
+figure is framed the same), written to a temporary ``.npz``, and ``blender_scripts/render.py`` renders one PNG
+per view in a child process (the bpy module in this interpreter, or a ``blender`` binary on PATH), under a
+timeout. The views are tiled left to right into the output PNG (written atomically).
+
+Views: ``iso`` (3/4 front view from above), ``front``, ``side``, ``top``, ``back``, and ``cutaway``: the half
+of the shape on the near side of the mid-plane across its shorter horizontal axis is removed
+(:func:`fullformer.render.cutaway_points` for clouds; an exact plane cut for meshes) and the camera looks at
+the cut face from the removed side, slightly from above.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+RENDER_SCRIPT = Path(__file__).resolve().parent.parent / "blender_scripts" / "render.py"
+BLENDER_VIEWS = ("iso", "front", "side", "top", "back", "cutaway")
+DEFAULT_RESOLUTION = (1024, 768)
+DEFAULT_SAMPLES = 4
+DEFAULT_POINT_RADIUS = None  # auto: see auto_point_radius
+
+
+def auto_point_radius(n_points: int) -> float:
+    """Sphere radius (frame units) that closes a car-like surface of N points without blobbing it: 0.0035 at
+    100k points, scaled with the mean spacing (1 / sqrt(N)), kept in [0.0015, 0.02]."""
+    return float(np.clip(0.0035 * np.sqrt(100_000 / max(n_points, 1)), 0.0015, 0.02))
+
+
+class BlenderNotFound(RuntimeError):
+    """Neither the bpy module nor a ``blender`` binary is available."""
+
+
+def find_blender(prefer: str = "auto") -> tuple[str, str | None]:
+    """How to run Blender here: ("module", None) for the bpy module in ``sys.executable``, or
+    ("binary", path) for a ``blender`` executable on PATH. ``prefer`` is auto | module | binary."""
+    has_module = importlib.util.find_spec("bpy") is not None
+    binary = shutil.which("blender")
+    if prefer in ("auto", "module") and has_module:
+        return "module", None
+    if prefer in ("auto", "binary") and binary:
+        return "binary", binary
+    raise BlenderNotFound(
+        f"no Blender found (prefer={prefer!r}): install the bpy module (pip install bpy==5.0.1) or put a "
+        "`blender` executable on PATH, or use the open3d backend (--backend open3d)")
+
+
+def blender_command(script: Path, script_args: list[str], prefer: str = "auto") -> list[str]:
+    """The command line that runs ``script`` inside Blender's Python with ``script_args``."""
+    kind, binary = find_blender(prefer)
+    if kind == "module":
+        return [sys.executable, str(script), *script_args]
+    return [binary, "-b", "--factory-startup", "--python", str(script), "--", *script_args]
+
+
+# --- geometry --------------------------------------------------------------------------------------------
+
+def load_geometry(path) -> dict:
+    """A cloud or mesh file -> {"points": (N, 3)} or {"vertices": (V, 3), "faces": (F, 3)}, coordinates as
+    stored. Clouds: :func:`fullformer.cloudio.is_cloud_file`; anything else goes to the mesh loader."""
+    from .cloudio import is_cloud_file, load_cloud
+    from .meshio import load_mesh
+
+    if is_cloud_file(path):
+        return {"points": load_cloud(path)}
+    mesh = load_mesh(path)
+    return {"vertices": np.asarray(mesh.vertices, np.float64), "faces": np.asarray(mesh.faces, np.int64)}
+
+
+def _to_frame(geometry: dict) -> dict:
+    from .frame import frame_transform_for
+
+    key = "points" if "points" in geometry else "vertices"
+    t = frame_transform_for(geometry[key])
+    out = dict(geometry)
+    out[key] = t.to_frame(geometry[key]).astype(np.float32)
+    return out
+
+
+def _cut_axis(points: np.ndarray) -> tuple[int, float]:
+    """(axis across the shape, its mid value): the shorter horizontal axis, as fullformer.render cuts."""
+    extent = points.max(axis=0) - points.min(axis=0)
+    axis = 0 if extent[0] <= extent[2] else 2
+    return axis, float(0.5 * (points[:, axis].max() + points[:, axis].min()))
+
+
+def cutaway_geometry(geometry: dict) -> tuple[dict, list[float]]:
+    """Remove the half on the + side of the mid-plane across the shorter horizontal axis.
+
+    Returns (cut geometry, camera direction in the toolkit frame: from the removed side, from above)."""
+    from .render import cutaway_points
+
+    if "points" in geometry:
+        kept, _, _ = cutaway_points(geometry["points"])
+        axis, _ = _cut_axis(geometry["points"])
+        cut = {"points": kept}
+    else:
+        from trimesh.intersections import slice_faces_plane
+
+        v = geometry["vertices"]
+        axis, mid = _cut_axis(v)
+        normal = np.zeros(3)
+        normal[axis] = -1.0  # keep the side with axis <= mid (the same half as cutaway_points)
+        origin = np.zeros(3)
+        origin[axis] = mid
+        # Triangles crossing the plane are clipped exactly; the cut stays open (no cap), so the cabin shows.
+        verts, faces = slice_faces_plane(np.asarray(v, np.float64), np.asarray(geometry["faces"]),
+                                         plane_normal=normal, plane_origin=origin)[:2]
+        cut = {"vertices": np.asarray(verts, np.float32), "faces": np.asarray(faces, np.int64)}
+    direction = [0.0, 0.45, 0.0]
+    direction[axis] = 1.0
+    other = 2 if axis == 0 else 0
+    direction[other] = 0.35  # a little off-axis so seats read as volumes, not outlines
+    return cut, direction
+
+
+def _save_geometry(path: Path, geometry: dict) -> None:
+    np.savez(path, **{k: np.asarray(v) for k, v in geometry.items()})
+
+
+# --- Blender ---------------------------------------------------------------------------------------------
+
+def render_blender(geometry, out_png, views=("iso",), resolution=DEFAULT_RESOLUTION, samples: int = DEFAULT_SAMPLES,
+                   point_radius: float | None = DEFAULT_POINT_RADIUS, threads: int = 0, timeout_s: float = 600.0,
+                   color=(0.85, 0.42, 0.18), prefer: str = "auto") -> dict:
+    """Render ``geometry`` (a file path, an (N, 3) array of points, or a geometry dict as
+    :func:`load_geometry` returns) with Blender into ``out_png`` (views tiled left to right).
+
+    resolution: (width, height) pixels per view; samples: Cycles samples per pixel (denoised); threads: render
+    threads (0 = all cores); point_radius: sphere radius in frame units (None: :func:`auto_point_radius`). Raises BlenderNotFound, or
+    RuntimeError with the tail of Blender's log when the child fails or times out.
+    Returns {"out_png", "views", "seconds": {"total", "render_per_view"}, "blender_version", "engine", ...}.
+    """
+    from PIL import Image
+
+    from .fileio import atomic_path
+
+    views = tuple(views)
+    unknown = [v for v in views if v not in BLENDER_VIEWS]
+    if unknown or not views:
+        raise ValueError(f"unknown view(s) {unknown}; choose from {BLENDER_VIEWS}")
+    t0 = time.perf_counter()
+    if isinstance(geometry, (str, Path)):
+        geometry = load_geometry(geometry)
+    elif not isinstance(geometry, dict):
+        geometry = {"points": np.asarray(geometry, dtype=np.float64).reshape(-1, 3)}
+    geometry = _to_frame(geometry)
+    n_items = len(geometry["points"]) if "points" in geometry else len(geometry["faces"])
+    if point_radius is None:
+        point_radius = auto_point_radius(n_items if "points" in geometry else 100_000)
+    with tempfile.TemporaryDirectory(prefix="fullformer-render-") as tmp:
+        tmp = Path(tmp)
+        full = tmp / "full.npz"
+        _save_geometry(full, geometry)
+        job_views = []
+        for i, view in enumerate(views):
+            entry = {"name": view, "file": str(tmp / f"view{i}_{view}.png"), "geometry": str(full)}
+            if view == "cutaway":
+                cut, direction = cutaway_geometry(geometry)
+                _save_geometry(tmp / "cut.npz", cut)
+                entry.update(geometry=str(tmp / "cut.npz"), direction=direction)
+            job_views.append(entry)
+        job = {"views": job_views, "resolution": [int(resolution[0]), int(resolution[1])], "samples": int(samples),
+               "engine": "cycles", "threads": int(threads), "point_radius": float(point_radius),
+               "color": [float(c) for c in color], "result": str(tmp / "result.json")}
+        (tmp / "job.json").write_text(json.dumps(job))
+        cmd = blender_command(RENDER_SCRIPT, ["--job", str(tmp / "job.json")], prefer)
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
+        except subprocess.TimeoutExpired as exc:
+            raise RuntimeError(f"Blender render timed out after {timeout_s:g} s") from exc
+        result_path = tmp / "result.json"
+        if proc.returncode != 0 or not result_path.exists():
+            tail = " | ".join((proc.stdout + proc.stderr).strip().splitlines()[-8:])[-800:]
+            raise RuntimeError(f"Blender render failed (exit code {proc.returncode}): {tail}")
+        result = json.loads(result_path.read_text())
+        images = [Image.open(v["file"]).convert("RGB") for v in job_views]
+        w, h = images[0].size
+        sheet = Image.new("RGB", (w * len(images), h), (255, 255, 255))
+        for i, im in enumerate(images):
+            sheet.paste(im, (i * w, 0))
+        out_png = Path(out_png)
+        with atomic_path(out_png, suffix=".png") as tmp_png:
+            sheet.save(tmp_png, format="PNG")
+    result.update({"out_png": str(out_png), "views": list(views), "resolution": list(resolution),
+                   "samples": int(samples), "n_points" if "points" in geometry else "n_faces": int(n_items),
+                   "point_radius": float(point_radius),
+                   "renderer": "blender", "seconds_wall": round(time.perf_counter() - t0, 3)})
+    return result
+
+
+# --- the one entry point ---------------------------------------------------------------------------------
+
+MATPLOTLIB_VIEWS = {"iso": "iso", "front": "front", "side": "side", "top": "top", "back": "iso",
+                    "cutaway": "cutaway"}
+
+
+def render_views(geometry, out_png, views=("iso", "cutaway"), engine: str = "auto", title: str | None = None,
+                 **blender_kwargs) -> dict:
+    """Render ``geometry`` (file path, (N, 3) points, or geometry dict) to ``out_png``.
+
+    engine: "blender", "matplotlib", or "auto" (Blender when available; on any Blender failure it logs the
+    reason and falls back to matplotlib). A mesh is drawn by matplotlib as its vertices. Returns a dict with
+    "out_png", "renderer" ("blender" | "matplotlib") and, after a fallback, "fallback_reason".
+    """
+    if engine not in ("auto", "blender", "matplotlib"):
+        raise ValueError(f"unknown render engine {engine!r}; choose auto, blender or matplotlib")
+    if isinstance(geometry, (str, Path)):
+        geometry = load_geometry(geometry)
+    elif not isinstance(geometry, dict):
+        geometry = {"points": np.asarray(geometry, dtype=np.float64).reshape(-1, 3)}
+    reason = None
+    if engine in ("auto", "blender"):
+        try:
+            return render_blender(geometry, out_png, views=views, **blender_kwargs)
+        except (BlenderNotFound, RuntimeError, OSError) as exc:
+            if engine == "blender":
+                raise
+            reason = f"{type(exc).__name__}: {exc}"
+            logger.warning("Blender render failed, falling back to matplotlib: %s", reason)
+    from . import render as mpl_render
+
+    t0 = time.perf_counter()
+    g = _to_frame(geometry)
+    pts = g["points"] if "points" in g else g["vertices"]
+    mpl_views = tuple(dict.fromkeys(MATPLOTLIB_VIEWS[v] for v in views))
+    mpl_render.render_views(pts, out_png, title=title, views=mpl_views)
+    out = {"out_png": str(out_png), "renderer": "matplotlib", "views": list(mpl_views),
+           "seconds_wall": round(time.perf_counter() - t0, 3)}
+    if reason:
+        out["fallback_reason"] = reason
+    return out

@@ -1,0 +1,162 @@
+"""The completion task on the shared training loop (:mod:`fullformer.train.loop`).
+
+Data: pairs of one split -- the full shape's (K^3,) codes from ``TOKENS/<split>.npz`` and its hull's codes
+from ``TOKENS/hull/<split>.npz`` (:mod:`fullformer.data.hulls`), matched by model id; shapes without a hull
+(no interior) are not pairs. Loss: next-token cross-entropy of the full shape's ``[START] codes -> codes
+[END]`` given the whole hull (:func:`fullformer.models.completion.completion_loss`), with the GPT's optional
+input corruption in training only.
+
+Checks before anything is written: both token sets load, come from the same VQUDF checkpoint (else the
+pairs mix codebooks), fit the config's vocabulary and K, are not stale, and the train split holds pairs.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
+
+import torch
+from torch.utils.data import Dataset
+
+from ..config import ConfigError, TrainConfig, config_to_dict, load_config
+from ..data.hulls import hull_tokens_dir
+from ..data.tokens import TokenError, TokenSet, check_recorded_checkpoint, load_tokens
+from ..models.completion import CHECKPOINT_KIND, CompletionModelConfig, CompletionTransformer, completion_loss
+from ..runs import fill_from_tokens
+from .loop import TrainTask, run_training, seed_everything
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class CompletionConfig:
+    """A completion run: ``model`` (decoder = GPT architecture, + ``n_encoder_layer``) and ``train``.
+    Presets in ``fullformer/configs/completion/``; codebook_size / grid_size / block_size come from the token
+    set as for the GPT (:func:`fullformer.runs.fill_from_tokens`)."""
+
+    preset_dir: ClassVar[str] = "completion"
+    model: CompletionModelConfig = field(default_factory=CompletionModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+class PairDataset(Dataset):
+    """Items: {"codes": (K^3,) long full-shape codes, "hull": (K^3,) long hull codes} of one split."""
+
+    def __init__(self, full: TokenSet, hull: TokenSet):
+        row = {mid: i for i, mid in enumerate(full.ids)}
+        self.ids = [mid for mid in hull.ids if mid in row]
+        missing = len(hull.ids) - len(self.ids)
+        if missing:
+            logger.warning("%s: %d hulls have no full-shape tokens in %s (left out)", hull.path, missing, full.path)
+        self.codes = torch.as_tensor(full.sequences[[row[m] for m in self.ids]], dtype=torch.long).reshape(
+            len(self.ids), full.sequence_length)
+        hrow = {mid: i for i, mid in enumerate(hull.ids)}
+        self.hull = torch.as_tensor(hull.sequences[[hrow[m] for m in self.ids]], dtype=torch.long).reshape(
+            len(self.ids), hull.sequence_length)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __getitem__(self, i):
+        return {"codes": self.codes[i], "hull": self.hull[i]}
+
+
+def load_pairs(tokens_dir, splits=("train", "val")) -> dict[str, PairDataset]:
+    """Split -> :class:`PairDataset`; raises TokenError (naming the file) when the two token sets disagree."""
+    full = load_tokens(tokens_dir, splits=splits)
+    hdir = hull_tokens_dir(tokens_dir)
+    if not hdir.is_dir():
+        raise TokenError(f"{hdir}: no hull tokens (the cache has no hull inputs: run add_hull_inputs / "
+                         f"`fullformer-prep` with hulls, then `fullformer encode` again)")
+    hull = load_tokens(hdir, splits=splits)
+    for s in splits:
+        if (hull[s].vqudf_sha256, hull[s].codebook_size, hull[s].grid_size) != (
+                full[s].vqudf_sha256, full[s].codebook_size, full[s].grid_size):
+            raise TokenError(f"{hull[s].path}: hull tokens were encoded with another VQUDF than {full[s].path}")
+    return {s: PairDataset(full[s], hull[s]) for s in splits}, full
+
+
+class CompletionTask(TrainTask):
+    kind = CHECKPOINT_KIND
+    curve_keys = ("perplexity",)
+
+    def __init__(self, cfg: CompletionConfig, pairs: dict[str, PairDataset], full: dict[str, TokenSet], tokens_dir):
+        seed_everything(cfg.train.seed)  # before building the model: the same init every run
+        self.cfg, self.pairs, self.full, self.tokens_dir = cfg, pairs, full, Path(tokens_dir)
+        self.model = CompletionTransformer(cfg.model)
+        logger.info("completion transformer: %.2fM parameters, %d pairs (train)", self.model.num_parameters() / 1e6,
+                    len(pairs["train"]))
+
+    def train_dataset(self):
+        return self.pairs["train"]
+
+    def val_dataset(self):
+        val = self.pairs.get("val")
+        return val if val is not None and len(val) else None
+
+    def loss(self, model, batch):
+        training = getattr(model, "module", model).training
+        keep = self.cfg.model.keep if training else 1.0  # corruption only while training
+        loss = completion_loss(model, batch["codes"], batch["hull"], self.cfg.model, keep=keep)
+        return loss, {"perplexity": math.exp(min(float(loss.detach()), 50.0))}
+
+    def config_dict(self) -> dict:
+        return config_to_dict(self.cfg)
+
+    def state_dict(self) -> dict:
+        ts = self.full["train"]
+        return {"tokens_dir": str(self.tokens_dir.resolve()), "vqudf_sha256": ts.vqudf_sha256,
+                "vqudf_checkpoint": ts.vqudf_checkpoint, "codebook_size": ts.codebook_size,
+                "grid_size": ts.grid_size, "n_train_pairs": len(self.pairs["train"])}
+
+    def load_state_dict(self, state: dict) -> None:
+        sha = state.get("vqudf_sha256")
+        if sha and sha != self.full["train"].vqudf_sha256:
+            raise TokenError(f"{self.full['train'].path}: cannot resume: the run was trained on tokens of VQUDF "
+                             f"{sha[:16]}..., this token set is from {self.full['train'].vqudf_sha256[:16]}...")
+
+
+def train_completion(config, tokens_dir, out_dir, max_steps=None, resume=False, max_minutes=None,
+                     overrides=None, vqudf_run=None) -> dict:
+    """Train the completion transformer on the pairs of ``tokens_dir`` into ``out_dir``; returns the summary.
+
+    config: preset name ("paper", "cpu-small"), YAML path, dict, CompletionConfig, or None when resuming.
+    vqudf_run: when given, the token sets must have been made by this VQUDF checkpoint (else TokenError).
+    """
+    from ..data.tokens import check_fresh
+    from ..train.checkpoint import checkpoint_sha256, resolve_checkpoint
+
+    if config is None:
+        if not (resume and (Path(out_dir) / "config.yaml").exists()):
+            raise ConfigError("no config given (and no RUN/config.yaml to resume from)")
+        config = Path(out_dir) / "config.yaml"
+    cfg = load_config(CompletionConfig, config_to_dict(config) if isinstance(config, CompletionConfig) else config,
+                      overrides)
+    pairs, full = load_pairs(tokens_dir)
+    name = config if isinstance(config, (str, Path)) else "the config"
+    ts = full["train"]
+    cfg = fill_from_tokens(cfg, ts.codebook_size, ts.grid_size, source=f"{ts.path} ({name})")
+    check_recorded_checkpoint(full["train"])
+    if vqudf_run is not None:
+        ckpt = resolve_checkpoint(vqudf_run)
+        check_fresh(full["train"], checkpoint_sha256(ckpt), what=str(ckpt))
+    if len(pairs["train"]) == 0:
+        raise TokenError(f"{hull_tokens_dir(tokens_dir) / 'train.npz'}: the train split holds no (hull, shape) pairs")
+    task = CompletionTask(cfg, pairs, full, tokens_dir)
+    summary = run_training(task, cfg.train, out_dir, max_steps=max_steps, resume=resume, max_minutes=max_minutes)
+    summary.update(tokens_dir=str(tokens_dir), vqudf_sha256=full["train"].vqudf_sha256,
+                   parameters=task.model.num_parameters(), n_train_pairs=len(pairs["train"]))
+    return summary
+
+
+def load_completion(run_dir, device="cpu"):
+    """A trained completion run (folder or .pt) -> (model.eval(), CompletionConfig, sha256, task_state)."""
+    from ..train.checkpoint import checkpoint_sha256, load_checkpoint
+
+    ckpt = load_checkpoint(run_dir, map_location="cpu", kind=CHECKPOINT_KIND)
+    cfg = load_config(CompletionConfig, ckpt["config"])
+    model = CompletionTransformer(cfg.model)
+    model.load_state_dict({k.removeprefix("_orig_mod."): v for k, v in ckpt["model"].items()})
+    return model.to(device).eval(), cfg, checkpoint_sha256(ckpt["path"]), ckpt.get("task_state", {})

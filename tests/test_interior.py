@@ -1,0 +1,241 @@
+"""THE interior definition (fullformer/geometry/interior.py), its Blender twin and both scoring backends.
+
+Truth comes from construction: every test shape is built here with trimesh from parts whose role
+(interior / exterior) is known, and a sample's truth is its face's part. Targets (issue 11): per-point
+accuracy >= 0.97, |interior_ratio - truth| <= 0.03, hull-only shapes <= 0.03, twin agreement >= 99.5%.
+"""
+from __future__ import annotations
+
+import ast
+import inspect
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from fullformer.geometry import interior as gi
+from fullformer.geometry.interior import (
+    InteriorParams,
+    classify_points,
+    interior_face_mask,
+    sample_surface_seeded,
+)
+from fullformer.synth.variants import (
+    HULL_ONLY,
+    VARIANTS,
+    box,
+    build_variant,
+    grid_box_shell,
+    join_parts,
+    write_interior_variants,
+)
+
+N = 6000
+
+
+# ----------------------------------------------------------------------------- shapes with known truth
+# The variants (fullformer/synth/variants.py) are trimesh parts whose role is known by construction.
+
+
+def _score(v, f, truth_faces, params=None, n=N, seed=0):
+    pts, face = sample_surface_seeded(v, f, n, seed)
+    pred = classify_points(v, f, pts, params)
+    truth = truth_faces[face]
+    return float(np.mean(pred == truth)), float(pred.mean()), float(truth.mean())
+
+
+def _check(v, f, truth_faces, params=None, acc_min=0.97, ratio_tol=0.03):
+    acc, ratio, true_ratio = _score(v, f, truth_faces, params)
+    assert acc >= acc_min and abs(ratio - true_ratio) <= ratio_tol, (acc, ratio, true_ratio)
+    return ratio
+
+
+@pytest.fixture(scope="module")
+def variant_files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("variants")
+    return root, write_interior_variants(root)
+
+
+# ----------------------------------------------------------------------------- the definition
+@pytest.mark.parametrize("name", VARIANTS)
+def test_variant_accuracy_from_written_files_and_truth(variant_files, name):
+    """Every variant, read back from its OBJ + truth file: per-point accuracy >= 0.97 and
+    |ratio - truth| <= 0.03 (hull-only variants: ratio <= 0.03)."""
+    from fullformer.meshio import load_mesh
+    from fullformer.synth.writer import read_face_truth
+
+    root, rows = variant_files
+    row = next(r for r in rows if r["variant"] == name)
+    obj = root / row["synset"] / row["id"] / "models" / "model_normalized.obj"
+    mesh = load_mesh(obj, merge_vertices=False)
+    truth = read_face_truth(obj)
+    assert len(truth) == len(mesh.faces) and (truth.any() == (name not in HULL_ONLY))
+    ratio = _check(np.asarray(mesh.vertices), np.asarray(mesh.faces), truth)
+    if name in HULL_ONLY:
+        assert ratio <= 0.03
+
+
+def test_variants_construction_is_what_it_claims():
+
+    v, f, t = join_parts(build_variant("skin_skeleton"))
+    areas = trimesh.triangles.area(v[f])
+    assert areas[t].sum() / areas.sum() > 0.4  # thin parts are > 40% of the surface
+    v, f, t = join_parts(build_variant("rods"))
+    areas = trimesh.triangles.area(v[f])
+    assert 0.3 < areas[t].sum() / areas.sum() < 0.4  # like the issue's rods case (true ratio 0.345)
+    holed = grid_box_shell((2.0, 1.0, 1.0), 0.02, holes=[((0.0, 0.5, 0.0), 0.012)])
+    assert len(holed.faces) < len(grid_box_shell((2.0, 1.0, 1.0), 0.02).faces)  # the holes are there
+    assert join_parts(build_variant("rods", seed=1))[0].shape != v.shape or not np.array_equal(
+        join_parts(build_variant("rods", seed=1))[0], v)
+    with pytest.raises(ValueError, match="unknown interior variant"):
+        build_variant("nope")
+
+
+def test_cabins_rank_above_every_hull():
+    """AUC 1.0 between the variants with and without interiors (the benchmark reports it too)."""
+    ratios = {}
+    for name in ("cabin", "cabin_tight", "floating", "hull_arches", "hull_touching"):
+        v, f, t = join_parts(build_variant(name))
+        ratios[name] = _score(v, f, t, n=3000)[1]
+    assert min(ratios[n] for n in ("cabin", "cabin_tight", "floating")) > max(ratios[n] for n in HULL_ONLY), ratios
+
+
+def test_face_mask_params_record_and_bad_input():
+    v, f, t = join_parts([(box((2.0, 1.0, 1.0)), False), (box((0.5, 0.3, 0.3)), True)])
+    mask = interior_face_mask(v, f)
+    assert mask.shape == (len(f),) and np.array_equal(mask, t)
+    rec = InteriorParams().record()
+    assert rec == {"method": "closing", "resolution": 256, "closing_radius": 0.01, "min_cavity_radius": 0.03,
+                   "pocket_depth": 0.03, "margin": 1.75}
+    with pytest.raises(ValueError, match="resolution"):
+        InteriorParams(resolution=8)
+    with pytest.raises(ValueError, match="closing_radius"):
+        InteriorParams(closing_radius=0.0)
+    with pytest.raises(ValueError, match="no faces"):
+        classify_points(v, np.zeros((0, 3), int), v[:3])
+    with pytest.raises(ValueError, match="out of range"):
+        classify_points(v, f + len(v), v[:3])
+    bad = v.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        classify_points(bad, f, v[:3])
+
+
+def test_squared_distance_truncated_is_exact_within_k():
+    from scipy import ndimage
+
+    rng = np.random.default_rng(0)
+    feat = rng.random((30, 25, 20)) < 0.002
+    exact = np.rint(ndimage.distance_transform_edt(~feat) ** 2)
+    for k in (3, 7, 8, 12):  # uint8 up to k = 7, uint16 above
+        got = gi.squared_distance_truncated(feat, k).astype(float)
+        near = exact <= k * k
+        assert np.array_equal(got[near], exact[near]) and np.all(got[~near] > k * k), k
+
+
+# ----------------------------------------------------------------------------- real meshes (hull-only)
+@pytest.mark.parametrize("name", ["bunny.obj", "cow.obj", "airplane.obj", "bone.ply"])
+def test_pymeshlab_real_meshes_are_hull_only(pymeshlab_meshes, name):
+    """Real meshes nobody here wrote, all of them without interiors: each scores <= 0.03 (measured at
+    10k points, seed 0: bunny 0.000, cow 0.000, airplane 0.000-0.01, bone 0.000; benchmarks/interior.py)."""
+    from fullformer.meshio import load_mesh
+
+    mesh = load_mesh(pymeshlab_meshes / name, merge_vertices=False)
+    pts, _ = sample_surface_seeded(mesh.vertices, mesh.faces, N, 0)
+    assert classify_points(mesh.vertices, mesh.faces, pts).mean() <= 0.03
+
+
+def test_pymeshlab_bunny_with_inner_copy(pymeshlab_meshes):
+    from fullformer.meshio import load_mesh
+
+    bunny = load_mesh(pymeshlab_meshes / "bunny.obj", merge_vertices=False)
+    inner = bunny.copy()
+    inner.apply_translation(-bunny.centroid)
+    inner.apply_scale(0.3)
+    inner.apply_translation(bunny.centroid)
+    v, f, t = join_parts([(bunny, False), (inner, True)])
+    _check(v, f, t)
+
+
+# ----------------------------------------------------------------------------- the Blender twin
+TWIN_FUNCTIONS = ["sample_surface_seeded", "grid_frame", "splat_triangles", "squared_distance_truncated",
+                  "grow_within", "border_mask", "coarsen_any", "near_any", "classify_on_grid"]
+
+
+def _function_sources(path: Path) -> dict[str, str]:
+    src = path.read_text()
+    lines = src.splitlines(keepends=True)
+    return {n.name: "".join(lines[n.lineno - 1:n.end_lineno]) for n in ast.parse(src).body
+            if isinstance(n, ast.FunctionDef)}
+
+
+def test_twin_is_a_verbatim_copy_and_imports_nothing_from_the_project():
+    import blender_scripts.score_interior as twin
+
+    ours = _function_sources(Path(inspect.getsourcefile(gi)))
+    theirs = _function_sources(Path(inspect.getsourcefile(twin)))
+    for name in TWIN_FUNCTIONS:
+        assert theirs[name] == ours[name], f"{name} differs between the module and its Blender twin"
+    assert twin.SPLAT_SPACING == gi.SPLAT_SPACING
+    assert twin.DEFAULTS == {"n_points": 10000, "seed": 0, **{k: v for k, v in InteriorParams().record().items()
+                                                              if k != "method"}}
+    tree = ast.parse(Path(inspect.getsourcefile(twin)).read_text())
+    imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert not imported & {"fullformer", "curation", "blender_scripts", "trimesh", "open3d"}, imported
+
+
+def test_twin_numpy_path_agrees_point_by_point():
+    import blender_scripts.score_interior as twin
+
+    cases = [join_parts(build_variant("cabin")), join_parts(build_variant("holed_shell"))]
+    for v, f, _ in cases:
+        pts, _ = sample_surface_seeded(v, f, 3000, 0)
+        ref = classify_points(v, f, pts)
+        name, fill = twin.choose_fill("numpy")
+        assert name == "numpy"
+        got = twin.classify_points(v, f, pts, {}, fill)
+        assert np.mean(got == ref) >= 0.995 and ref.any()
+        surface = gi.splat_triangles(v, f, *gi.grid_frame(v, 64, 0.01)[:3])  # the BFS fill = scipy's labelling
+        seeds = gi.border_mask(surface.shape) | (np.random.default_rng(0).random(surface.shape) < 1e-4)
+        assert np.array_equal(twin.fill_numpy(~surface, seeds), gi.connected_to(~surface, seeds))
+
+
+# ----------------------------------------------------------------------------- both backends
+def _write_obj(path: Path, v, f) -> Path:
+    lines = [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_blender_and_open3d_backends_agree_on_the_same_points(tmp_path, pymeshlab_meshes):
+    from curation.blender import run_script_batch
+    from curation.interior_open3d import score_model_open3d
+    from fullformer.meshio import load_mesh
+
+    cabin = join_parts(build_variant("cabin"))
+    hull = join_parts(build_variant("hull_arches"))
+    models = [{"id": "cabin", "path": str(_write_obj(tmp_path / "cabin.obj", *cabin[:2]))},
+              {"id": "hull", "path": str(_write_obj(tmp_path / "hull.obj", *hull[:2]))},
+              {"id": "cow", "path": str(pymeshlab_meshes / "cow.obj")}]
+    params = {"n_points": 3000, "seed": 0, "points_dir": str(tmp_path / "pts"), **{
+        k: v for k, v in InteriorParams().record().items() if k != "method"}}
+    rows = {r["id"]: r for r in run_script_batch(models, params, timeout_s=120)}
+    agree = total = 0
+    for m in models:
+        row = rows[m["id"]]
+        assert row["error"] is None and row["method"] == "closing" and row["blender_version"], row
+        ours = score_model_open3d(m, 3000, 0)
+        assert ours["error"] is None
+        dump = np.load(tmp_path / "pts" / f"{m['id']}.npz")
+        mesh = load_mesh(m["path"], merge_vertices=False)
+        same = classify_points(mesh.vertices, mesh.faces, dump["points"].astype(np.float64))
+        agree += int((same == dump["interior"]).sum())
+        total += len(same)
+        assert abs(row["interior_ratio"] - ours["interior_ratio"]) <= 0.005, (row, ours)
+    assert agree / total >= 0.995, agree / total
+    assert rows["hull"]["interior_ratio"] <= 0.03 and rows["cow"]["interior_ratio"] <= 0.03
+    assert rows["cabin"]["interior_ratio"] >= 0.1
+    json.dumps(rows)  # rows are plain JSON
