@@ -15,17 +15,11 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS) tests
 
-# Quick benchmark pass (each script has options for the full-size runs; see its docstring).
+# Quick benchmark pass: every script in its --quick mode, run the way the README shows (from the repository
+# root); each script's docstring gives the options for full-size runs.
 bench: setup
-	$(BIN)/python benchmarks/prep.py
-	$(BIN)/python benchmarks/curation.py --cars 8
-	$(BIN)/python benchmarks/vqudf.py
-	$(BIN)/python benchmarks/gpt.py --shapes 1 --points 20000
-	$(BIN)/python benchmarks/metrics.py --fast-subset 48
-
-# Generation quality with reference lines (about 1.5 h on 2 cores; QUALITY_ARGS=--minutes 180, --device cuda, ...).
-quality: setup
-	$(BIN)/python benchmarks/quality.py --out runs/quality $(QUALITY_ARGS)
+	@set -e; for script in benchmarks/*.py; do echo "== $(BIN)/python $$script --quick"; \
+		$(BIN)/python $$script --quick; done
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

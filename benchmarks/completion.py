@@ -76,7 +76,7 @@ def prep_cars(root: Path, cache: Path, ids: list[str], overrides: list[str], see
                          "test": ids[n - n_test:]})
 
 
-def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev):
+def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None):
     """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud."""
     import torch
 
@@ -86,7 +86,9 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev):
 
     with torch.no_grad():
         z_q = vqudf.decode_indices(sequence_to_grid(torch.as_tensor(codes).reshape(1, -1), vqudf.grid_size).to(dev))
-    points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, {})
+    points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, extract or {})
+    if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
+        points = np.zeros((1, 3), np.float32)
     return _fps_subset(points)
 
 
@@ -113,7 +115,7 @@ def _fixed(points, n, seed):
 
 
 def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, interior_params, n_interior: int = 512,
-             quick: bool = False) -> dict:
+             extract: dict | None = None) -> dict:
     import torch
 
     from fullformer.data.hulls import hull_tokens_dir
@@ -144,12 +146,12 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
         truth.append(car)
         hulls.append(h)
         hcodes = torch.as_tensor(hull.sequences[hull.ids.index(mid)]).reshape(1, -1)
-        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev))
+        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev, extract))
         codes = generate(comp.bind(hcodes.to(dev)), n_completions, seed=seed + t)
-        comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev) for j in range(n_completions)])
+        comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev, extract) for j in range(n_completions)])
         _log(f"  hull {t + 1}/{T} done")
     ucodes = generate(gpt, T, seed=seed + 999)
-    unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev) for j in range(T)]
+    unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev, extract) for j in range(T)]
 
     tr_split = [split(c) for c in truth]
     co_split = [[split(c) for c in cs] for cs in comps]
@@ -236,6 +238,7 @@ def main(argv=None) -> int:
     ap.add_argument("--interior-resolution", type=int, default=256,
                     help="THE interior definition's grid (hull inputs and the test hulls)")
     ap.add_argument("--prep-queries", type=int, default=20000, help="UDF queries per sigma (cpu-small: 20000)")
+    ap.add_argument("--max-rounds", type=int, default=10, help="cap on extraction rounds per cloud")
     a = ap.parse_args(argv)
 
     import logging
@@ -253,20 +256,24 @@ def main(argv=None) -> int:
     t0 = time.time()
     quiet = ["train.progress=false", f"train.device={a.device}"]
     if a.quick:
-        n_cars, prep_over = 5, ["n_boundary_per_sigma=2000", "n_uniform=600", "n_surface_points=4096"]
-        vq = dict(max_steps=4, overrides=quiet + ["train.val_every=0", "train.checkpoint_every=0", "data.n_points=512",
-                                                  "data.val_far_points=500", "train.batch_size=2"])
+        n_cars, prep_over = 8, ["n_boundary_per_sigma=2000", "n_uniform=600", "n_surface_points=4096"]
+        # a slim VQUDF overfitting the few cars, so its field has a surface to extract after 30 steps
+        vq = dict(max_steps=30, overrides=quiet + [
+            "train.val_every=0", "train.checkpoint_every=0", "data.n_points=512", "data.val_far_points=500",
+            "train.batch_size=4", "train.lr=3e-3", "model.encoder.channels=[4,8,8,8,8,8]", "model.decoder.hidden=[64,64]"])
         small = ["model.n_layer=1", "model.n_embd=32", "model.n_head=2", "train.batch_size=2", "train.val_every=0",
                  "train.checkpoint_every=0"]
         gp = dict(max_steps=4, overrides=quiet + small)
         cp = dict(max_steps=4, overrides=quiet + small + ["model.n_encoder_layer=1"])
-        n_comp, n_points, iparams = 2, 2000, InteriorParams(resolution=64)
+        n_comp, n_points, iparams = 2, 1000, InteriorParams(resolution=64)
+        extract = {"max_rounds": 3}
     else:
         n_cars, prep_over = a.cars, [f"n_boundary_per_sigma={a.prep_queries}"]
         vq = dict(max_minutes=a.vqudf_minutes, overrides=quiet + ["train.max_steps=100000"])
         gp = dict(max_minutes=a.gpt_minutes, overrides=quiet + ["train.max_steps=100000"])
         cp = dict(gp)
         n_comp, n_points, iparams = a.completions, a.points, InteriorParams(resolution=a.interior_resolution)
+        extract = {"max_rounds": a.max_rounds}
     tmp = None
     if a.work is None:
         tmp = tempfile.TemporaryDirectory(prefix="bench_completion_")
@@ -302,7 +309,7 @@ def main(argv=None) -> int:
     stage("train gpt", (work / "gpt" / "checkpoints" / "last.pt").is_file(),
           lambda: train_transformer("cpu-small", work / "tokens", work / "gpt", **gp))
     res = {}
-    stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, quick=a.quick)))
+    stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract)))
     res.update(cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
                work=str(work), device=str(dev))
     for run in ("vqudf", "completion", "gpt"):

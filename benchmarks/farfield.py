@@ -43,7 +43,7 @@ FAR_LIMIT = 0.003     # acceptance: false-surface rate of far queries after the 
 CD_LIMIT = 1.5e-3     # acceptance: reconstruction Chamfer on test cars (frame units^2)
 
 
-def build_cache(root: Path, n_cars: int, seed: int, progress: bool) -> dict:
+def build_cache(root: Path, n_cars: int, seed: int, progress: bool, reuse: bool = False) -> dict:
     """Synthetic cars -> interior cars -> split -> cpu-small cache under ``root``; returns the split ids."""
     from curation.split import split_ids
     from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
@@ -58,6 +58,11 @@ def build_cache(root: Path, n_cars: int, seed: int, progress: bool) -> dict:
     with open(labels) as fh:
         rows = [r for r in csv.DictReader(fh) if r["family"] == "car" and r["has_interior"] == "1"]
     paths = {r["id"]: shapes / r["synset"] / r["id"] / "models" / "model_normalized.obj" for r in rows}
+    missing = sorted(i for i, path in paths.items() if not path.is_file())
+    if missing:  # a label row without its mesh: say so and go on with the others
+        print(f"warning: {len(missing)} labelled cars have no mesh file under {shapes}: {missing[:3]}...",
+              file=sys.stderr)
+        paths = {i: path for i, path in paths.items() if i not in missing}
     splits = split_ids(sorted(paths), seed=seed)
     cache = root / "cache"
     cache.mkdir(parents=True, exist_ok=True)
@@ -66,8 +71,11 @@ def build_cache(root: Path, n_cars: int, seed: int, progress: bool) -> dict:
     t0 = time.time()
     made = 0
     for mid, path in sorted(paths.items()):
-        if entry_status(entry_path(cache, mid), file_sha256(path), tag, seed) != "valid":
-            save_entry(entry_path(cache, mid), preprocess_mesh(path, prep, seed=seed, model_id=mid, n_threads=1))
+        target = entry_path(cache, mid)
+        if reuse and target.exists():   # --no-train: the entries the runs were trained on, whatever preset tag
+            continue
+        if entry_status(target, file_sha256(path), tag, seed) != "valid":
+            save_entry(target, preprocess_mesh(path, prep, seed=seed, model_id=mid, n_threads=1))
             made += 1
     write_splits(cache, splits)
     return {"cache": cache, "splits": splits, "n_curated": len(paths), "prep_new": made,
@@ -85,7 +93,7 @@ def far_series(run_dir: Path) -> list[tuple[int, float, float]]:
 
 
 def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int, test_ids: list[str],
-                  recon_points: int, extract_rounds: int, extra: list[str]) -> dict:
+                  recon_points: int, extract_rounds: int, extra: list[str], no_train: bool = False) -> dict:
     from fullformer.reconstruct import reconstruct
     from fullformer.train.vqudf_task import train_vqudf
 
@@ -95,8 +103,14 @@ def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int,
                                     "train.device=cpu"] + list(extra)
     t0 = time.time()
     resume = (run_dir / "checkpoints" / "last.pt").exists()
-    summary = train_vqudf("cpu-small", cache, run_dir, max_steps=steps, resume=resume, overrides=overrides)
+    if no_train:  # evaluate the run as it stands (e.g. stopped early by the time budget)
+        from fullformer.train.checkpoint import load_checkpoint
+
+        summary = {"steps": int(load_checkpoint(run_dir, kind="vqudf")["step"])}
+    else:
+        summary = train_vqudf("cpu-small", cache, run_dir, max_steps=steps, resume=resume, overrides=overrides)
     train_s = time.time() - t0
+    steps = int(summary.get("steps", steps)) if no_train else steps
     series = far_series(run_dir)
     after = [r for s, r, _ in series if s > 0.1 * steps]
     recon = []
@@ -108,7 +122,7 @@ def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int,
     ff = [r["far_field"] for r in recon if r.get("far_field")]
     dropped = [sum((r.get("extraction") or {}).get("dropped", {}).values()) for r in recon]
     return {
-        "candidate": name, "steps": summary.get("step", steps), "train_s": round(train_s, 1),
+        "candidate": name, "steps": steps, "train_s": round(train_s, 1),
         "far_max_after_10pct": max(after) if after else None, "far_last": series[-1][1] if series else None,
         "far_share_last": series[-1][2] if series else None, "far_series": series,
         "cd_median": statistics.median(cds) if cds else None, "cd_max": max(cds) if cds else None,
@@ -151,6 +165,8 @@ def main():
     ap.add_argument("--set", dest="extra", action="append", default=[], metavar="KEY=VALUE",
                     help="extra VQUDF override for every candidate")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
+    ap.add_argument("--no-train", action="store_true",
+                    help="no training: evaluate the candidates' existing runs at their last checkpoint")
     ap.add_argument("--quick", action="store_true", help="12 cars, 40 steps, 1 car reconstructed (< 60 s)")
     args = ap.parse_args()
     if args.quick:
@@ -164,7 +180,7 @@ def main():
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("fullformer").setLevel(logging.WARNING)  # the loop logs every epoch at INFO
     out = Path(args.out)
-    data = build_cache(out, args.cars, args.seed, progress=False)
+    data = build_cache(out, args.cars, args.seed, progress=False, reuse=args.no_train)
     val_every = args.val_every or max(args.steps // 20, 10)
     # tiny sets (--quick) may have an empty test split: reconstruct val cars then (the header says which)
     recon_split = "test" if data["splits"]["test"] else "val"
@@ -174,7 +190,7 @@ def main():
         if name not in CANDIDATES:
             raise SystemExit(f"unknown candidate {name!r} (known: {', '.join(CANDIDATES)})")
         rows.append(run_candidate(name, data["cache"], out, args.steps, val_every, test_ids, args.recon_points,
-                                  args.extract_rounds, args.extra))
+                                  args.extract_rounds, args.extra, no_train=args.no_train))
     header = {"cars": args.cars, "curated": data["n_curated"],
               **{k: len(v) for k, v in data["splits"].items()}, "steps": args.steps, "val_every": val_every,
               "reconstructed": f"{len(test_ids)} {recon_split}", "threads": args.threads, "prep_s": data["prep_s"]}

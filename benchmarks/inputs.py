@@ -95,7 +95,9 @@ def main(argv=None):
                  ("3k partial cloud, own bbox", work / f"{model_id}_partial.npy", "bbox", None)]
         for case, (label, path, cloud_frame, to_frame) in enumerate(cases):
             out = work / f"{model_id}_case{case}.ply"
-            res = reconstruct(run, path, out, n_points=n_extract, cloud_frame=cloud_frame, device="cpu")
+            # --quick: an undertrained field may have no surface; a few extraction rounds say so quickly.
+            extra = {"max_rounds": 3} if args.quick else {}
+            res = reconstruct(run, path, out, n_points=n_extract, cloud_frame=cloud_frame, device="cpu", **extra)
             pts = read_points(out) if res["n_points"] else np.zeros((0, 3), np.float32)
             if to_frame is not None:
                 # Output is in the input's units (mesh / 10k cloud: source units): back to the mesh's frame.
@@ -109,7 +111,10 @@ def main(argv=None):
           f"train {t_train:.0f} s, total {seconds:.0f} s; prep failures {summary['failed']}")
     print(f"{'input':<36} {'Chamfer x10^3 (mean)':>21} {'per car':>30}")
     for label, vals in rows.items():
-        print(f"{label:<36} {np.nanmean(vals) * 1e3:>21.3f} {' '.join(f'{v * 1e3:.3f}' for v in vals):>30}")
+        ok = [v for v in vals if np.isfinite(v)]
+        mean = f"{np.mean(ok) * 1e3:.3f}" if ok else "no surface"
+        per_car = " ".join(f"{v * 1e3:.3f}" if np.isfinite(v) else "empty" for v in vals)
+        print(f"{label:<36} {mean:>21} {per_car:>30}")
     print("Chamfer: squared, sum of means, toolkit frame of the mesh, vs the full ground-truth surface (2048 FPS).")
 
 

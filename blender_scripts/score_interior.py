@@ -8,7 +8,7 @@ Two ways to run the same file (it imports nothing from the project; it talks JSO
 JOB.json::
 
     {"models": [{"id": "...", "path": ".../model_normalized.obj"}, ...],
-     "params": {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.01,
+     "params": {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.02,
                 "pocket_depth": 0.03, "min_cavity_radius": 0.03, "margin": 1.75, "fill": "auto",
                 "points_dir": null, "fault_injection": null}}
 
@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-DEFAULTS = {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.01, "pocket_depth": 0.03,
+DEFAULTS = {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.02, "pocket_depth": 0.03,
             "min_cavity_radius": 0.03, "margin": 1.75}
 METHOD = "closing"
 

@@ -23,7 +23,7 @@ from .cli_prep import check_workers_option
 @click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
 @click.option("--resolution", default=256, show_default=True,
               help="Interior definition: voxels along the bbox's longest side.")
-@click.option("--closing-radius", default=0.01, show_default=True,
+@click.option("--closing-radius", default=0.02, show_default=True,
               help="Ball radius (fraction of the bbox diagonal): openings narrower than twice it stay closed.")
 @click.option("--pocket-depth", default=0.03, show_default=True,
               help="Shallow pockets beyond the ball's reach (fraction of the diagonal) count as outside.")

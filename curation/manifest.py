@@ -51,24 +51,27 @@ class ManifestError(ValueError):
     """A manifest file is missing, unreadable or does not follow the schema (message names file + problem)."""
 
 
-# Ids from a manifest become path components: only ShapeNet's forms pass (no separators, no "..").
-SYNSET_RE = re.compile(r"[0-9]{8}")
-MODEL_ID_RE = re.compile(r"[0-9a-fA-F]{32}")
+# Ids from a manifest become path components, so they are checked before any path is built: ShapeNet's forms
+# (8-digit synsets, 32-hex model ids) and the ids of other sources (``curation.shapenet.safe_id``, synset
+# label "custom") pass; anything with a separator, a leading dot ("..") or other characters is refused.
+SAFE_ID_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,199}")
+
+
+def _check_safe(value, what: str, where) -> str:
+    if not isinstance(value, str) or not SAFE_ID_RE.fullmatch(value):
+        raise ManifestError(f"{where}: {what} {value!r} is not a plain id (ShapeNet's form, or letters, digits, "
+                            "'_', '-', '.' not leading, no path separators); refusing to build a path from it")
+    return value
 
 
 def check_synset(synset, where) -> str:
-    """``synset`` if it is 8 digits (ShapeNet's WordNet offsets), else ManifestError naming ``where``."""
-    if not isinstance(synset, str) or not SYNSET_RE.fullmatch(synset):
-        raise ManifestError(f"{where}: synset {synset!r} is not 8 digits (e.g. '02958343')")
-    return synset
+    """``synset`` if it is a safe path component (ShapeNet: 8 digits), else ManifestError naming ``where``."""
+    return _check_safe(synset, "synset", where)
 
 
 def check_model_id(model_id, where) -> str:
-    """``model_id`` if it is 32 hex digits (a ShapeNet model id), else ManifestError naming ``where``."""
-    if not isinstance(model_id, str) or not MODEL_ID_RE.fullmatch(model_id):
-        raise ManifestError(f"{where}: model id {model_id!r} is not 32 hex digits (ShapeNet ids have no "
-                            "separators); refusing to build a path from it")
-    return model_id
+    """``model_id`` if it is a safe path component (ShapeNet: 32 hex digits), else ManifestError."""
+    return _check_safe(model_id, "model id", where)
 
 
 # ----------------------------------------------------------------------------- reading

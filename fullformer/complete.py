@@ -102,9 +102,11 @@ def hull_scores(points: np.ndarray, hull_points: np.ndarray | None, interior: np
 
 def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
                   temperature: float = 1.0, top_k: int | None = None, top_p: float | None = None,
-                  batch_size: int = 8, device: str = "auto", amp: str = "auto", progress: bool = True) -> dict:
+                  batch_size: int = 8, device: str = "auto", amp: str = "auto", progress: bool = True,
+                  extract_options: dict | None = None) -> dict:
     """Write ``n`` completions of the hull ``hull_path`` into ``out_dir`` (module docstring); returns the
-    completion.json dict. Raises CompletionError / SampleError / CheckpointError with the file named."""
+    completion.json dict. Raises CompletionError / SampleError / CheckpointError with the file named.
+    extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud` (e.g. max_rounds)."""
     import torch
 
     from .data.tokens import grid_to_sequence, sequence_to_grid
@@ -142,7 +144,7 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
     hull_codes = grid_to_sequence(hull_idx)  # (1, K^3)
     if hull_points is None:  # a stored hull input only: its own decoding stands in for the hull surface
         hull_points = _fps_subset(dense_point_cloud(vqudf_udf_fn(vqudf, z_q_hull), n_points=4 * N_EVAL, seed=seed,
-                                                    device=dev))
+                                                    device=dev, **(extract_options or {})))
     bound = model.bind(hull_codes.to(dev))
     codes, stats = generate(bound, n, seed=seed, settings=settings, batch_size=batch_size, return_stats=True,
                             amp=amp_dtype(dev, amp), progress=progress)
@@ -155,7 +157,8 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         t1 = time.time()
         with torch.no_grad():
             z_q = vqudf.decode_indices(sequence_to_grid(codes[i:i + 1], vqudf.grid_size).to(dev))
-        points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, {})
+        points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev,
+                                          extract_options or {})
         fps = _fps_subset(points)
         interior = interior_mask(fps) if len(fps) else np.zeros(0, bool)
         scores = hull_scores(fps, hull_points, interior)
@@ -176,7 +179,8 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         write_json_atomic(stem.with_suffix(".json"), rec)
         records.append(rec)
     summary = provenance(None, hull=str(hull_path), n=n, seed=int(seed), n_points=int(n_points),
-                         settings={"temperature": temperature, "top_k": settings.top_k, "top_p": top_p},
+                         settings={"temperature": temperature, "top_k": settings.top_k, "top_p": top_p,
+                                   "extract_options": extract_options or {}},
                          vqudf_checkpoint=vqudf_path, vqudf_sha256=vqudf_sha, completion_checkpoint=comp_path,
                          completion_sha256=comp_sha, device=str(dev), seconds_tokens=round(t_tokens, 3),
                          frame="toolkit frame: bbox-centred, longest side 1, [-0.5, 0.5]^3",

@@ -26,8 +26,8 @@ surface can predict small distances far from the shape (a *false far field*, iss
 them. Each round's kept points pass two checks, and the drops are counted per reason (``stats``):
 
 - ``outside_occupancy``: with an input occupancy grid (reconstruction), a point whose nearest grid node is
-  more than ``dilate`` nodes (Chebyshev) from every occupied node is dropped -- the input has no surface
-  there;
+  more than ``margin`` frame units (Chebyshev, rounded up to whole nodes) from every occupied node is
+  dropped -- the input has no surface there (the margin covers the gaps between sparse input points);
 - ``flat``: the true UDF rises with slope 1 away from a surface, so along one of the 6 axis directions the
   rise over ``probe`` frame units is >= probe / sqrt(3); a point where the largest of the 6 rises is below
   ``min_slope * probe`` sits on a flat low plateau, not a surface, and is dropped.
@@ -66,35 +66,41 @@ class ExtractionGuard:
     """Checks that drop points of a false far field (module docstring). Lengths in frame units.
 
     occupancy: (R, R, R) bool input grid over the frame box (nodes at ``frame.grid_node_coords(R)``), or None
-    (no occupancy check); dilate: allowed distance in grid nodes from an occupied node; probe: the step of
+    (no occupancy check); margin: allowed distance from an occupied node (frame units; 0.06 = 2 nodes at
+    R = 32, 16 at R = 256); probe: the step of
     the slope check; min_slope: required largest rise / probe (0 turns the slope check off; a true UDF gives
     >= 1/sqrt(3) = 0.577)."""
 
     occupancy: np.ndarray | None = None
-    dilate: int = 2
+    margin: float = 0.06
     probe: float = 0.015
     min_slope: float = 0.3
 
     def __post_init__(self):
-        self._allowed = None
+        self._tree = None
         if self.occupancy is not None:
-            from scipy.ndimage import binary_dilation
+            from scipy.spatial import cKDTree
 
             occ = np.asarray(self.occupancy, dtype=bool)
             if occ.ndim != 3 or len(set(occ.shape)) != 1:
                 raise ValueError(f"ExtractionGuard: occupancy must be (R, R, R), got {occ.shape}")
-            self._allowed = torch.from_numpy(
-                binary_dilation(occ, structure=np.ones((3, 3, 3), bool), iterations=int(self.dilate)) if self.dilate
-                else occ)
+            self._resolution = occ.shape[0]
+            self._nodes = int(np.ceil(self.margin * (occ.shape[0] - 1) - 1e-9))   # margin in whole nodes
+            # occupied node indices in a k-d tree: a Chebyshev (p = inf) query is a dilation by n nodes,
+            # without building a dilated R^3 grid (slow at R = 256)
+            self._tree = cKDTree(np.argwhere(occ)) if occ.any() else None
 
     def keep_mask(self, udf_fn, x: torch.Tensor, f: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """x (M, 3) points, f (M,) their distances -> (keep (M,) bool, {reason: dropped count})."""
         keep = torch.ones(len(x), dtype=torch.bool, device=x.device)
         dropped = {"outside_occupancy": 0, "flat": 0}
-        if self._allowed is not None and len(x):
-            r = self._allowed.shape[0]
-            idx = frame.nearest_node_index(x.detach().cpu().numpy(), r)
-            inside = self._allowed[idx[:, 0], idx[:, 1], idx[:, 2]].to(x.device)
+        if self.occupancy is not None and len(x):
+            if self._tree is None:       # an empty input grid: nothing can be near it
+                inside = torch.zeros(len(x), dtype=torch.bool, device=x.device)
+            else:
+                idx = frame.nearest_node_index(x.detach().cpu().numpy(), self._resolution)
+                d, _ = self._tree.query(idx, k=1, p=np.inf, distance_upper_bound=self._nodes + 0.5)
+                inside = torch.from_numpy(np.isfinite(d)).to(x.device)
             dropped["outside_occupancy"] = int((~inside).sum())
             keep &= inside
         if self.min_slope > 0 and bool(keep.any()):
@@ -204,7 +210,7 @@ def dense_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: 
     if stats is not None:
         stats.update({"method": "default", "rounds": rnd + 1, "kept": min(n_kept, n_points),
                       "dropped": dropped, "guard": None if guard is None else {
-                          "occupancy": guard.occupancy is not None, "dilate": guard.dilate,
+                          "occupancy": guard.occupancy is not None, "margin": guard.margin,
                           "probe": guard.probe, "min_slope": guard.min_slope}})
     return _finish(kept, n_kept, n_points, keep_below, rnd, gen, device)
 

@@ -9,10 +9,10 @@ with its own signs -- cells are laid out as separate 2x2x2 blocks of one volume 
 only the real cells -- so open surfaces (a sheet, a seat back, a windscreen) stay single open sheets instead
 of the double walls a ``|f| = eps`` iso-surface would give. Steps:
 
-1. coarse-to-fine: the field is first evaluated (no gradients) at every ``coarse_factor``-th node; only the
-   fine cells inside coarse cells whose nearest corner is within ``band`` x the coarse cell diagonal of the
-   surface are visited (a UDF is 1-Lipschitz: a cell the surface crosses has every corner within one
-   diagonal). At 256^3 on a car with interior this evaluates ~6% of the 16.7M fine nodes.
+1. coarse-to-fine: blocks of ``coarse_factor``^3 cells are tested at their centres (no gradients): a UDF is
+   1-Lipschitz, so a block the surface crosses has its centre within half a block diagonal of it (x ``band``
+   for learned fields). Kept blocks split into 8 children, down to single cells. At 128^3 on a car with
+   interior this evaluates ~0.1M centres and ~0.15M corner nodes instead of the 2.1M nodes of the grid.
 2. fine level: the field and its autograd gradient at the nodes of those cells, in chunks of ``chunk``
    points (bounds memory: ~ chunk x the callable's per-point memory);
 3. per-cell pseudo-signs and marching cubes on the cells with a sign change;
@@ -49,6 +49,11 @@ DEFAULT_CHUNK = 100_000            # points per UDF call (gradients need the gra
 DEFAULT_CPU_RESOLUTION = 128       # nodes per axis
 DEFAULT_GPU_RESOLUTION = 256
 BPA_RADIUS_SPACINGS = 2.0          # ball radius = this x the mean 6-neighbour spacing of the cloud
+
+# The grid is evaluated shifted by these fractions of a cell (vertices are placed in the same shifted grid).
+# Why: a surface through grid nodes (a flat face at the frame's +-0.5, or any axis-aligned face on a node
+# plane) gives UDF 0 there -- no gradient and no strict sign change, so marching cubes would leave a hole.
+GRID_SHIFT = np.array([0.0137, 0.0071, 0.0113])
 
 # Cell corner offsets (dx, dy, dz) in the order of the 2x2x2 block handed to marching cubes.
 _CORNERS = np.array([[dx, dy, dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)], dtype=np.int64)
@@ -113,7 +118,7 @@ def _surface_cells(udf_fn, resolution: int, coarse_factor: int, band: float, off
 
 
 def mesh_from_udf(udf_fn: Callable[[torch.Tensor], torch.Tensor], resolution: int = DEFAULT_CPU_RESOLUTION,
-                  device="cpu", chunk: int = DEFAULT_CHUNK, coarse_factor: int = 4, band: float = 1.5,
+                  device="cpu", chunk: int = DEFAULT_CHUNK, coarse_factor: int = 8, band: float = 1.5,
                   udf_offset: float = 0.0, face_max_udf: float | None = None,
                   min_component_faces: int = 16, return_stats: bool = False):
     """Mesh the zero level set of ``udf_fn`` -> ``trimesh.Trimesh`` in frame units (see the module docstring).
@@ -122,8 +127,9 @@ def mesh_from_udf(udf_fn: Callable[[torch.Tensor], torch.Tensor], resolution: in
     differentiable w.r.t. the points (a VQUDF decoder via :func:`fullformer.extract.vqudf_udf_fn`, or an exact
     mesh UDF via :func:`fullformer.geometry.udf.mesh_udf_fn`).
     resolution: grid nodes per axis over [-0.5, 0.5] (cell size h = 1 / (resolution - 1)).
-    coarse_factor: fine cells per coarse cell per axis (<= 1: evaluate the full fine grid).
-    band: cells are visited when their nearest corner is within ``band`` cell diagonals (+ ``udf_offset``);
+    coarse_factor: fine cells per side of the first (coarsest) search blocks, rounded up to a power of 2
+    (<= 1: test every fine cell's centre).
+    band: a block is kept when the UDF at its centre is within ``band`` x its half diagonal (+ ``udf_offset``);
     > 1 allows for learned fields that are not exactly 1-Lipschitz.
     udf_offset: the field's value on the surface (0 for an exact UDF; a learned one may stay a little above).
     face_max_udf: faces whose centroid UDF is above this are removed (default ``udf_offset + 0.25 h``).
@@ -155,7 +161,7 @@ def mesh_from_udf(udf_fn: Callable[[torch.Tensor], torch.Tensor], resolution: in
     nodes, inverse = np.unique(lin.reshape(-1), return_inverse=True)
     inverse = inverse.reshape(-1, 8)
     node_idx = np.stack(np.unravel_index(nodes, (resolution,) * 3), -1)
-    u, g = _evaluate(udf_fn, frame.node_index_to_frame(node_idx, resolution), chunk, device, grad=True)
+    u, g = _evaluate(udf_fn, frame.node_index_to_frame(node_idx + GRID_SHIFT, resolution), chunk, device, grad=True)
     stats["nodes_fine"] = int(len(nodes))
     stats["nodes_full_grid"] = int(resolution ** 3)
     t_field = time.time()
@@ -163,7 +169,9 @@ def mesh_from_udf(udf_fn: Callable[[torch.Tensor], torch.Tensor], resolution: in
     # 3. Pseudo-signs per cell: the corner nearest the surface is the reference.
     cu = u[inverse]                                                 # (M, 8)
     cg = g[inverse]                                                 # (M, 8, 3)
-    ref = np.argmin(cu, axis=1)
+    # A corner exactly on the surface has no gradient (|g| = 0): it cannot be the reference.
+    valid = np.linalg.norm(cg, axis=2) > 0.5
+    ref = np.argmin(np.where(valid, cu, np.inf), axis=1)
     g_ref = cg[np.arange(len(cg)), ref]                             # (M, 3)
     sign = np.where(np.einsum("mkc,mc->mk", cg, g_ref) < 0, -1.0, 1.0)
     values = sign * cu
@@ -226,7 +234,7 @@ def _weld(origin: np.ndarray, local: np.ndarray, faces: np.ndarray, resolution: 
     base[rows, axis[rows]] = origin[rows, axis[rows]] + np.floor(local[rows, axis[rows]]).astype(np.int64)
     key = ((base[:, 0] * resolution + base[:, 1]) * resolution + base[:, 2]) * 4 + np.where(on_node, 3, axis)
     _, inverse = np.unique(key, return_inverse=True)
-    position = frame.node_index_to_frame(origin + local, resolution)
+    position = frame.node_index_to_frame(origin + local + GRID_SHIFT, resolution)
     count = np.bincount(inverse).astype(np.float64)
     welded = np.stack([np.bincount(inverse, weights=position[:, c]) for c in range(3)], -1) / count[:, None]
     f = inverse[faces]
@@ -331,6 +339,7 @@ def mesh_to_file(out_path, method: str = "udf", udf_fn=None, points: np.ndarray 
             raise ValueError("mesh method 'udf' needs a UDF callable")
         resolution = int(resolution or default_resolution(device))
         mesh, stats = mesh_from_udf(udf_fn, resolution, device=device, return_stats=True, **kwargs)
+        stats["udf_offset"] = float(kwargs.get("udf_offset", 0.0))
     elif method in ("bpa", "poisson"):
         if points is None:
             raise ValueError(f"mesh method {method!r} needs a point cloud")
@@ -352,6 +361,20 @@ def mesh_to_file(out_path, method: str = "udf", udf_fn=None, points: np.ndarray 
     return {"out": str(out_path), "method": method, "faces": int(len(mesh.faces)),
             "vertices": int(len(mesh.vertices)), "resolution": resolution if method == "udf" else None,
             "seconds": round(seconds, 3), "preview": str(png) if png else None, "stats": stats}
+
+
+def estimate_udf_offset(udf_fn, points: np.ndarray, device="cpu", quantile: float = 0.9,
+                        max_points: int = 20_000) -> float:
+    """The level a learned UDF takes on its surface, from points on it (N, 3) frame units (e.g. the NDF dense
+    cloud): the ``quantile`` of the field there (frame units; 0.0 for no points). A trained decoder rarely
+    reaches exactly 0, so :func:`mesh_from_udf` needs this as ``udf_offset`` to keep its faces."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return 0.0
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
+    u, _ = _evaluate(udf_fn, pts, DEFAULT_CHUNK, torch.device(device), grad=False)
+    return float(np.quantile(u, quantile))
 
 
 def _preview_path(mesh_path):
@@ -389,15 +412,19 @@ def reconstruct_mesh(run_dir, input_path, out_mesh, method: str = "udf", resolut
     entry, is_mesh = load_input(input_path, task_state.get("prep_config"), model.input_resolution, seed,
                                 cloud_frame=cloud_frame)
     transform = entry.transform if is_mesh else None
+    points = None
+    if cloud_ply is not None:
+        points = read_points(cloud_ply)
+        if transform is not None:
+            points = transform.to_frame(points)
     if method == "udf":
         voxels = torch.from_numpy(entry.voxels().astype(np.float32))[None].to(dev)
         with torch.no_grad():
             z_q = model.quantize(model.encode(voxels))[0]
-        return mesh_to_file(out_mesh, "udf", udf_fn=vqudf_udf_fn(model, z_q), resolution=resolution,
-                            device=dev, transform=transform, preview=preview)
-    if cloud_ply is None:
+        udf_fn = vqudf_udf_fn(model, z_q)
+        offset = estimate_udf_offset(udf_fn, points, dev) if points is not None else 0.0
+        return mesh_to_file(out_mesh, "udf", udf_fn=udf_fn, resolution=resolution, device=dev,
+                            transform=transform, preview=preview, udf_offset=offset)
+    if points is None:
         raise ValueError(f"mesh method {method!r} needs the reconstructed cloud (cloud_ply)")
-    points = read_points(cloud_ply)
-    if transform is not None:
-        points = transform.to_frame(points)
     return mesh_to_file(out_mesh, method, points=points, transform=transform, preview=preview)

@@ -8,9 +8,11 @@ cloud (:func:`fullformer.extract.dense_point_cloud`, NDF's algorithm) in the too
     sample_000.npz        points (P, 3) float32, points_2048 (2048, 3) farthest-point subset (metrics),
                           tokens (K^3,) int32 code sequence, index, seed, end_prob
     sample_000.png        preview: front / side / top / iso views + a cut-away showing the interior
+    sample_000.mesh.ply   with ``mesh``: triangle mesh (frame units; :mod:`fullformer.mesh`)
+    sample_000.mesh.png   with ``mesh``: shaded views of the mesh + the cut-away
     samples.json          settings, seeds, checkpoint paths + sha256s, per-sample stats, provenance
 
-Resume: samples whose ``.npz``, ``.ply`` and ``.png`` exist are skipped; a folder made with other checkpoints
+Resume: samples whose ``.npz``, ``.ply`` and ``.png`` (and, with ``mesh``, ``.mesh.ply``) exist are skipped; a folder made with other checkpoints
 or settings is refused (choose another ``--out``).
 """
 from __future__ import annotations
@@ -38,9 +40,11 @@ def sample_name(i: int) -> str:
     return f"sample_{i:03d}"
 
 
-def _sample_done(out_dir: Path, i: int) -> bool:
+def _sample_done(out_dir: Path, i: int, mesh: bool = False) -> bool:
     stem = out_dir / sample_name(i)
     if not all((stem.with_suffix(s)).is_file() for s in (".npz", ".ply", ".png")):
+        return False
+    if mesh and not (out_dir / f"{sample_name(i)}.mesh.ply").is_file():
         return False
     try:
         with np.load(stem.with_suffix(".npz"), allow_pickle=False) as d:
@@ -77,10 +81,14 @@ def _fps_subset(points: np.ndarray, k: int = N_FPS) -> np.ndarray:
 def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
                   batch_size: int = 8, temperature: float = 1.0, top_k: int | None = None,
                   top_p: float | None = None, device: str = "auto", progress: bool = True,
-                  extract_options: dict | None = None, amp: str = "auto") -> dict:
+                  extract_options: dict | None = None, amp: str = "auto", mesh: str | None = None,
+                  mesh_resolution: int | None = None) -> dict:
     """Generate ``n`` shapes into ``out_dir`` (see the module docstring); returns the samples.json dict.
 
     amp: mixed precision of the token sampling on CUDA (auto | off | bf16 | fp16; CPU always runs fp32).
+    mesh: also write ``sample_000.mesh.ply`` + a shaded ``sample_000.mesh.png`` (:func:`fullformer.mesh.mesh_to_file`:
+    ``udf`` meshes the decoded field at ``mesh_resolution`` nodes per axis, ``bpa`` / ``poisson`` mesh the cloud);
+    a sample without surface gets no mesh file (a warning, ``mesh_error`` in samples.json).
     extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud`."""
     import torch
     from tqdm import tqdm
@@ -112,6 +120,11 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
                     "top_k": settings.top_k, "top_p": top_p, "amp": str(amp_dtype(dev, amp)),
                     "extract_options": extract_options or {},
                     "vqudf_sha256": vqudf_sha, "transformer_sha256": gpt_sha}
+    if mesh:  # only when asked, so folders sampled before meshes existed still resume
+        from .mesh import default_resolution
+
+        mesh_resolution = int(mesh_resolution or default_resolution(dev)) if mesh == "udf" else None
+        run_settings["mesh"] = {"method": mesh, "resolution": mesh_resolution}
     record_path = out_dir / SAMPLES_FILE
     old = json.loads(record_path.read_text()) if record_path.exists() else None
     if old is not None:
@@ -121,7 +134,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
             raise SampleError(f"{record_path}: folder holds samples made with other settings/checkpoints "
                               f"{diff}; choose another --out")
     per_sample = {int(s["index"]): s for s in (old or {}).get("samples", [])}
-    todo = [i for i in range(n) if not _sample_done(out_dir, i)]
+    todo = [i for i in range(n) if not _sample_done(out_dir, i, mesh=bool(mesh))]
     logger.info("sampling %d of %d shapes into %s (%d already done)", len(todo), n, out_dir, n - len(todo))
 
     def record(done: bool) -> dict:
@@ -163,6 +176,9 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
                              "dropped_outside_frame": int(n_outside),
                              "end_prob": float(stats["end_prob"][j]), "distinct_codes": int(len(np.unique(tokens))),
                              "seconds_tokens": round(t_tokens, 3), "seconds_extract": round(t_extract, 3)}
+            if mesh:
+                per_sample[i].update(_mesh_sample(out_dir, i, mesh, vqudf_udf_fn(vqudf, z_q[j:j + 1]), points,
+                                                  mesh_resolution, dev))
             if len(points) == 0:
                 logger.warning("%s: extraction found no surface points", sample_name(i))
             bar.update(1)
@@ -171,6 +187,21 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
     rec = record(True)
     logger.info("wrote %d samples to %s", n, out_dir)
     return rec
+
+
+def _mesh_sample(out_dir: Path, i: int, method: str, udf_fn, points: np.ndarray, resolution, device) -> dict:
+    """Write ``sample_i.mesh.ply`` (+ ``.mesh.png``); -> per-sample record fields (mesh_faces or mesh_error)."""
+    from .mesh import NoSurfaceError, estimate_udf_offset, mesh_to_file
+
+    # a trained decoder stays a little above 0 on its surface: the cloud tells how much
+    kw = {"udf_offset": estimate_udf_offset(udf_fn, points, device)} if method == "udf" else {}
+    try:
+        rec = mesh_to_file(out_dir / f"{sample_name(i)}.mesh.ply", method, udf_fn=udf_fn, points=points,
+                           resolution=resolution, device=device, title=f"{sample_name(i)} mesh ({method})", **kw)
+    except NoSurfaceError as exc:
+        logger.warning("%s: no mesh: %s", sample_name(i), exc)
+        return {"mesh_error": str(exc)}
+    return {"mesh_faces": rec["faces"], "seconds_mesh": rec["seconds"]}
 
 
 def _extract_seed(seed: int, i: int, attempt: int = 0) -> int:

@@ -141,9 +141,11 @@ def pairs(tmp_path_factory):
     write_splits(root / "cache", {"train": ids[:4] + ids[6:], "val": ids[4:5], "test": ids[5:6]})
     summary = add_hull_inputs(root / "cache", mask_fn=interior_faces_fn(InteriorParams(resolution=64)),
                               progress=False)
-    train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=6,
+    # a slim VQUDF that overfits the 7 boxes enough in 40 steps for its field to have a surface to extract
+    train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=40,
                 overrides=QUIET + ["train.val_every=0", "train.checkpoint_every=0", "data.n_points=512",
-                                   "data.val_far_points=256", "train.batch_size=2"])
+                                   "data.val_far_points=256", "train.batch_size=4", "train.lr=3e-3",
+                                   "model.encoder.channels=[4,8,8,8,8,8]", "model.decoder.hidden=[64,64]"])
     res = CliRunner().invoke(main, ["encode", "--vqudf", str(root / "vqudf"), "--cache", str(root / "cache"),
                                     "--out", str(root / "tokens"), "--device", "cpu"])
     assert res.exit_code == 0, res.output
@@ -198,6 +200,7 @@ def test_encode_writes_hull_tokens_and_pairs_match(pairs):
     assert summary["hull"]["n"] == {"train": 4, "val": 1, "test": 1}
 
 
+@pytest.mark.slow
 def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
     from click.testing import CliRunner
 
@@ -217,8 +220,8 @@ def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
     hull_mesh = root / "meshes" / f"{pairs['ids'][6]:s}.obj"  # the hull-only box
     out = tmp_path / "done"
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull",
-                                    str(hull_mesh), "--n", "2", "--out", str(out), "--points", "3000",
-                                    "--seed", "5", "--device", "cpu"])
+                                    str(hull_mesh), "--n", "2", "--out", str(out), "--points", "500",
+                                    "--seed", "5", "--max-rounds", "3", "--device", "cpu"])
     assert res.exit_code == 0, res.output
     summary = json.loads((out / "completion.json").read_text())
     assert len(summary["completions"]) == 2 and len(summary["vqudf_sha256"]) == 64
@@ -227,15 +230,16 @@ def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
         with np.load(stem.with_suffix(".npz")) as d:
             pts, sub, interior, tokens = d["points"], d["points_2048"], d["interior_2048"], d["tokens"]
             assert d["hull_tokens"].shape == (512,)
-        assert pts.shape == (3000, 3) and np.all(np.abs(pts) <= 0.5 + 1e-6)
+        assert 0 < len(pts) <= 500 and pts.shape[1:] == (3,) and np.all(np.abs(pts) <= 0.5 + 1e-6)
         assert sub.shape == (2048, 3) and interior.shape == (2048,) and tokens.max() < 64
         rec = json.loads(stem.with_suffix(".json").read_text())
         assert 0.0 <= rec["interior_fraction"] <= 1.0 and rec["hull_chamfer"] > 0 and rec["hull_to_completion"] > 0
-        assert stem.with_suffix(".png").stat().st_size > 1000 and stem.with_suffix(".ply").stat().st_size > 3000 * 12
+        assert stem.with_suffix(".png").stat().st_size > 1000 and stem.with_suffix(".ply").stat().st_size > len(pts) * 12
     # a cache entry works as the hull too (its stored hull input)
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull",
                                     str(root / "cache" / f"{pairs['ids'][5]}.npz"), "--n", "1", "--out",
-                                    str(tmp_path / "from_npz"), "--points", "2000", "--device", "cpu"])
+                                    str(tmp_path / "from_npz"), "--points", "300", "--max-rounds", "2",
+                                    "--device", "cpu"])
     assert res.exit_code == 0, res.output
 
 

@@ -15,8 +15,12 @@ from curation.filter import run_filter, select_ids
 from curation.manifest import load_manifest, manifest_split_ids, publish, verify
 from curation.split import run_split, split_ids
 from fullformer.fileio import read_jsonl
+from fullformer.geometry.interior import InteriorParams
 
 CARS = "02958343"
+# Tests of the filter's bookkeeping (errors, resume, publish) score tiny boxes: a coarse grid keeps them fast
+# (the definition's cost is its grid, ~1-2 CPU s at the default 256); accuracy is tested at the defaults.
+FAST = InteriorParams(resolution=64)
 
 
 def _auc(pos, neg) -> float:
@@ -48,6 +52,7 @@ def _check_separation(rows, labels):
 
 
 # ----------------------------------------------------------------------------- scoring quality
+@pytest.mark.slow  # 16 cars at the default resolution: ~40-60 s on 2 idle cores
 def test_open3d_interior_ratio_separates_and_matches_true_fraction(synth_root, synth_labels, tmp_path):
     labels = _labels_by_id(synth_labels)
     summary = run_filter(synth_root, tmp_path / "fast", backend="open3d", n_points=4000, workers=2,
@@ -63,9 +68,10 @@ def test_open3d_interior_ratio_separates_and_matches_true_fraction(synth_root, s
     assert glazed
     assert max(abs(r - t) for r, t in glazed) <= 0.03, glazed
     row = next(iter(rows.values()))
-    assert row["method"] == "closing" and row["interior_params"]["closing_radius"] == 0.01
+    assert row["method"] == "closing" and row["interior_params"]["closing_radius"] == 0.02
 
 
+@pytest.mark.slow  # 16 cars at the default resolution: ~40-60 s on 2 idle cores
 def test_blender_backend_separates_and_agrees_with_open3d_on_same_points(synth_root, synth_labels, tmp_path):
     from fullformer.geometry.interior import classify_points
     from fullformer.meshio import load_mesh
@@ -91,38 +97,8 @@ def test_blender_backend_separates_and_agrees_with_open3d_on_same_points(synth_r
     assert agree / total >= 0.995, agree / total
 
 
-def test_real_meshes_hull_only_and_with_inner_copy(pymeshlab_meshes, tmp_path):
-    import open3d as o3d
-    import trimesh
-
-    from curation.blender import run_script_batch
-    from curation.interior_open3d import score_model_open3d
-    from fullformer.meshio import load_mesh
-
-    bunny = load_mesh(pymeshlab_meshes / "bunny.obj")
-    inner = bunny.copy()
-    inner.apply_translation(-bunny.center_mass)
-    inner.apply_scale(0.3)
-    inner.apply_translation(bunny.center_mass)
-    scene = o3d.t.geometry.RaycastingScene()  # the inner copy really is inside the (watertight) hull
-    scene.add_triangles(o3d.core.Tensor(bunny.vertices.astype(np.float32)),
-                        o3d.core.Tensor(bunny.faces.astype(np.uint32)))
-    assert scene.compute_occupancy(o3d.core.Tensor(inner.vertices.astype(np.float32))).numpy().all()
-    nested = trimesh.util.concatenate([bunny, inner])
-    nested_path = tmp_path / "bunny_nested.obj"
-    nested.export(nested_path)
-    expected = inner.area / nested.area  # ~0.08: the inner copy's share of the surface
-
-    models = [{"id": "nested", "path": str(nested_path)},
-              {"id": "bunny", "path": str(pymeshlab_meshes / "bunny.obj")},
-              {"id": "cow", "path": str(pymeshlab_meshes / "cow.obj")}]
-    params = {"n_points": 3000, "seed": 0}  # the definition's defaults
-    blender_rows = {r["id"]: r for r in run_script_batch(models, params, timeout_s=120)}
-    for rows in (blender_rows, {m["id"]: score_model_open3d(m, 3000, 0) for m in models}):
-        assert all(r["error"] is None for r in rows.values()), rows
-        assert abs(rows["nested"]["interior_ratio"] - expected) <= 0.03, (rows["nested"], expected)
-        assert rows["bunny"]["interior_ratio"] <= 0.02
-        assert rows["cow"]["interior_ratio"] <= 0.02
+# The pymeshlab real meshes (hull-only, and the bunny with an inner copy) are scored by both backends in
+# tests/test_interior.py (test_pymeshlab_*, test_blender_and_open3d_backends_agree_on_the_same_points).
 
 
 # ----------------------------------------------------------------------------- failures and resume
@@ -161,7 +137,7 @@ def test_corrupt_files_blender_crash_and_timeout_become_error_rows(tmp_path):
                  crashes=_box_obj(True), hangs=_box_obj(False))
     root = _shapenet_with(tmp_path, files)
     summary = run_filter(root, tmp_path / "out", backend="blender", n_points=500, workers=2, timeout_s=10,
-                         progress=False, batch_size=4,
+                         progress=False, batch_size=4, interior=FAST,
                          fault_injection={"crash": ["crashes"], "hang": ["hangs"]})
     rows = _scores(tmp_path / "out")
     assert sorted(rows) == sorted(files)  # every model has exactly one row: nothing lost, run finished
@@ -180,7 +156,7 @@ def test_corrupt_files_blender_crash_and_timeout_become_error_rows(tmp_path):
 def test_resume_scores_only_missing_models_and_checks_parameters(tmp_path):
     root = _shapenet_with(tmp_path, {f"m{i}": _box_obj(i % 2 == 0) for i in range(4)})
     out = tmp_path / "out"
-    first = run_filter(root, out, backend="open3d", n_points=300, progress=False)
+    first = run_filter(root, out, backend="open3d", n_points=300, progress=False, interior=FAST)
     assert first["n_scored"] == 4
     # drop one finished line and add two new models
     lines = (out / "scores.jsonl").read_text().splitlines()
@@ -188,26 +164,24 @@ def test_resume_scores_only_missing_models_and_checks_parameters(tmp_path):
     # ... and leave a torn line, as a run killed in mid-write would
     (out / "scores.jsonl").write_text("\n".join(lines[:1] + lines[2:]) + "\n" + '{"id": "m9", "interior')
     _shapenet_with(tmp_path, {"m4": _box_obj(True), "m5": _box_obj(False)})
-    second = run_filter(root, out, backend="open3d", n_points=300, progress=False)
+    second = run_filter(root, out, backend="open3d", n_points=300, progress=False, interior=FAST)
     assert second["n_scored"] == 3 and second["n_skipped"] == 3
     new_ids = [json.loads(line)["id"] for line in (out / "scores.jsonl").read_text().splitlines()[3:]]
     assert sorted(new_ids) == sorted([dropped, "m4", "m5"])
-    third = run_filter(root, out, backend="open3d", n_points=300, progress=False, target_count=2)
+    third = run_filter(root, out, backend="open3d", n_points=300, progress=False, target_count=2, interior=FAST)
     assert third["n_scored"] == 0 and third["n_selected"] == 2
     with pytest.raises(ValueError, match="n_points"):
-        run_filter(root, out, backend="open3d", n_points=400, progress=False)
-    from fullformer.geometry.interior import InteriorParams
-
+        run_filter(root, out, backend="open3d", n_points=400, progress=False, interior=FAST)
     with pytest.raises(ValueError, match="closing_radius"):
         run_filter(root, out, backend="open3d", n_points=300, progress=False,
-                   interior=InteriorParams(closing_radius=0.02))
+                   interior=InteriorParams(resolution=64, closing_radius=0.02))
     # a folder scored by the old ray rule (no method recorded) is never resumed with the new one
     meta = json.loads((out / "curation.json").read_text())
     meta["scoring"] = {k: v for k, v in meta["scoring"].items() if k not in ("method", "resolution")}
     meta["scoring"].update(directions=6, min_hit_fraction=1.0, min_cavity=0.04)
     (out / "curation.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="method"):
-        run_filter(root, out, backend="open3d", n_points=300, progress=False)
+        run_filter(root, out, backend="open3d", n_points=300, progress=False, interior=FAST)
 
 
 def test_selection_threshold_and_top_n_ties_by_id():
@@ -243,7 +217,7 @@ def test_publish_manifest_and_verify_cli(tmp_path):
 
     root = _shapenet_with(tmp_path, {f"m{i:02d}": _box_obj(i % 3 != 0) for i in range(12)})
     cur = tmp_path / "cur"
-    run_filter(root, cur, backend="open3d", n_points=300, progress=False)
+    run_filter(root, cur, backend="open3d", n_points=300, progress=False, interior=FAST)
     runner = CliRunner()
     res = runner.invoke(curate, ["split", "--selected", str(cur / "selected.txt"), "--out", str(cur)])
     assert res.exit_code == 0, res.output

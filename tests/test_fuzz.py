@@ -95,7 +95,7 @@ def test_sample_udf_gives_the_loaders_verdict_for_every_file(corpus, tmp_path):
     root, models, truth = corpus
     out = tmp_path / "cache"
     t0 = time.time()
-    summary = run_sample_udf(root, out, preset="cpu_small", overrides=TINY_PREP, synset=CAR, progress=False)
+    summary = run_sample_udf(root, out, preset="cpu-small", overrides=TINY_PREP, synset=CAR, progress=False)
     seconds = time.time() - t0
     n_bad = sum(t is not None for t in truth.values())
     assert (summary["total"], summary["failed"], summary["done"]) == (len(models), n_bad, len(models) - n_bad)

@@ -157,17 +157,19 @@ def test_filter_takes_an_input_dir(tmp_path, pymeshlab_meshes):
     from curation.cli import curate
 
     tree = tmp_path / "meshes"
-    tree.mkdir()
-    _mesh_tree(tree, pymeshlab_meshes)
+    (tree / "sedans" / "deep").mkdir(parents=True)
+    trimesh.creation.box(extents=(2, 0.6, 1)).export(tree / "sedans" / "Box 1.obj")
+    trimesh.creation.cylinder(radius=0.3, height=1).export(tree / "sedans" / "deep" / "can.stl")
+    (tree / "gone.obj").symlink_to(tree / "does_not_exist.obj")
     runner = CliRunner()
     res = runner.invoke(curate, ["filter", "--input-dir", str(tree), "--out", str(tmp_path / "cur"),
                                  "--backend", "open3d", "--points", "500", "--min-interior-ratio", "0.0"])
     assert res.exit_code == 0, res.output
     summary = json.loads(res.output[res.output.index("{"):])
-    assert summary["source"]["kind"] == "input_dir" and summary["n_models"] == 5
+    assert summary["source"]["kind"] == "input_dir" and summary["n_models"] == 3
     rows = {json.loads(line)["id"]: json.loads(line) for line in (tmp_path / "cur" / "scores.jsonl").open()}
     assert rows["gone"]["error"] and "gone.obj" in rows["gone"]["error"]
-    assert rows["cow"]["error"] is None
+    assert rows["sedans__Box_1"]["error"] is None and rows["sedans__Box_1"]["interior_ratio"] == 0.0
     id_map = json.loads((tmp_path / "cur" / "input_ids.json").read_text())
     assert id_map["ids"]["sedans__deep__can"] == "sedans/deep/can.stl"
     curation = json.loads((tmp_path / "cur" / "curation.json").read_text())
@@ -248,3 +250,38 @@ def test_cli_evaluate_array_needs_frame(tmp_path):
     res = runner.invoke(main, base + ["--frame", "bbox_pm1"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "rep" / "metrics.json").read_text())["frame"] == "bbox_pm1"
+
+
+# --- reconstruct from a cloud (a real, 1-step VQUDF run) -------------------------------------------------
+
+@pytest.mark.slow
+def test_reconstruct_takes_a_cloud_and_says_how_it_was_voxelized(tmp_path):
+    from fullformer.data.cache import entry_path, save_entry, write_splits
+    from fullformer.data.preprocess import load_prep_config, preprocess_mesh
+    from fullformer.reconstruct import reconstruct
+    from fullformer.train.vqudf_task import train_vqudf
+
+    cfg = load_prep_config("cpu-small", overrides=["n_boundary_per_sigma=500", "n_surface_points=500", "n_fps=64",
+                                                    "n_uniform=100"])
+    ids = []
+    for i, ext in enumerate([(2, 0.6, 1), (1, 1, 1)]):
+        trimesh.creation.box(extents=ext).export(tmp_path / f"b{i}.obj")
+        entry = preprocess_mesh(tmp_path / f"b{i}.obj", cfg, seed=0, model_id=f"b{i}")
+        save_entry(entry_path(tmp_path / "cache", entry.model_id), entry)
+        ids.append(entry.model_id)
+    write_splits(tmp_path / "cache", {"train": ids, "val": ids[:1]})
+    train_vqudf("cpu-small", tmp_path / "cache", tmp_path / "run", max_steps=1,
+                overrides=["train.progress=false", "train.val_every=0", "data.n_points=128", "train.batch_size=2"])
+    scan = trimesh.creation.box(extents=(4.0, 1.2, 2.0)).sample(5000, seed=np.random.default_rng(0)) + 10.0
+    np.savetxt(tmp_path / "scan.xyz", scan)
+    res = reconstruct(tmp_path / "run", tmp_path / "scan.xyz", tmp_path / "rec.ply", n_points=200, max_rounds=2)
+    info = res["cloud_input"]
+    assert info["n_cloud_points"] == 5000 and info["resampled"] is True
+    assert info["n_input_points"] == cfg.n_input_points and info["frame"] == "bbox"
+    assert res["frame"] == "source" and res["transform"]["scale"] == pytest.approx(0.25, rel=1e-3)
+    sidecar = json.loads((tmp_path / "rec.ply.json").read_text())
+    assert sidecar["reconstruct"]["cloud_input"]["resampling"].startswith("subsampled 5000 -> ")
+    assert (tmp_path / "rec.ply").is_file()
+    res_cache = reconstruct(tmp_path / "run", entry_path(tmp_path / "cache", "b0"), tmp_path / "c.ply", n_points=200,
+                            max_rounds=2)
+    assert res_cache["cloud_input"] is None and res_cache["frame"] == "toolkit"  # a cache entry is not a cloud

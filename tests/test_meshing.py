@@ -106,3 +106,43 @@ def test_cloud_baselines_and_written_file(tmp_path):
     rec = mesh_to_file(out, "udf", udf_fn=mesh_udf_fn(sphere.vertices, sphere.faces), resolution=32)
     back = load_mesh(out)
     assert len(back.faces) == rec["faces"] > 0 and out.with_suffix(".png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_reconstruct_cli_writes_the_mesh_next_to_the_cloud(synth_root, synth_labels, tmp_path):
+    """A cpu-small VQUDF trained briefly on one car; `fullformer reconstruct --mesh udf|bpa` writes
+    <out stem>.mesh.ply (+ .mesh.png) in the input's frame."""
+    from click.testing import CliRunner
+
+    from fullformer.cli import main
+    from fullformer.data.cache import entry_path, save_entry, write_splits
+    from fullformer.data.preprocess import load_prep_config, preprocess_mesh
+    from fullformer.meshio import load_mesh
+    from fullformer.train.vqudf_task import train_vqudf
+
+    row = next(r for r in synth_labels if r["family"] == "car" and r["has_interior"] == "1")
+    obj = synth_root / row["synset"] / row["id"] / "models" / "model_normalized.obj"
+    cache = tmp_path / "cache"
+    entry = preprocess_mesh(obj, load_prep_config("cpu_small"), seed=0)
+    save_entry(entry_path(cache, entry.model_id), entry)
+    write_splits(cache, {"train": [entry.model_id], "val": [entry.model_id]})
+    run = tmp_path / "run"
+    train_vqudf("cpu-small", cache, run, max_steps=MESH_CLI_STEPS,
+                overrides=["train.progress=false", "train.val_every=0", "train.log_every=50"])
+    src = load_mesh(obj)
+    for method in ("udf", "bpa"):
+        out = tmp_path / f"rec_{method}.ply"
+        res = CliRunner().invoke(main, ["reconstruct", "--run", str(run), "--input", str(obj), "--out", str(out),
+                                        "--points", "20000", "--mesh", method, "--mesh-resolution", "64"])
+        assert res.exit_code == 0, res.output
+        mesh_file = tmp_path / f"rec_{method}.mesh.ply"
+        assert mesh_file.is_file() and (tmp_path / f"rec_{method}.mesh.png").is_file(), res.output
+        mesh = load_mesh(mesh_file)
+        assert len(mesh.faces) > 1000, (method, len(mesh.faces))
+        # written in the input's (source) frame, like the cloud: robust bbox against the source mesh
+        lo, hi = np.percentile(mesh.vertices, 1, axis=0), np.percentile(mesh.vertices, 99, axis=0)
+        np.testing.assert_allclose(lo, src.bounds[0], atol=0.06)
+        np.testing.assert_allclose(hi, src.bounds[1], atol=0.06)
+
+
+MESH_CLI_STEPS = 150  # one car: the field has a surface after ~100 steps (extraction finds no points before)

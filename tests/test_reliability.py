@@ -6,6 +6,7 @@ import csv
 import json
 import os
 import pickle
+import re
 import shutil
 import signal
 import subprocess
@@ -33,7 +34,7 @@ def _tiny(prep_overrides=TINY):
     from fullformer.config import config_to_dict
     from fullformer.data.preprocess import load_prep_config
 
-    known = config_to_dict(load_prep_config("cpu_small"))
+    known = config_to_dict(load_prep_config("cpu-small"))
     return [o for o in prep_overrides if o.split("=")[0] in known]
 
 
@@ -53,7 +54,7 @@ def test_errors_jsonl_holds_one_row_per_failed_model_across_reruns(tmp_path, syn
     fixable.write_text(GOOD_OBJ[:-8] + "f\n")  # bare f: refused
     paths = [*corpus.values(), fixable]
     out = tmp_path / "cache"
-    kw = dict(preset="cpu_small", overrides=_tiny(), model_paths=paths, progress=False)
+    kw = dict(preset="cpu-small", overrides=_tiny(), model_paths=paths, progress=False)
     for _ in range(2):  # an identical re-run must not duplicate rows
         summary = run_sample_udf(None, out, **kw)
         assert summary["failed"] == len(paths)
@@ -103,7 +104,7 @@ def test_killing_the_parent_alone_stops_its_workers_and_a_rerun_finishes(synth_r
         shutil.copy(path, dest / path.name)
     out = tmp_path / "cache"
     cmd = [sys.executable, "-c", "from curation.cli import prep; prep()", "sample-udf", "--shapenet-dir", str(src),
-           "--out", str(out), "--preset", "cpu_small", "--no-progress", "--workers", "2"]
+           "--out", str(out), "--preset", "cpu-small", "--no-progress", "--workers", "2"]
     for item in _tiny():
         cmd += ["--set", item]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -139,7 +140,7 @@ def test_killing_the_parent_alone_stops_its_workers_and_a_rerun_finishes(synth_r
     assert after == before, "an entry was written after the parent's death"
     assert all(ns < killed_at * 1e9 for ns in after.values())
 
-    summary = run_sample_udf(src, out, preset="cpu_small", overrides=_tiny(), progress=False)
+    summary = run_sample_udf(src, out, preset="cpu-small", overrides=_tiny(), progress=False)
     assert summary["skipped"] == len(before) and summary["done"] == n_total - len(before)
     assert summary["failed"] == 0
     assert all((out / name).stat().st_mtime_ns == ns for name, ns in before.items()), "finished work was redone"
@@ -271,7 +272,7 @@ def test_prep_cli_refuses_bad_values_before_work(tmp_path, args, needle):
     src = tmp_path / "src"
     (src / CAR).mkdir(parents=True)
     res = CliRunner().invoke(prep, ["sample-udf", "--shapenet-dir", str(src), "--out", str(tmp_path / "out"),
-                                    "--preset", "cpu_small", "--no-progress", *args])
+                                    "--preset", "cpu-small", "--no-progress", *args])
     assert res.exit_code == 2 and needle in res.output and "Traceback" not in res.output, res.output
     assert not (tmp_path / "out").exists()
     if needle == "--workers":
@@ -286,7 +287,7 @@ def test_prep_library_checks_workers_and_seed(tmp_path):
 
     for kw in ({"workers": 0}, {"workers": -3}, {"seed": -1}):
         with pytest.raises(ValueError, match="workers must be|seed must be"):
-            run_sample_udf(tmp_path, tmp_path / "out", preset="cpu_small", **kw)
+            run_sample_udf(tmp_path, tmp_path / "out", preset="cpu-small", **kw)
     assert not (tmp_path / "out").exists()
 
 
@@ -301,21 +302,23 @@ def _manifest(path, ids, synset=CAR, sha=None):
 
 
 @pytest.mark.parametrize("ids, synset, needle", [
-    (["../../../../etc"], CAR, "model id '../../../../etc' is not 32 hex digits"),
-    (["a" * 31 + "/"], CAR, "is not 32 hex digits"),
-    (["0" * 32], "02958343/..", "synset '02958343/..' is not 8 digits"),
-    ([""], CAR, "is not 32 hex digits"),
+    (["../../../../etc"], CAR, "model id '../../../../etc' is not a plain id"),
+    (["a" * 31 + "/"], CAR, "is not a plain id"),
+    (["..", "0" * 32], CAR, "model id '..' is not a plain id"),
+    (["0" * 32], "02958343/..", "synset '02958343/..' is not a plain id"),
+    ([""], CAR, "is not a plain id"),
+    (["0" * 32 + "\x00"], CAR, "is not a plain id"),
 ])
 def test_manifest_ids_are_validated_before_any_file_is_touched(tmp_path, ids, synset, needle):
     from curation.manifest import ManifestError, load_manifest
     from curation.prep import run_sample_udf
 
     m = _manifest(tmp_path / "manifest.json", ids, synset)
-    with pytest.raises(ManifestError, match=needle.replace(".", r"\.").replace("/", "/")) as info:
+    with pytest.raises(ManifestError, match=re.escape(needle)) as info:
         load_manifest(m)
     assert str(m) in str(info.value)
     with pytest.raises(ManifestError):
-        run_sample_udf(tmp_path, tmp_path / "out", preset="cpu_small", manifest=m, progress=False)
+        run_sample_udf(tmp_path, tmp_path / "out", preset="cpu-small", manifest=m, progress=False)
     assert not list((tmp_path / "out").glob("*"))  # nothing but the (empty) cache folder
 
 
@@ -334,11 +337,11 @@ def test_sample_udf_refuses_a_model_changed_since_the_manifest(synth_root, tmp_p
     with open(paths[1], "a") as fh:
         fh.write("# edited after publishing\n")
     out = tmp_path / "cache"
-    summary = run_sample_udf(src, out, preset="cpu_small", overrides=_tiny(), manifest=m, progress=False)
+    summary = run_sample_udf(src, out, preset="cpu-small", overrides=_tiny(), manifest=m, progress=False)
     assert (summary["done"], summary["failed"]) == (1, 1)
     (row,) = [json.loads(line) for line in (out / "errors.jsonl").read_text().splitlines()]
     assert row["model_id"] == ids[1] and "changed since the manifest" in row["error"] and str(paths[1]) in row["error"]
-    summary = run_sample_udf(src, out, preset="cpu_small", overrides=_tiny(), manifest=m, progress=False,
+    summary = run_sample_udf(src, out, preset="cpu-small", overrides=_tiny(), manifest=m, progress=False,
                              allow_changed=True)
     assert (summary["done"], summary["skipped"], summary["changed"], summary["failed"]) == (1, 1, 1, 0)
     assert not (out / "errors.jsonl").exists()
@@ -385,3 +388,23 @@ def test_evaluating_clouds_of_one_point_warns(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_cloud_set(tmp_path / "many", n_points=32)
+
+
+@pytest.mark.slow
+def test_reconstruct_with_an_undertrained_model_says_no_surface_was_found(synth_root, tmp_path):
+    from fullformer.cli import main
+    from fullformer.data.cache import entry_path, save_entry
+    from fullformer.data.preprocess import load_prep_config, preprocess_mesh
+    from fullformer.train.vqudf_task import train_vqudf
+
+    prep = load_prep_config("cpu-small", overrides=[o for o in _tiny() if not o.startswith("voxel_resolution")])
+    entry = preprocess_mesh(_car_paths(synth_root, 1)[0], prep, seed=0)  # the model's own voxel resolution
+    target = save_entry(entry_path(tmp_path / "cache", entry.model_id), entry) or entry_path(tmp_path / "cache",
+                                                                                            entry.model_id)
+    train_vqudf("cpu-small", tmp_path / "cache", tmp_path / "run", max_steps=1,  # one step: no surface yet
+                overrides=["train.progress=false", "train.val_every=0", "data.n_points=256", "train.batch_size=1"])
+    out = tmp_path / "rec.ply"
+    res = CliRunner().invoke(main, ["reconstruct", "--run", str(tmp_path / "run"), "--input", str(target),
+                                    "--out", str(out), "--points", "200"])
+    assert res.exit_code == 1, res.output
+    assert "no surface found" in res.output and str(target) in res.output, res.output

@@ -15,8 +15,10 @@ import click
 @click.option("--temperature", default=1.0, show_default=True, type=float)
 @click.option("--top-k", default=0, show_default=True, type=int, help="0: no top-k filter")
 @click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter")
+@click.option("--max-rounds", default=None, type=int,
+              help="cap on extraction rounds per cloud (default: fullformer.extract's)")
 @click.option("--device", default="auto", show_default=True)
-def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, temperature, top_k, top_p, device):
+def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, temperature, top_k, top_p, max_rounds, device):
     """Complete HULL N times: clouds (.ply/.npz), PNG previews with a cut-away, a JSON per shape with how well
     the hull was kept."""
     import logging
@@ -29,7 +31,7 @@ def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, t
     try:
         rec = complete_hull(vqudf_run, completion_run, hull_path, n, out_dir, seed=seed, n_points=n_points,
                             temperature=temperature, top_k=top_k or None, top_p=top_p if top_p < 1.0 else None,
-                            device=device)
+                            device=device, extract_options={"max_rounds": max_rounds} if max_rounds else None)
     except (CompletionError, SampleError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     for c in rec["completions"]:

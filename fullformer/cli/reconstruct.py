@@ -15,7 +15,12 @@ import click
 @click.option("--device", default="auto", show_default=True)
 @click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
               help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure exactly.")
-def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extraction):
+@click.option("--mesh", "mesh", type=click.Choice(["udf", "bpa", "poisson"]), default=None,
+              help="Also write a triangle mesh <out stem>.mesh.ply (+ .mesh.png preview): udf meshes the decoded "
+                   "field directly (MeshUDF-style), bpa / poisson mesh the extracted cloud.")
+@click.option("--mesh-resolution", type=int, default=None,
+              help="Grid nodes per axis for --mesh udf [default: 128 on CPU, 256 on GPU].")
+def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extraction, mesh, mesh_resolution):
     """Encode, quantize and decode a mesh or cache entry; write its dense cloud and print the Chamfer distance."""
     import json
 
@@ -35,4 +40,14 @@ def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extra
                                    f"cloud to {out}")
     click.echo(f"chamfer distance (squared, sum of means, toolkit frame, {result['chamfer_points']} pts): "
                f"{result['chamfer']:.6g}")
+    if mesh:
+        from ..mesh import mesh_path_for, reconstruct_mesh
+
+        try:
+            result["mesh"] = reconstruct_mesh(run, input_path, mesh_path_for(out), method=mesh,
+                                              resolution=mesh_resolution, device=device, seed=seed, cloud_ply=out,
+                                              cloud_frame=cloud_frame)
+        except (CacheError, MeshError, CheckpointError, ValueError) as exc:  # NoSurfaceError is a ValueError
+            raise click.ClickException(f"{input_path}: --mesh {mesh}: {exc}") from exc
+        click.echo(f"mesh: {result['mesh']['out']} ({result['mesh']['faces']} faces)")
     click.echo(json.dumps(result, indent=2, default=str))

@@ -17,8 +17,13 @@ import click
 @click.option("--device", default="auto", show_default=True)
 @click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
               help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure exactly.")
+@click.option("--mesh", "mesh", type=click.Choice(["udf", "bpa", "poisson"]), default=None,
+              help="Also write sample_NNN.mesh.ply (+ .mesh.png): udf meshes the decoded field directly "
+                   "(MeshUDF-style), bpa / poisson mesh the dense cloud.")
+@click.option("--mesh-resolution", type=int, default=None,
+              help="Grid nodes per axis for --mesh udf [default: 128 on CPU, 256 on GPU].")
 def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device,
-           extraction):
+           extraction, mesh, mesh_resolution):
     """Generate new shapes: tokens -> UDF -> dense point clouds (.ply/.npz) with PNG previews (resumable)."""
     import logging
 
@@ -31,7 +36,8 @@ def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, 
         rec = sample_shapes(vqudf_run, transformer_run, n, out_dir, seed=seed, n_points=n_points,
                             batch_size=batch_size, temperature=temperature, top_k=top_k or None,
                             top_p=top_p if top_p < 1.0 else None, device=device,
-                            extract_options={"method": "ndf"} if extraction == "ndf" else None)
+                            extract_options={"method": "ndf"} if extraction == "ndf" else None,
+                            mesh=mesh, mesh_resolution=mesh_resolution)
     except (SampleError, TokenError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     pts = [s["n_points"] for s in rec["samples"]]

@@ -1,37 +1,46 @@
 """THE definition of "interior" for meshes: a surface point is interior when it is not on the outer shell.
 
-Definition (method ``"closing"``; every length is relative to the mesh's own bbox):
+Definition (method ``"closing"``; every length is relative to the mesh's own bbox, D = its diagonal):
 
 1. **Grid.** Voxels of edge ``h = longest_bbox_side / resolution`` cover the bbox plus a free border of
    ``ceil(r / h) + 3`` voxels on every side (so a ball can roll all the way round the model).
 2. **Surface splat.** Every triangle is sampled on a barycentric lattice with spacing <= h / 2; every voxel
-   that holds a sample is *surface*. (Thin parts, open shells and triangle soups splat like any other.)
-3. **Closing of the free space.** ``r = closing_radius * bbox_diagonal``. A *ball centre* is a free voxel
-   whose Euclidean distance to the nearest surface voxel exceeds ``r`` (so a ball of radius r centred there
-   touches no surface). The *exterior centres* are the ball centres 6-connected to the grid border
-   (flood fill). The exterior region is the union of those balls: space a ball of radius r can reach from
-   outside. Openings narrower than ``2 r`` (door seams, missing faces, small holes) let no ball through, so
-   they do not expose what lies behind them; a wheel arch, the underbody or the outside of a hull are
-   reached.
-4. **Classification.** A point p is *exterior* when its distance to the nearest exterior centre is at most
-   ``r + margin * h`` (the ball touches it, up to the grid's quantisation), otherwise *interior*.
-   The distance is read from an exact Euclidean distance transform with trilinear interpolation.
+   that holds a sample is *surface*. Open shells, thin parts and triangle soups splat like any other part.
+3. **Closing of the free space (outside air).** ``r = closing_radius * D``. A *ball centre* is a voxel
+   farther than r from every surface voxel; the ball centres 6-connected to the grid border are flood-filled
+   and the union of their balls is the space a ball of radius r reaches from outside. Openings narrower than
+   ``2 r`` (door seams, missing faces, small holes) let no ball through, so they do not expose what is
+   behind them. That region is then grown through free space by ``pocket_depth * D`` (6-connected steps):
+   shallow pockets a ball cannot enter (the gap between a tyre and its arch, the wedge where a wheel
+   touches the body) are outside air too, while a cabin behind a small hole is exposed only that close to
+   the hole.
+4. **Cavities.** The free space that is not outside air is *enclosed*. An enclosed region counts as a
+   cavity only when a ball of radius ``min_cavity_radius * D`` fits somewhere in it (tested on a 2x coarser
+   grid): the tube of a closed tyre around its rim or the overlap of two intersecting parts is no cabin.
+5. **Classification.** A point is *exterior* when a voxel centre of outside air lies within ``margin``
+   voxels of it, and *interior* when it is not exterior and a cavity voxel centre lies within
+   ``margin + 1`` voxels (exact distances from the point, not from its voxel).
 
-No step looks at how far an interior part is from the shell or how large its cavity is; only the outer
-shell's reachability matters. The limit is resolution: a part closer than about ``margin`` voxels to the
-outer side of the shell (0.5-0.7% of the diagonal at 256 voxels) reads as shell.
+No step measures how far an interior part is from the shell or how cluttered its surroundings are: a thin
+rod in a closed cabin is as interior as a seat. Limits, by construction: a part closer than about
+``margin`` voxels to the outer side of the shell (0.5% of D at 256 voxels) reads as shell, and a cabin
+behind an opening wider than ``2 r`` (a window without glass, an open sunroof) is visible from outside
+and reads as exterior -- raise ``closing_radius`` to count such cabins, at the cost of closing real gaps.
 
-Defaults (:class:`InteriorParams`): resolution 256 voxels along the longest side, closing radius 1% of the
-bbox diagonal, margin 1.75 voxels. Measured accuracy and speed: ``benchmarks/interior.py`` and
-data_manifests/README.md.
+Defaults (:class:`InteriorParams`): 256 voxels along the longest side, r = 2% of D (1% let the balls in
+through the 10-15 cm missing faces of coarse synthetic hulls), pocket depth 3% of D, cavity ball 3% of D,
+margin 1.75 voxels. Measured (benchmarks/interior.py, data_manifests/README.md): per-point accuracy >=
+0.97 on every variant of :mod:`fullformer.synth.variants` and on the glazed synthetic cars, hull-only
+shapes <= 0.015, ~1.8 CPU s for a 50k-face car (0.7 s at resolution 192).
 
 The Blender backend (``blender_scripts/score_interior.py``) carries a numpy-only twin of this algorithm
-(a ``blender`` binary's Python has no scipy); ``tests/test_interior.py`` checks the twin point by point.
-This module is the reference: change the algorithm here and in the twin together.
+(a ``blender`` binary's Python has no scipy): the functions marked below are copied verbatim and
+``tests/test_interior.py`` checks both the copies and the point-by-point agreement. This module is the
+reference: change the algorithm here and re-copy the twin.
 
 Public API::
 
-    InteriorParams(resolution=256, closing_radius=0.01, margin=1.75)
+    InteriorParams(resolution=256, closing_radius=0.02, min_cavity_radius=0.03, pocket_depth=0.03, margin=1.75)
     classify_points(vertices (V,3), faces (F,3), points (N,3), params=None) -> (N,) bool, True = interior
     interior_face_mask(vertices, faces, params=None) -> (F,) bool
     sample_surface_seeded(vertices, faces, n, seed) -> (points (n,3), face index (n,))  (the scorers' sampler)
@@ -70,7 +79,7 @@ class InteriorParams:
     """Parameters of the interior definition (recorded with every score: ``asdict(params)``).
 
     resolution: voxels along the bbox's longest side (>= 32; 256 default).
-    closing_radius: ball radius r as a fraction of the bbox diagonal (0.01 default): openings narrower than
+    closing_radius: ball radius r as a fraction of the bbox diagonal (0.02 default): openings narrower than
         2 r do not expose what is behind them.
     min_cavity_radius: an enclosed cavity counts only when a ball of this radius (fraction of the bbox
         diagonal, 0.03 default) fits in it; smaller pockets (a tyre's tube around its rim, the wedge where a
@@ -82,7 +91,7 @@ class InteriorParams:
     """
 
     resolution: int = 256
-    closing_radius: float = 0.01
+    closing_radius: float = 0.02
     min_cavity_radius: float = 0.03
     pocket_depth: float = 0.03
     margin: float = 1.75

@@ -4,7 +4,9 @@ Inputs (``generated`` and ``reference``): a folder of ``.ply`` / ``.npz`` clouds
 present, else ``points``; when both ``x.ply`` and ``x.npz`` exist, as `fullformer sample` writes them, only
 ``x.npz`` is used), or a preprocessing cache folder (:mod:`fullformer.data.cache`; detected by
 ``<id>.npz`` entries holding ``surface_fps``; their 2048-point farthest-point subsets are used, restricted to
-``split`` from ``splits.json`` when given). Clouds whose point count differs from ``n_points`` are resampled:
+``split`` from ``splits.json`` when given), or one array file (N, P, 3) as other methods write their samples
+(``.npy`` / ``.npz`` / ``.h5``, :func:`fullformer.cloudio.load_cloud_array`; it carries no frame, so the
+frame must be chosen explicitly). Clouds whose point count differs from ``n_points`` are resampled:
 a seeded subsample without replacement when they have more points, all points plus a seeded draw with
 replacement when they have fewer (seed = ``seed`` and the cloud's index in its sorted folder).
 

@@ -141,25 +141,25 @@ def wheels(arches, radius, y_centre, x_centre, width=0.25):
 def _cabin_parts(rng, tight=False, n_rods=12):
     """Seats (closed boxes), dashboard, engine block + bay clutter and thin rods inside arch_body()."""
     parts = []
-    seat_y = 0.75 + (0.0 if tight else 0.1)
-    for sx in (-1, 1):
+    for sx in (-1, 1):  # seats clear the arch roofs (y 0.7) and the roof (y 1.2) by 5 cm
         for z in (1.8, 2.9):
-            parts.append(box((0.5, 0.1, 0.5), (sx * 0.45, seat_y, z)))  # cushion
-            parts.append(box((0.5, 0.45, 0.08), (sx * 0.45, seat_y + 0.27, z + 0.29)))  # back
+            parts.append(box((0.5, 0.1, 0.5), (sx * 0.45, 0.8, z)))  # cushion
+            parts.append(box((0.5, 0.3, 0.08), (sx * 0.45, 1.0, z + 0.29)))  # back
     parts.append(box((1.6, 0.15, 0.3), (0.0, 0.95, 1.55)))  # dashboard
-    parts.append(box((0.8, 0.3, 0.4), (0.0, 0.85, 0.45)))  # engine block under the bonnet
-    for k in range(8):  # a cluttered engine bay: small solids around the block
-        c = rng.uniform((-0.7, 0.75, 0.15), (0.7, 1.05, 0.5))
-        parts.append(box(rng.uniform(0.04, 0.12, 3), c))
+    parts.append(box((0.8, 0.3, 0.35), (0.0, 0.9, 0.375)))  # engine block under the bonnet (z < 0.6)
+    for _ in range(8):  # a cluttered engine bay: small solids around the block, clear of every wall
+        size = rng.uniform(0.04, 0.12, 3)
+        c = rng.uniform((-0.7, 0.45, 0.12) + size / 2, (0.7, 1.1, 0.55) - size / 2)
+        parts.append(box(size, c))
     for _ in range(n_rods):  # steering column, pedals, gear stick, wiring
         p0 = rng.uniform((-0.7, 0.8, 0.9), (0.7, 1.1, 3.3))
         d = rng.normal(size=3)
         p1 = np.clip(p0 + 0.3 * d / np.linalg.norm(d), (-0.8, 0.76, 0.5), (0.8, 1.15, 3.5))
         parts.append(rod(p0, p1, 0.012, sections=8))
-    if tight:  # panels within 1% of the diagonal (4.4 cm) of the roof and the side walls, 2.5 cm gap
-        parts.append(box((1.6, 0.02, 2.6), (0.0, 1.2 - 0.025 - 0.01, 2.0)))
+    if tight:  # panels within 1% of the diagonal (4.5 cm) of the roof and the side walls: 4 cm gap
+        parts.append(box((1.6, 0.02, 2.6), (0.0, 1.2 - 0.04 - 0.01, 2.0)))
         for sx in (-1, 1):
-            parts.append(box((0.02, 0.35, 2.6), (sx * (0.9 - 0.025 - 0.01), 0.95, 2.0)))
+            parts.append(box((0.02, 0.35, 2.6), (sx * (0.9 - 0.04 - 0.01), 0.95, 2.0)))
     return parts
 
 

@@ -4,7 +4,7 @@ seed: 0
 n_cars: 24
 filter_backend: blender
 filter_points: 3000
-filter_min_interior_ratio: 0.08
+filter_min_interior_ratio: 0.03
 workers: 2
 prep_preset: cpu-small
 vqudf_preset: cpu-small

@@ -3,7 +3,7 @@ seed: 0
 n_cars: 80
 filter_backend: blender
 filter_points: 10000
-filter_min_interior_ratio: 0.08
+filter_min_interior_ratio: 0.03
 workers: 2
 prep_preset: cpu-small
 vqudf_preset: cpu-small
