@@ -86,7 +86,10 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
 
     with torch.no_grad():
         z_q = vqudf.decode_indices(sequence_to_grid(torch.as_tensor(codes).reshape(1, -1), vqudf.grid_size).to(dev))
-    points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, extract or {})
+    extract = dict(extract or {})
+    attempts = extract.pop("attempts", 4)
+    points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, extract,
+                                      attempts=attempts)
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
         points = np.zeros((1, 3), np.float32)
     return _fps_subset(points)
@@ -121,9 +124,6 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     from fullformer.data.hulls import hull_tokens_dir
     from fullformer.data.tokens import load_tokens
     from fullformer.generate import generate
-    from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
-    from fullformer.metrics.generation import coverage, mmd
-    from fullformer.metrics.interior import interior_mask
     from fullformer.runs import load_gpt, load_vqudf
     from fullformer.train.completion_task import load_completion
 
@@ -135,11 +135,6 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     ids = [m for m in hull.ids if m in full.ids]
     T = len(ids)
     _log(f"evaluating {T} test hulls x {n_completions} completions, {T} unconditional samples")
-
-    def split(cloud):
-        m = interior_mask(cloud)
-        return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
-
     truth, hulls, recon, comps, unc = [], [], [], [], []
     for t, mid in enumerate(ids):
         car, h = _true_clouds(work / "cache", mid, seed, interior_params)
@@ -152,6 +147,20 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
         _log(f"  hull {t + 1}/{T} done")
     ucodes = generate(gpt, T, seed=seed + 999)
     unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev, extract) for j in range(T)]
+    return score(truth, hulls, recon, comps, unc, n_interior)
+
+
+def score(truth, hulls, recon, comps, unc, n_interior: int = 512) -> dict:
+    """The metrics from clouds: truth / hulls / recon / unc: T clouds (P, 3) each; comps: T lists of clouds."""
+    from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
+    from fullformer.metrics.generation import coverage, mmd
+    from fullformer.metrics.interior import interior_mask
+
+    T, n_completions = len(truth), len(comps[0])
+
+    def split(cloud):
+        m = interior_mask(cloud)
+        return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
 
     tr_split = [split(c) for c in truth]
     co_split = [[split(c) for c in cs] for cs in comps]
@@ -239,6 +248,7 @@ def main(argv=None) -> int:
                     help="THE interior definition's grid (hull inputs and the test hulls)")
     ap.add_argument("--prep-queries", type=int, default=20000, help="UDF queries per sigma (cpu-small: 20000)")
     ap.add_argument("--max-rounds", type=int, default=10, help="cap on extraction rounds per cloud")
+    ap.add_argument("--attempts", type=int, default=2, help="extraction attempts per cloud (top-ups after frame drops)")
     a = ap.parse_args(argv)
 
     import logging
@@ -266,14 +276,14 @@ def main(argv=None) -> int:
         gp = dict(max_steps=4, overrides=quiet + small)
         cp = dict(max_steps=4, overrides=quiet + small + ["model.n_encoder_layer=1"])
         n_comp, n_points, iparams = 2, 1000, InteriorParams(resolution=64)
-        extract = {"max_rounds": 3}
+        extract = {"max_rounds": 2, "attempts": 1}
     else:
         n_cars, prep_over = a.cars, [f"n_boundary_per_sigma={a.prep_queries}"]
         vq = dict(max_minutes=a.vqudf_minutes, overrides=quiet + ["train.max_steps=100000"])
         gp = dict(max_minutes=a.gpt_minutes, overrides=quiet + ["train.max_steps=100000"])
         cp = dict(gp)
         n_comp, n_points, iparams = a.completions, a.points, InteriorParams(resolution=a.interior_resolution)
-        extract = {"max_rounds": a.max_rounds}
+        extract = {"max_rounds": a.max_rounds, "attempts": a.attempts}
     tmp = None
     if a.work is None:
         tmp = tempfile.TemporaryDirectory(prefix="bench_completion_")

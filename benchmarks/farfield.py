@@ -1,6 +1,6 @@
 """VQUDF's far field (issue 19): false-surface rate during training and reconstruction Chamfer on test cars.
 
-    python benchmarks/farfield.py --quick                      # < 60 s: 12 cars, 40 steps, two candidates
+    python benchmarks/farfield.py --quick                      # < 60 s (idle 2 cores): 20 cars, 30 steps, two candidates
     python benchmarks/farfield.py --cars 480 --steps 21000     # the acceptance run (hours on 2 cores)
     python benchmarks/farfield.py --cars 40 --steps 3000 --candidates ndf,uniform10 --out runs/farfield/c40
 
@@ -39,11 +39,13 @@ CANDIDATES = {
     "noclamp": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.01,0.49,0.5]", "loss.clamp=0"],
     "uniform10_noclamp": ["data.uniform_fraction=0.1", "loss.clamp=0"],
 }
+QUICK_PREP = ["n_boundary_per_sigma=2000", "n_uniform=4000", "n_surface_points=4000"]  # --quick: lighter prep
 FAR_LIMIT = 0.003     # acceptance: false-surface rate of far queries after the first 10% of training
 CD_LIMIT = 1.5e-3     # acceptance: reconstruction Chamfer on test cars (frame units^2)
 
 
-def build_cache(root: Path, n_cars: int, seed: int, progress: bool, reuse: bool = False) -> dict:
+def build_cache(root: Path, n_cars: int, seed: int, progress: bool, reuse: bool = False,
+                prep_overrides=None) -> dict:
     """Synthetic cars -> interior cars -> split -> cpu-small cache under ``root``; returns the split ids."""
     from curation.split import split_ids
     from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
@@ -66,7 +68,7 @@ def build_cache(root: Path, n_cars: int, seed: int, progress: bool, reuse: bool 
     splits = split_ids(sorted(paths), seed=seed)
     cache = root / "cache"
     cache.mkdir(parents=True, exist_ok=True)
-    prep = load_prep_config("cpu-small")
+    prep = load_prep_config("cpu-small", overrides=prep_overrides)
     tag = preset_tag(prep)
     t0 = time.time()
     made = 0
@@ -167,10 +169,10 @@ def main():
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
     ap.add_argument("--no-train", action="store_true",
                     help="no training: evaluate the candidates' existing runs at their last checkpoint")
-    ap.add_argument("--quick", action="store_true", help="12 cars, 40 steps, 1 car reconstructed (< 60 s)")
+    ap.add_argument("--quick", action="store_true", help="20 cars, 30 steps, 1 car reconstructed (< 60 s on idle cores)")
     args = ap.parse_args()
     if args.quick:
-        args.cars, args.steps, args.test_cars, args.recon_points, args.extract_rounds = 12, 40, 1, 4000, 4
+        args.cars, args.steps, args.test_cars, args.recon_points, args.extract_rounds = 20, 30, 1, 4000, 4
         args.extra = args.extra + ["data.val_far_points=4000", "train.batch_size=2"]
         if args.out == "runs/farfield":
             args.out = "runs/farfield/quick"
@@ -180,7 +182,8 @@ def main():
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("fullformer").setLevel(logging.WARNING)  # the loop logs every epoch at INFO
     out = Path(args.out)
-    data = build_cache(out, args.cars, args.seed, progress=False, reuse=args.no_train)
+    data = build_cache(out, args.cars, args.seed, progress=False, reuse=args.no_train,
+                       prep_overrides=QUICK_PREP if args.quick else None)
     val_every = args.val_every or max(args.steps // 20, 10)
     # tiny sets (--quick) may have an empty test split: reconstruct val cars then (the header says which)
     recon_split = "test" if data["splits"]["test"] else "val"

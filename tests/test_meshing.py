@@ -94,9 +94,9 @@ def test_cloud_baselines_and_written_file(tmp_path):
     from fullformer.meshio import load_mesh
 
     sphere = trimesh.creation.icosphere(3, radius=0.35)
-    pts = sample_surface(sphere.vertices, sphere.faces, 5_000, np.random.default_rng(0))
+    pts = sample_surface(sphere.vertices, sphere.faces, 3_000, np.random.default_rng(0))
     bpa = mesh_from_cloud(pts, "bpa")
-    poisson = mesh_from_cloud(pts, "poisson", poisson_depth=6)
+    poisson = mesh_from_cloud(pts, "poisson", poisson_depth=5)
     for name, m in (("bpa", bpa), ("poisson", poisson)):
         q = mesh_quality(m, sphere, 10_000)
         assert q["chamfer_l2"] < 5e-5 and q["fscore@0.01"] > 0.95, (name, q)

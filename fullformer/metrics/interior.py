@@ -12,17 +12,23 @@ Method (visibility on a splat of the cloud; no mesh needed):
    without meeting an occupied voxel.
 3. A point is **interior** when the fraction of escaping rays from its voxel is at most ``escape_threshold``.
 
-Why visibility and not a flood fill or a 6-axis ray test: ShapeNet-style cars often have open windows. A
-flood fill leaks through them and a test that needs all 6 axis rays to hit fails for seats seen through a side
-window, while the *fraction* of directions that escape stays small for cabin parts (the window openings
-subtend a small solid angle) and is large (about half the sphere) for outer-shell points. Validated on the
-synthetic cars of :mod:`fullformer.synth` (glazed and open windows) in tests/test_metrics.py; measured on
-8 cars x 2048 area-weighted samples (4 glazed, 4 open) with the defaults (48^3, dilate 1, 64 directions,
-interior = no ray escapes): per-point accuracy 0.89-0.94 (glazed) / 0.83-0.90 (open); recall of interior
-points 0.81-0.95 (glazed) / 0.61-0.81 (open: seats seen through a window opening count as exterior); per-cloud
-interior fraction within 0.06 of the generator's interior_area_fraction. Hull-only cars get 0.05-0.07
-(wheels inside deep wheel arches count as interior) -- so compare interior fractions between sets rather
-than reading them as absolute.
+Why visibility and not the mesh definition (:mod:`fullformer.geometry.interior`, closing + flood fill):
+a generated cloud has no surface, only ~2048 samples, so its splat must be dilated to be closed at all
+and a closing of that splat would swallow thin cabin parts. The fraction of escaping directions stays
+small for cabin parts behind window openings (they subtend a small solid angle) and is large for
+outer-shell points. The two algorithms differ, so they share no code beyond the frame convention;
+the mesh definition is the one that decides datasets, this one only compares clouds.
+
+Measured on the mesh definition's variants (fullformer/synth/variants.py) and synthetic cars, 2048
+area-weighted samples, defaults (48^3, dilate 1, 64 directions, interior = no ray escapes), per-point
+accuracy / interior fraction vs truth (2026-12-16): closed skin with 250 thin rods 0.994 (0.430 vs 0.436),
+floating parts 0.998, cabin in an arch body 0.911 (0.215 vs 0.206), thin rods in a box 0.891 (0.227 vs
+0.336), holed / slit shells 0.94, bulky solids near walls 0.946, parts within 1% of the shell 0.78 (0.22
+vs 0.39), double-walled shell 0.59 (the inner wall, 1.5% inside, reads as shell), hull with wheels in
+deep arches 0.939 (0.061 vs 0), wheels touching 0.979 (0.021); synthetic cars: glazed cabins 0.93-0.94
+(fraction within 0.05), open windows 0.86-0.87, hull-only 0.92-0.94 (0.06-0.08). So it under-counts
+interiors that hug the shell and over-counts hulls by ~0.07: compare interior fractions between sets
+rather than reading them as absolute.
 """
 from __future__ import annotations
 
