@@ -118,7 +118,7 @@ def _fixed(points, n, seed):
 
 
 def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, interior_params, n_interior: int = 512,
-             extract: dict | None = None) -> dict:
+             extract: dict | None = None, max_hulls: int = 0) -> dict:
     import torch
 
     from fullformer.data.hulls import hull_tokens_dir
@@ -132,7 +132,7 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     gpt, _, _ = load_gpt(work / "gpt", dev)
     full = load_tokens(work / "tokens", splits=("test",))["test"]
     hull = load_tokens(hull_tokens_dir(work / "tokens"), splits=("test",))["test"]
-    ids = [m for m in hull.ids if m in full.ids]
+    ids = [m for m in hull.ids if m in full.ids][:max_hulls or None]
     T = len(ids)
     _log(f"evaluating {T} test hulls x {n_completions} completions, {T} unconditional samples")
     truth, hulls, recon, comps, unc = [], [], [], [], []
@@ -248,6 +248,7 @@ def main(argv=None) -> int:
                     help="THE interior definition's grid (hull inputs and the test hulls)")
     ap.add_argument("--prep-queries", type=int, default=20000, help="UDF queries per sigma (cpu-small: 20000)")
     ap.add_argument("--max-rounds", type=int, default=10, help="cap on extraction rounds per cloud")
+    ap.add_argument("--test-hulls", type=int, default=0, help="evaluate only the first N test hulls (0: all)")
     ap.add_argument("--attempts", type=int, default=2, help="extraction attempts per cloud (top-ups after frame drops)")
     a = ap.parse_args(argv)
 
@@ -319,7 +320,8 @@ def main(argv=None) -> int:
     stage("train gpt", (work / "gpt" / "checkpoints" / "last.pt").is_file(),
           lambda: train_transformer("cpu-small", work / "tokens", work / "gpt", **gp))
     res = {}
-    stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract)))
+    stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract,
+                                                             max_hulls=a.test_hulls)))
     res.update(cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
                work=str(work), device=str(dev))
     for run in ("vqudf", "completion", "gpt"):

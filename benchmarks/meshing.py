@@ -74,13 +74,14 @@ def _failed(setting, car, method, res, exc, seconds):
             "mb": math.nan}
 
 
-def bench_setting(setting, shapes, resolutions, depths, cloud_fn, udf_fn_of, n_samples, udf_kwargs_of):
+def bench_setting(setting, shapes, resolutions, depths, cloud_fn, udf_fn_of, n_samples, udf_kwargs_of,
+                  methods=("udf", "bpa", "poisson")):
     from fullformer.mesh import NoSurfaceError, mesh_from_cloud, mesh_from_udf
 
     rows = []
     for c, (gt, labels, key) in enumerate(shapes):
         udf_fn = udf_fn_of(key)
-        for r in resolutions:
+        for r in resolutions if "udf" in methods else []:
             t = time.perf_counter()
             try:
                 mesh, s, mb = _timed(lambda: mesh_from_udf(udf_fn, r, **udf_kwargs_of(key, r)))
@@ -88,7 +89,7 @@ def bench_setting(setting, shapes, resolutions, depths, cloud_fn, udf_fn_of, n_s
             except NoSurfaceError as exc:
                 rows.append(_failed(setting, c, "udf", r, exc, time.perf_counter() - t))
         cloud, cloud_s = cloud_fn(key)
-        for method, params in [("bpa", [None])] + [("poisson", depths)]:
+        for method, params in [(m, [None] if m == "bpa" else depths) for m in methods if m != "udf"]:
             for d in params:
                 t = time.perf_counter()
                 try:
@@ -135,6 +136,7 @@ def main():
     ap.add_argument("--steps", type=int, default=300, help="training steps of the VQUDF trained here")
     ap.add_argument("--no-pipeline", action="store_true", help="skip the VQUDF setting")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--methods", nargs="+", default=["udf", "bpa", "poisson"], choices=["udf", "bpa", "poisson"])
     args = ap.parse_args()
     if args.quick:
         args.cars, args.faces, args.resolutions, args.depths = 1, 8000, [64], [6]
@@ -167,7 +169,8 @@ def main():
         return sample_surface(gt.vertices, gt.faces, args.cloud, np.random.default_rng(1)), time.perf_counter() - t
 
     rows = bench_setting("exact", shapes, args.resolutions, args.depths, exact_cloud,
-                         lambda gt: mesh_udf_fn(gt.vertices, gt.faces), args.samples, lambda key, r: {})
+                         lambda gt: mesh_udf_fn(gt.vertices, gt.faces), args.samples, lambda key, r: {},
+                         args.methods)
 
     # --- trained VQUDF -----------------------------------------------------------------------------------
     if not args.no_pipeline:
@@ -227,7 +230,7 @@ def bench_pipeline(args, cars, work: Path):
         shapes.append((gt, m.interior_face_mask(), i))
     return bench_setting("vqudf", shapes, args.resolutions, args.depths, lambda i: (fields[i][1], fields[i][2]),
                          lambda i: fields[i][0], args.samples,
-                         lambda i, r: {"udf_offset": fields[i][3], "device": dev})
+                         lambda i, r: {"udf_offset": fields[i][3], "device": dev}, args.methods)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ full size takes too long); the full-size run is the default.
 
     python benchmarks/metrics.py                                  # 500 x 500 x 2048 on CPU (2 threads)
     python benchmarks/metrics.py --fast-subset 64                 # quick, extrapolated
-    python benchmarks/metrics.py --quick                          # 48 x 48 x 2048, 2 dense pairs (< 60 s)
+    python benchmarks/metrics.py --quick                          # 16 x 16 x 1024, 2 dense pairs (< 60 s)
     python benchmarks/metrics.py --device cuda                    # GPU (torch backend)
 """
 from __future__ import annotations
@@ -88,10 +88,10 @@ def main():
     ap.add_argument("--fast-subset", type=int, default=None,
                     help="time the fast path on N x N and extrapolate (labelled) instead of the full size")
     ap.add_argument("--json", default=None, help="also write the numbers to this file")
-    ap.add_argument("--quick", action="store_true", help="48 x 48 clouds, 2 dense pairs")
+    ap.add_argument("--quick", action="store_true", help="16 x 16 clouds of 1024 points, 2 dense pairs")
     args = ap.parse_args()
     if args.quick:
-        args.gen, args.ref, args.dense_pairs = 48, 48, 2
+        args.gen, args.ref, args.points, args.dense_pairs = 16, 16, 1024, 2
 
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import torch

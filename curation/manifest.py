@@ -265,7 +265,7 @@ python {v.get('python')}, numpy {v.get('numpy')}, open3d {v.get('open3d')}, bpy 
 fullformer {v.get('fullformer')} (git {v.get('git_commit')}).
 
 ## Known limits
-- Open windows let rays from cabin parts escape, which lowers their ratio (see data_manifests/README.md).
+- A cabin behind an opening wider than 2 x closing radius (glass-less windows) counts as outside (data_manifests/README.md).
 - The ratio measures surface area inside the shell, not the number or kind of interior parts.
 """
 

@@ -2,8 +2,8 @@
 
 :func:`mesh_from_udf` -- direct meshing of a UDF in the spirit of MeshUDF (Guillard et al., ECCV 2022;
 REFERENCE.md section 7). A UDF has no inside/outside, so marching cubes cannot run on it as it is. Per grid
-cell a *pseudo-sign* is recovered from the UDF gradients at its 8 corners: the corner nearest the surface is
-the reference (sign +); a corner whose gradient points against the reference's (``g_ref . g_i < 0``) lies
+cell a *pseudo-sign* is recovered from the UDF gradients at its 8 corners: the corner nearest the surface
+(with a gradient) is the reference (sign +); a corner whose gradient points against the reference's (``g_ref . g_i < 0``) lies
 on the other side of the surface (sign -). Marching cubes (scikit-image, Lewiner) then runs on every cell
 with its own signs -- cells are laid out as separate 2x2x2 blocks of one volume and the library's mask keeps
 only the real cells -- so open surfaces (a sheet, a seat back, a windscreen) stay single open sheets instead
@@ -12,7 +12,9 @@ of the double walls a ``|f| = eps`` iso-surface would give. Steps:
 1. coarse-to-fine: blocks of ``coarse_factor``^3 cells are tested at their centres (no gradients): a UDF is
    1-Lipschitz, so a block the surface crosses has its centre within half a block diagonal of it (x ``band``
    for learned fields). Kept blocks split into 8 children, down to single cells. At 128^3 on a car with
-   interior this evaluates ~0.1M centres and ~0.15M corner nodes instead of the 2.1M nodes of the grid.
+   interior this evaluated 0.27M centres (first blocks of 4 cells) and 0.15M corner nodes with gradients,
+   instead of 2.1M nodes with gradients for the whole grid. The grid is shifted by ``GRID_SHIFT`` (~1% of a
+   cell) so that faces lying on node planes do not fall on UDF zeros without gradient.
 2. fine level: the field and its autograd gradient at the nodes of those cells, in chunks of ``chunk``
    points (bounds memory: ~ chunk x the callable's per-point memory);
 3. per-cell pseudo-signs and marching cubes on the cells with a sign change;

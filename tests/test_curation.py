@@ -174,7 +174,7 @@ def test_resume_scores_only_missing_models_and_checks_parameters(tmp_path):
         run_filter(root, out, backend="open3d", n_points=400, progress=False, interior=FAST)
     with pytest.raises(ValueError, match="closing_radius"):
         run_filter(root, out, backend="open3d", n_points=300, progress=False,
-                   interior=InteriorParams(resolution=64, closing_radius=0.02))
+                   interior=InteriorParams(resolution=64, closing_radius=0.03))
     # a folder scored by the old ray rule (no method recorded) is never resumed with the new one
     meta = json.loads((out / "curation.json").read_text())
     meta["scoring"] = {k: v for k, v in meta["scoring"].items() if k not in ("method", "resolution")}

@@ -95,17 +95,26 @@ def test_cloud_baselines_and_written_file(tmp_path):
 
     sphere = trimesh.creation.icosphere(3, radius=0.35)
     pts = sample_surface(sphere.vertices, sphere.faces, 3_000, np.random.default_rng(0))
-    bpa = mesh_from_cloud(pts, "bpa")
-    poisson = mesh_from_cloud(pts, "poisson", poisson_depth=5)
-    for name, m in (("bpa", bpa), ("poisson", poisson)):
-        q = mesh_quality(m, sphere, 10_000)
-        assert q["chamfer_l2"] < 5e-5 and q["fscore@0.01"] > 0.95, (name, q)
+    q = mesh_quality(mesh_from_cloud(pts, "bpa"), sphere, 10_000)
+    assert q["chamfer_l2"] < 5e-5 and q["fscore@0.01"] > 0.95, q
     with pytest.raises(ValueError, match="method"):
         mesh_from_cloud(pts, "marching")
     out = tmp_path / "s.mesh.ply"
     rec = mesh_to_file(out, "udf", udf_fn=mesh_udf_fn(sphere.vertices, sphere.faces), resolution=32)
     back = load_mesh(out)
     assert len(back.faces) == rec["faces"] > 0 and out.with_suffix(".png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_poisson_baseline_is_closed():
+    # slow: pymeshlab's screened Poisson took minutes on a loaded 2-core machine even for 3k points
+    from fullformer.geometry.sampling import sample_surface
+
+    sphere = trimesh.creation.icosphere(3, radius=0.35)
+    pts = sample_surface(sphere.vertices, sphere.faces, 3_000, np.random.default_rng(0))
+    mesh = mesh_from_cloud(pts, "poisson", poisson_depth=5)
+    q = mesh_quality(mesh, sphere, 10_000)
+    assert q["chamfer_l2"] < 5e-5 and q["fscore@0.01"] > 0.95 and q["boundary_edges"] == 0, q
 
 
 @pytest.mark.slow
@@ -145,4 +154,4 @@ def test_reconstruct_cli_writes_the_mesh_next_to_the_cloud(synth_root, synth_lab
         np.testing.assert_allclose(hi, src.bounds[1], atol=0.06)
 
 
-MESH_CLI_STEPS = 150  # one car: the field has a surface after ~100 steps (extraction finds no points before)
+MESH_CLI_STEPS = 120  # one car: the field has a surface after ~100 steps (extraction finds no points before)
