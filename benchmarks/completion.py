@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 SYNSET = "02958343"
+EMPTY_CLOUDS: list = []  # (what, index) of decoded fields without an extractable surface (stand-in point used)
 
 
 def _log(msg: str) -> None:
@@ -91,6 +92,7 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
     points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, extract,
                                       attempts=attempts)
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
+        EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)
     return _fps_subset(points)
 
@@ -322,7 +324,7 @@ def main(argv=None) -> int:
     res = {}
     stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract,
                                                              max_hulls=a.test_hulls)))
-    res.update(cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
+    res.update(empty_clouds=len(EMPTY_CLOUDS), cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
                work=str(work), device=str(dev))
     for run in ("vqudf", "completion", "gpt"):
         p = work / run / "summary.json"
@@ -337,6 +339,9 @@ def main(argv=None) -> int:
     print(f"stage seconds: {timings}")
     print(f"goals: hull CD within 1.5x VQUDF's: {res['goal_hull_within_1.5x']}; interior MMD below both lines: "
           f"{res['goal_interior_mmd_below_both_lines']}")
+    if EMPTY_CLOUDS:
+        print(f"WARNING: {len(EMPTY_CLOUDS)} decoded clouds had no extractable surface (a stand-in point was used): "
+              "the VQUDF / transformers are too little trained for these numbers to mean anything")
     if tmp is not None:
         tmp.cleanup()
     return 0

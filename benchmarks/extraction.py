@@ -82,7 +82,7 @@ def measure(name, udf_fn, truth, surface, occ, method: str, n_points: int, n_see
 
     stats: dict = {}
     t = time.perf_counter()
-    kw = dict(guard=ExtractionGuard(occupancy=occ)) if method == "default" else {}
+    kw = {"guard": ExtractionGuard(occupancy=occ)} if method == "default" else {}
     pts = dense_point_cloud(udf_fn, n_points=n_points, batch_size=50_000, seed=0, method=method, stats=stats,
                             n_seeds=n_seeds, max_rounds=20, **kw)
     seconds = time.perf_counter() - t

@@ -55,7 +55,7 @@ def build_cache(root: Path, n_cars: int, seed: int, progress: bool, reuse: bool 
 
     shapes = root / "shapenet"
     labels = shapes / "synth_labels.csv"
-    if not labels.exists() or sum(1 for _ in open(labels)) - 1 != n_cars:
+    if not labels.exists() or len(labels.read_text().splitlines()) - 1 != n_cars:
         write_synthetic_shapenet(shapes, n_cars=n_cars, seed=seed, progress=progress)
     with open(labels) as fh:
         rows = [r for r in csv.DictReader(fh) if r["family"] == "car" and r["has_interior"] == "1"]
@@ -146,7 +146,7 @@ def print_table(rows: list[dict], header: dict) -> None:
         print(f"{r['candidate']:<18} {r['steps']:>6} {r['train_s']:>8.1f} {_fmt(r['far_max_after_10pct'], '11.4%')} "
               f"{_fmt(r['far_last'], '9.4%')} {_fmt(r['far_share_last'], '9.2%')} {_fmt(r['cd_median'], '10.2e')} "
               f"{_fmt(r['cd_max'], '10.2e')} {_fmt(r['recon_far_rate_max'], '8.3%')} {r['recon_guard_dropped']:>8} "
-              f"{str(r['pass']):>5}")
+              f"{r['pass']!s:>5}")
     for r in rows:
         print(f"{r['candidate']}: far_false_rate per validation: " +
               ", ".join(f"{s}:{x:.3%}" for s, x, _ in r["far_series"]))

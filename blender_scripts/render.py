@@ -23,7 +23,6 @@ RESULT.json: {"seconds": {"build", "render"}, "blender_version", "engine", "view
 import argparse
 import json
 import math
-import os
 import sys
 import time
 

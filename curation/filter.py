@@ -36,7 +36,7 @@ logger = logging.getLogger(__name__)
 INTERIOR_KEYS = ("resolution", "closing_radius", "pocket_depth", "min_cavity_radius", "margin")
 
 # Default threshold (data_manifests/README.md, "Choosing the parameters"): with the geometric definition,
-# hull-only cars score 0.00-0.01 (benchmarks/interior.py) and cars with a closed cabin 0.09 and up, so 0.03
+# hull-only cars score 0.00-0.015 (benchmarks/interior.py) and cars with a closed cabin 0.099 and up, so 0.03
 # sits in the empty gap without depending on how detailed a cabin is.
 DEFAULT_MIN_INTERIOR_RATIO = 0.03
 BACKENDS = ("blender", "open3d")

@@ -17,7 +17,7 @@ All distances are frame units (:mod:`fullformer.frame`). Validation (``train/vqu
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch

@@ -11,12 +11,19 @@ import pytest
 import torch
 import trimesh
 
-from fullformer.data.cache import CacheError, entry_path, entry_status, load_entry, save_entry
+from fullformer.data.cache import (
+    CacheError,
+    entry_path,
+    entry_status,
+    load_entry,
+    save_entry,
+)
 from fullformer.data.preprocess import PrepConfig, preprocess_mesh
 from fullformer.extract import ExtractionGuard, dense_point_cloud
 from fullformer.farfield import evaluate_far_field, far_field_stats
 
-SMALL = dict(n_input_points=500, voxel_resolution=16, n_boundary_per_sigma=50, n_surface_points=200, n_fps=64)
+SMALL = {"n_input_points": 500, "voxel_resolution": 16, "n_boundary_per_sigma": 50, "n_surface_points": 200,
+         "n_fps": 64}
 
 
 def _box_udf(p: np.ndarray, half: np.ndarray) -> np.ndarray:

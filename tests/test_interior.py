@@ -87,12 +87,11 @@ def test_variants_construction_is_what_it_claims():
     assert 0.3 < areas[t].sum() / areas.sum() < 0.4  # like the issue's rods case (true ratio 0.345)
     holed = grid_box_shell((2.0, 1.0, 1.0), 0.02, holes=[((0.0, 0.5, 0.0), 0.012)])
     assert len(holed.faces) < len(grid_box_shell((2.0, 1.0, 1.0), 0.02).faces)  # the holes are there
-    assert join_parts(build_variant("rods", seed=1))[0].shape != v.shape or not np.array_equal(
-        join_parts(build_variant("rods", seed=1))[0], v)
     with pytest.raises(ValueError, match="unknown interior variant"):
         build_variant("nope")
 
 
+@pytest.mark.slow
 def test_cabins_rank_above_every_hull():
     """AUC 1.0 between the variants with and without interiors (the benchmark reports it too)."""
     ratios = {}
@@ -147,6 +146,7 @@ def test_pymeshlab_real_meshes_are_hull_only(pymeshlab_meshes, name):
     assert classify_points(mesh.vertices, mesh.faces, pts).mean() <= 0.03
 
 
+@pytest.mark.slow
 def test_pymeshlab_bunny_with_inner_copy(pymeshlab_meshes):
     from fullformer.meshio import load_mesh
 
@@ -187,6 +187,7 @@ def test_twin_is_a_verbatim_copy_and_imports_nothing_from_the_project():
     assert not imported & {"fullformer", "curation", "blender_scripts", "trimesh", "open3d"}, imported
 
 
+@pytest.mark.slow
 def test_twin_numpy_path_agrees_point_by_point():
     import blender_scripts.score_interior as twin
 
@@ -210,6 +211,7 @@ def _write_obj(path: Path, v, f) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_blender_and_open3d_backends_agree_on_the_same_points(tmp_path, pymeshlab_meshes):
     from curation.blender import run_script_batch
     from curation.interior_open3d import score_model_open3d

@@ -148,10 +148,9 @@ def test_reconstruct_cli_writes_the_mesh_next_to_the_cloud(synth_root, synth_lab
         assert mesh_file.is_file() and (tmp_path / f"rec_{method}.mesh.png").is_file(), res.output
         mesh = load_mesh(mesh_file)
         assert len(mesh.faces) > 1000, (method, len(mesh.faces))
-        # written in the input's (source) frame, like the cloud: robust bbox against the source mesh
-        lo, hi = np.percentile(mesh.vertices, 1, axis=0), np.percentile(mesh.vertices, 99, axis=0)
-        np.testing.assert_allclose(lo, src.bounds[0], atol=0.06)
-        np.testing.assert_allclose(hi, src.bounds[1], atol=0.06)
+        # written in the input's (source) frame, like the cloud: its bbox matches the source mesh's (vertex
+        # percentiles are not used: marching-cubes / ball-pivoting vertex density is far from uniform)
+        np.testing.assert_allclose(mesh.bounds, src.bounds, atol=0.06)
 
 
 MESH_CLI_STEPS = 120  # one car: the field has a surface after ~100 steps (extraction finds no points before)

@@ -408,3 +408,19 @@ def test_reconstruct_with_an_undertrained_model_says_no_surface_was_found(synth_
                                     "--out", str(out), "--points", "200"])
     assert res.exit_code == 1, res.output
     assert "no surface found" in res.output and str(target) in res.output, res.output
+
+
+def test_checkpoint_written_before_the_change_still_loads(tmp_path):
+    """Format-1 files kept numpy's RNG state as a tuple with an array: its few numpy types are allow-listed."""
+    import random
+
+    from fullformer.train.checkpoint import load_checkpoint, set_rng_state
+
+    path = tmp_path / "old.pt"
+    torch.save({"format": "fullformer-checkpoint", "format_version": 1, "kind": "t", "model": {},
+                "rng": {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+                        "cuda": None}}, path)
+    expected = np.random.normal()
+    ckpt = load_checkpoint(path, kind="t")
+    set_rng_state(ckpt["rng"])
+    assert np.random.normal() == expected

@@ -106,7 +106,7 @@ def test_same_seed_identical_bytes_different_seed_differs(tmp_path):
     a, b, c = (all_files(tmp_path / x) for x in "abc")
     assert s1["cars"] == 3 and s1["planes"] == 1 and s1["chairs"] == 1 and s1["seconds"] >= 0
     assert Path(s1["labels_csv"]) == tmp_path / "a" / "synth_labels.csv"
-    assert len(a) == 3 * 5 + 1  # obj + mtl + json per model, + csv
+    assert len(a) == 4 * 5 + 1  # obj + mtl + json + truth.json per model, + csv
     assert a == b
     objs_a = sorted(v for k, v in a.items() if k.endswith(".obj"))
     objs_c = sorted(v for k, v in c.items() if k.endswith(".obj"))
@@ -282,3 +282,16 @@ def test_planes_and_chairs():
     assert "chair_seat" in names and sum(n.startswith("leg_") for n in names) == 4 and "arm_left" in names
     names = make_airplane(np.random.default_rng(0), variant="airliner").part_names
     assert {"fuselage", "wing_left", "wing_right"} <= set(names)
+
+
+def test_truth_file_matches_the_obj_groups(synth_root, synth_labels):
+    """model_normalized.truth.json: per face of the OBJ, in file order, interior by construction."""
+    from fullformer.synth.writer import read_face_truth
+
+    for row in synth_labels:
+        V, F, groups, _, _ = parse_obj(obj_path(synth_root, row))
+        truth = read_face_truth(obj_path(synth_root, row))
+        assert len(truth) == len(F)
+        assert np.array_equal(truth, interior_mask(groups, row["family"]))
+    with pytest.raises(FileNotFoundError, match="truth"):
+        read_face_truth(synth_root / "nope" / "model_normalized.obj")

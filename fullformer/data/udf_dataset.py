@@ -27,7 +27,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .cache import CACHE_KEYS, SCHEMA_VERSION, CacheError, entry_path, load_entry, read_splits, unpack_voxels
+from .cache import (
+    CACHE_KEYS,
+    SCHEMA_VERSION,
+    CacheError,
+    entry_path,
+    load_entry,
+    read_splits,
+    unpack_voxels,
+)
 
 logger = logging.getLogger(__name__)
 

@@ -138,13 +138,19 @@ def save_checkpoint(path, *, kind: str, model, optimizer=None, scaler=None, step
     return path
 
 
+_NUMPY_RNG_TYPES = [np.core.multiarray._reconstruct, np.ndarray, np.dtype, type(np.dtype(np.uint32))]
+
+
 def load_checkpoint(path, map_location="cpu", kind: str | None = None) -> dict:
     """Read and check a checkpoint (a ``.pt`` path or a run folder). ``kind`` (e.g. "vqudf") is enforced."""
     path = resolve_checkpoint(path)
     try:
         # weights_only=True: shared runs are loaded too, and a full unpickle would run any code a .pt holds.
         # Our payload is tensors, numbers, strings, lists and dicts only (see rng_state), which it accepts.
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        # Format-1 files written before RNG states became lists hold numpy's state as an array: allow-list
+        # exactly the numpy types that rebuilds (data only, no callable with side effects).
+        with torch.serialization.safe_globals(_NUMPY_RNG_TYPES):
+            ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
         found = re.search(r"GLOBAL (\S+)", str(exc))
         what = f" ({found.group(1)})" if found else ""
