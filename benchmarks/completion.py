@@ -83,7 +83,8 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
 
     from fullformer.data.tokens import sequence_to_grid
     from fullformer.extract import dense_point_cloud, vqudf_udf_fn
-    from fullformer.sample import _extract_inside_frame, _fps_subset
+    from fullformer.geometry.sampling import fps_subset
+    from fullformer.sample import N_FPS, _extract_inside_frame
 
     with torch.no_grad():
         z_q = vqudf.decode_indices(sequence_to_grid(torch.as_tensor(codes).reshape(1, -1), vqudf.grid_size).to(dev))
@@ -94,7 +95,7 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
         EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)
-    return _fps_subset(points)
+    return fps_subset(points, N_FPS).astype(np.float32)
 
 
 def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
@@ -335,7 +336,7 @@ def main(argv=None) -> int:
     print(f"\ncompletion benchmark: {n_cars} synthetic cars with cabins, {res['n_test_hulls']} test hulls x "
           f"{n_comp} completions, device {dev}, {res['total_seconds']} s\n")
     print(format_table(res))
-    print(f"\ntraining: " + "; ".join(f"{k}: {v}" for k, v in res.items() if k.endswith("_training")))
+    print("\ntraining: " + "; ".join(f"{k}: {v}" for k, v in res.items() if k.endswith("_training")))
     print(f"stage seconds: {timings}")
     print(f"goals: hull CD within 1.5x VQUDF's: {res['goal_hull_within_1.5x']}; interior MMD below both lines: "
           f"{res['goal_interior_mmd_below_both_lines']}")

@@ -179,12 +179,12 @@ def main():
     p.add_argument("--vqudf-steps", type=int, default=30, help="steps of the quick VQUDF (no --vqudf given)")
     p.add_argument("--skip-tokens", action="store_true", help="only the end-to-end timing")
     p.add_argument("--json", default=None, help="also write the results to this file")
-    p.add_argument("--quick", action="store_true", help="K = 8 (512 tokens), batch 2, one 5000-point shape "
+    p.add_argument("--quick", action="store_true", help="K = 8 (512 tokens), batch 2, one 1000-point shape "
                                                         "after 3 VQUDF steps: the same tables in < 1 minute")
     args = p.parse_args()
     grid_size = 16
     if args.quick:
-        grid_size, args.batch, args.shapes, args.points, args.vqudf_steps = 8, 2, 1, 5000, 3
+        grid_size, args.batch, args.shapes, args.points, args.vqudf_steps = 8, 2, 1, 1000, 3
     from fullformer.device import amp_dtype, select_device
 
     device = select_device(args.device)

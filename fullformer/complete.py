@@ -27,11 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from .fileio import atomic_path, write_json_atomic
+from .geometry.sampling import EVAL_CLOUD_POINTS
 
 logger = logging.getLogger(__name__)
 
 SUMMARY_FILE = "completion.json"
-N_EVAL = 2048
+N_EVAL = EVAL_CLOUD_POINTS
 DEFAULT_INPUT_POINTS = 3000
 
 
@@ -118,7 +119,8 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
     from .provenance import provenance
     from .render import render_side_by_side
     from .runs import load_vqudf
-    from .sample import _extract_inside_frame, _fps_subset, check_compatible
+    from .geometry.sampling import fps_subset
+    from .sample import N_FPS, _extract_inside_frame, check_compatible
     from .train.checkpoint import load_checkpoint, resolve_checkpoint
     from .train.completion_task import load_completion
 
@@ -143,8 +145,8 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         z_q_hull, hull_idx, _, _ = vqudf.quantize(vqudf.encode(x))
     hull_codes = grid_to_sequence(hull_idx)  # (1, K^3)
     if hull_points is None:  # a stored hull input only: its own decoding stands in for the hull surface
-        hull_points = _fps_subset(dense_point_cloud(vqudf_udf_fn(vqudf, z_q_hull), n_points=4 * N_EVAL, seed=seed,
-                                                    device=dev, **(extract_options or {})))
+        hull_points = fps_subset(dense_point_cloud(vqudf_udf_fn(vqudf, z_q_hull), n_points=4 * N_EVAL, seed=seed,
+                                                    device=dev, **(extract_options or {})), N_FPS).astype(np.float32)
     bound = model.bind(hull_codes.to(dev))
     codes, stats = generate(bound, n, seed=seed, settings=settings, batch_size=batch_size, return_stats=True,
                             amp=amp_dtype(dev, amp), progress=progress)
@@ -159,7 +161,7 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
             z_q = vqudf.decode_indices(sequence_to_grid(codes[i:i + 1], vqudf.grid_size).to(dev))
         points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev,
                                           extract_options or {})
-        fps = _fps_subset(points)
+        fps = fps_subset(points, N_FPS).astype(np.float32)
         interior = interior_mask(fps) if len(fps) else np.zeros(0, bool)
         scores = hull_scores(fps, hull_points, interior)
         tokens = codes[i].numpy().astype(np.int32)

@@ -20,6 +20,7 @@ from typing import Callable, ClassVar
 
 from .config import config_to_dict, load_config, settings_changes
 from .fileio import write_json_atomic, write_text_atomic
+from .geometry.sampling import EVAL_CLOUD_POINTS
 from .provenance import provenance
 
 logger = logging.getLogger(__name__)
@@ -34,7 +35,7 @@ class DemoConfig:
     n_cars: int = 80
     filter_backend: str = "blender"  # blender | open3d
     filter_points: int = 10000
-    filter_min_interior_ratio: float = 0.08
+    filter_min_interior_ratio: float = 0.03  # geometric rule: hulls score <= 0.03 (data_manifests/README.md)
     workers: int = 2
     prep_preset: str = "cpu-small"
     vqudf_preset: str = "cpu-small"
@@ -49,8 +50,11 @@ class DemoConfig:
     n_samples: int = 8
     sample_points: int = 20000
     extract_max_rounds: int = 20  # caps extraction on a barely trained field (short runs)
-    eval_points: int = 2048
+    eval_points: int = EVAL_CLOUD_POINTS
     reference_split: str = "test"
+    mesh_resolution: int = 96  # meshes of the first reconstruction and of the samples (0: no meshes)
+    figure_engine: str = "auto"  # report figures: blender (when present) | matplotlib | auto
+    figure_size: list[int] = field(default_factory=lambda: [640, 480])  # pixels per view (width, height)
 
 
 class StageError(RuntimeError):
@@ -238,7 +242,7 @@ def _reconstruct(cfg: DemoConfig, p: DemoPaths) -> dict:
     splits = read_splits(p.cache)
     ids = (splits["test"] + splits["val"] + splits["train"])[: cfg.n_reconstructions]
     rows = []
-    for model_id in ids:
+    for k, model_id in enumerate(ids):
         npz = entry_path(p.cache, model_id)
         ply = p.recon / f"{model_id}.ply"
         result = reconstruct(p.vqudf, npz, ply, n_points=cfg.sample_points, max_rounds=cfg.extract_max_rounds)
@@ -246,8 +250,36 @@ def _reconstruct(cfg: DemoConfig, p: DemoPaths) -> dict:
         png = p.recon / f"{model_id}.png"
         recon = read_points(ply) if result["n_points"] else np.zeros((0, 3), np.float32)
         render_side_by_side({"ground truth": entry.surface_points, "VQUDF reconstruction": recon}, png)
-        rows.append({"id": model_id, "chamfer": float(result["chamfer"]), "png": str(png)})
+        row = {"id": model_id, "chamfer": float(result["chamfer"]), "png": str(png)}
+        if k == 0 and cfg.mesh_resolution:
+            row.update(_reconstruct_mesh(cfg, p, npz, ply if result["n_points"] else None, model_id))
+        rows.append(row)
     return {"reconstructions": rows}
+
+
+def _reconstruct_mesh(cfg: DemoConfig, p: DemoPaths, npz: Path, ply: Path | None, model_id: str) -> dict:
+    """The first reconstruction also as a mesh (MeshUDF-style, :mod:`fullformer.mesh`) with a figure.
+    ``ply``: the dense reconstruction (None when it is empty)."""
+    from .mesh import NoSurfaceError, reconstruct_mesh
+
+    mesh_path = p.recon / f"{model_id}.mesh.ply"
+    try:
+        rec = reconstruct_mesh(p.vqudf, npz, mesh_path, method="udf", resolution=cfg.mesh_resolution,
+                               cloud_ply=ply)
+    except NoSurfaceError as exc:  # an undertrained field: say so in the report, keep going
+        logger.warning("reconstruct: no mesh for %s: %s", model_id, exc)
+        return {"mesh_error": str(exc)}
+    figure = _figure(cfg, mesh_path, p.recon / f"{model_id}.mesh.figure.png")
+    return {"mesh": str(mesh_path), "mesh_faces": int(rec.get("faces", 0)), **figure}
+
+
+def _figure(cfg: DemoConfig, geometry: Path, png: Path) -> dict:
+    """Iso view + cut-away of a cloud or mesh, rendered by Blender when present (matplotlib otherwise)."""
+    from .render_blender import render_views
+
+    res = render_views(geometry, png, views=("iso", "cutaway"), engine=cfg.figure_engine,
+                       resolution=tuple(cfg.figure_size))
+    return {"figure": str(png), "figure_renderer": res["renderer"]}
 
 
 def _encode(cfg: DemoConfig, p: DemoPaths) -> dict:
@@ -266,8 +298,18 @@ def _train_transformer(cfg: DemoConfig, p: DemoPaths) -> dict:
 def _sample(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .sample import sample_shapes
 
-    return sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points,
-                         extract_options={"max_rounds": cfg.extract_max_rounds})
+    rec = sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points,
+                        extract_options={"max_rounds": cfg.extract_max_rounds},
+                        mesh="udf" if cfg.mesh_resolution else None, mesh_resolution=cfg.mesh_resolution or None)
+    figures = []
+    for s in rec.get("samples", [])[:2]:  # the report's figures: the first two samples
+        stem = p.samples / s["name"]
+        geometry = stem.with_suffix(".mesh.ply") if s.get("mesh_faces") else stem.with_suffix(".ply")
+        if s.get("n_points"):
+            figures.append({"name": s["name"], "geometry": str(geometry),
+                            **_figure(cfg, geometry, p.samples / f"{s['name']}.figure.png")})
+    return {"n": cfg.n_samples, "figures": figures,
+            "meshes": sum(1 for s in rec.get("samples", []) if s.get("mesh_faces"))}
 
 
 def _evaluate(cfg: DemoConfig, p: DemoPaths) -> dict:

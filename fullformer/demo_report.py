@@ -48,10 +48,20 @@ def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:
                           "| model | Chamfer (squared, frame units) |", "|---|---|"]
                 lines += [f"| {r['id']} | {r['chamfer']:.5f} |" for r in rec]
                 lines += [""] + [f"![reconstruction {r['id']}]({rel(r['png'])})" for r in rec] + [""]
+                lines += _mesh_lines(rec[0], "reconstruction", rel)
             lines += ["## 4. Transformer training", ""]
 
     lines += ["## 5. Generated samples (with cut-away views of the interior)", ""]
-    for png in sorted(p.samples.glob("*.png"))[: 2 * cfg.n_samples]:
+    sm = summaries.get("sample", {})
+    for fig in sm.get("figures", []):
+        kind = "mesh" if fig["geometry"].endswith(".mesh.ply") else "point cloud"
+        lines += [f"![{fig['name']} {kind}]({rel(fig['figure'])})",
+                  f"*{fig['name']}, generated {kind} (iso view and cut-away; rendered with "
+                  f"{fig['figure_renderer']})*", ""]
+    if sm.get("meshes") is not None:
+        lines += [f"{sm['meshes']} of {sm.get('n', '?')} samples were meshed (`sample_XXX.mesh.ply`).", ""]
+    previews = [png for png in sorted(p.samples.glob("sample_*.png")) if png.stem.count(".") == 0]
+    for png in previews[: cfg.n_samples]:
         lines += [f"![{png.stem}]({rel(png)})"]
     lines += [""]
 
@@ -62,3 +72,15 @@ def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:
     path = out / "REPORT.md"
     write_text_atomic(path, "\n".join(lines) + "\n")
     return path
+
+
+def _mesh_lines(row: dict, what: str, rel) -> list[str]:
+    """Markdown for the mesh of one reconstruction (or why there is none)."""
+    if row.get("mesh_error"):
+        return [f"No mesh for {row['id']}: {row['mesh_error']}", ""]
+    if not row.get("figure"):
+        return []
+    return [f"![{what} mesh]({rel(row['figure'])})",
+            f"*{what.capitalize()} of {row['id']} as a triangle mesh ({row.get('mesh_faces', '?')} faces, "
+            f"`{Path(row['mesh']).name}`; rendered with {row['figure_renderer']})*", ""]
+

@@ -38,6 +38,7 @@ import logging
 import math
 import time
 from typing import Callable
+from pathlib import Path
 
 import numpy as np
 import torch

@@ -12,7 +12,6 @@ one mesh.
 from __future__ import annotations
 
 import hashlib
-import os
 import re
 import warnings
 from pathlib import Path

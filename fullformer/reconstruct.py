@@ -22,18 +22,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
+
 logger = logging.getLogger(__name__)
 
-CD_POINTS = 2048
-
-
-def _fps(points: np.ndarray, k: int, seed: int) -> np.ndarray:
-    from .geometry.sampling import farthest_point_sample
-
-    if len(points) <= k:
-        return points
-    start = int(np.random.default_rng(seed).integers(len(points)))
-    return points[farthest_point_sample(points, k, start_index=start)]
+CD_POINTS = EVAL_CLOUD_POINTS
 
 
 def load_input(input_path, prep_config: dict | None, model_resolution: int, seed: int = 0,
@@ -113,7 +106,8 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
                                        threshold=extract_kwargs.get("keep_below", NDF_KEEP_BELOW),
                                        batch_size=batch_size, device=dev)
     if len(points):
-        chamfer = chamfer_distance(_fps(points, cd_points, seed), _fps(entry.surface_points, cd_points, seed))
+        chamfer = chamfer_distance(fps_subset(points, cd_points, seed, pad=False),
+                                   fps_subset(entry.surface_points, cd_points, seed, pad=False))
     else:
         logger.warning("%s: empty reconstruction, Chamfer distance undefined", input_path)
         chamfer = math.nan

@@ -26,7 +26,7 @@ VQUDF_CHECKPOINT_KIND = "vqudf"
 
 @dataclass
 class VQUDFConfig:
-    """A VQUDF run. Presets in ``fullformer/configs/vqudf/`` (see docs/notes/presets.md)."""
+    """A VQUDF run. Presets in ``fullformer/configs/vqudf/`` (see docs/presets.md)."""
 
     preset_dir: ClassVar[str] = "vqudf"
     model: ModelConfig = field(default_factory=ModelConfig)

@@ -24,12 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
+
 from .fileio import atomic_path, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
 SAMPLES_FILE = "samples.json"
-N_FPS = 2048
+N_FPS = EVAL_CLOUD_POINTS
 
 
 class SampleError(ValueError):
@@ -64,18 +66,6 @@ def check_compatible(vqudf, gpt_cfg, gpt_task_state: dict, vqudf_sha: str, gpt_p
     if trained_on and trained_on != vqudf_sha:
         raise SampleError(f"{gpt_path}: stale pairing: the transformer was trained on tokens of VQUDF sha256 "
                           f"{trained_on[:16]}..., but {vqudf_path} has sha256 {vqudf_sha[:16]}...")
-
-
-def _fps_subset(points: np.ndarray, k: int = N_FPS) -> np.ndarray:
-    """Farthest-point subset of ``points`` (P, 3) -> (k, 3) (repeats points when P < k)."""
-    from .geometry.sampling import farthest_point_sample
-
-    if len(points) == 0:
-        return np.zeros((0, 3), dtype=np.float32)
-    if len(points) < k:
-        extra = np.random.default_rng(0).choice(len(points), k - len(points))
-        return np.concatenate([points, points[extra]]).astype(np.float32)
-    return np.asarray(points[farthest_point_sample(points, k)], dtype=np.float32)
 
 
 def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
@@ -164,7 +154,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
                                                       n_points, seed, i, dev, extract_options or {})
             t_extract = time.time() - t1
             stem = out_dir / sample_name(i)
-            fps = _fps_subset(points)
+            fps = fps_subset(points, N_FPS).astype(np.float32)
             tokens = codes[j].numpy().astype(np.int32)
             with atomic_path(stem.with_suffix(".npz"), suffix=".npz") as tmp:
                 with open(tmp, "wb") as fh:

@@ -56,7 +56,7 @@ def test_metrics_and_samples_are_real(demo_run):
     for key in ("MMD-CD", "COV-CD", "1-NNA-CD", "JSD"):
         assert np.isfinite(metrics[key]), key
     assert 0.0 <= metrics["COV-CD"] <= 1.0 and 0.0 <= metrics["1-NNA-CD"] <= 1.0
-    clouds = sorted((out / "samples").glob("*.ply"))
+    clouds = sorted(f for f in (out / "samples").glob("*.ply") if not f.name.endswith(".mesh.ply"))
     assert len(clouds) == 2
     for ply in clouds:
         pts = read_points(ply)

@@ -1,6 +1,8 @@
 """`fullformer evaluate`: MMD / COV / 1-NNA (CD, optional EMD), JSD and interior metrics -> REPORT_DIR."""
 import click
 
+from ..geometry.sampling import EVAL_CLOUD_POINTS
+
 
 @click.command(name="evaluate")
 @click.option("--generated", "-g", required=True, type=click.Path(exists=True),
@@ -15,7 +17,7 @@ import click
 @click.option("--frame", type=click.Choice(["none", "bbox_pm1", "bbox_unit"]), default=None,
               help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]; default none for "
                    "folders and caches; required when a set is an array file).")
-@click.option("--points", "n_points", type=int, default=2048, show_default=True,
+@click.option("--points", "n_points", type=int, default=EVAL_CLOUD_POINTS, show_default=True,
               help="Points per cloud (others are resampled, seeded).")
 @click.option("--emd", is_flag=True,
               help="Also MMD/COV/1-NNA with EMD (Euclidean cost; exact on CPU, approximate Sinkhorn on CUDA; slow).")

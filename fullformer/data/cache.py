@@ -118,6 +118,11 @@ class CacheEntry:
         return unpack_voxels(self.voxels_packed, self.voxel_resolution)
 
 
+def packed_length(resolution: int) -> int:
+    """Bytes of a bit-packed (R, R, R) grid: ceil(R^3 / 8)."""
+    return (int(resolution) ** 3 + 7) // 8
+
+
 def pack_voxels(occupancy: np.ndarray) -> np.ndarray:
     """(R, R, R) bool -> (ceil(R^3 / 8),) uint8, C order."""
     return np.packbits(np.asarray(occupancy, dtype=bool).ravel(order="C"))
@@ -208,7 +213,7 @@ def load_entry(path, keys=None) -> CacheEntry | dict:
     if keys is not None:
         return raw
     r = int(raw["voxel_resolution"])
-    if raw["voxels_packed"].shape[0] != (r ** 3 + 7) // 8:
+    if raw["voxels_packed"].shape[0] != packed_length(r):
         raise CacheError(f"{path}: voxels_packed has {raw['voxels_packed'].shape[0]} bytes for R={r}")
     if "hull_voxels_packed" in raw and raw["hull_voxels_packed"].shape != raw["voxels_packed"].shape:
         raise CacheError(f"{path}: hull_voxels_packed has {raw['hull_voxels_packed'].shape[0]} bytes for R={r}")

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..config import config_to_dict, load_config
 from ..frame import FRAME_HALF_EXTENT, normalize_mesh
-from ..geometry.sampling import SurfaceSampler, farthest_point_sample
+from ..geometry.sampling import EVAL_CLOUD_POINTS, SurfaceSampler, farthest_point_sample
 from ..geometry.udf import MeshDistance
 from ..geometry.voxel import voxelize_points
 from ..meshio import file_sha256, load_mesh
@@ -55,7 +55,7 @@ class PrepConfig:
     n_boundary_per_sigma: int = 20000  # query points (with exact UDF) per sigma
     n_uniform: int = 20000             # query points uniform in the box (with exact UDF): far-field check
     n_surface_points: int = 20000      # dense surface samples (evaluation)
-    n_fps: int = 2048                  # farthest-point subset of the surface samples (metrics)
+    n_fps: int = EVAL_CLOUD_POINTS     # farthest-point subset of the surface samples (metrics)
 
     def __post_init__(self):
         self.sigmas = tuple(float(s) for s in self.sigmas)

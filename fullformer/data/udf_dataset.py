@@ -33,6 +33,7 @@ from .cache import (
     CacheError,
     entry_path,
     load_entry,
+    packed_length,
     read_splits,
     unpack_voxels,
 )
@@ -144,8 +145,8 @@ class UDFDataset(Dataset):
                 raise CacheError(f"{path}: no uniform queries (uniform_points is empty) but uniform_fraction="
                                  f"{self.uniform_fraction}; re-run prep (schema v{SCHEMA_VERSION}, n_uniform > 0)")
             min_uniform = n_uniform if min_uniform is None else min(min_uniform, n_uniform)
-            if vp != ((r ** 3 + 7) // 8,):
-                raise CacheError(f"{path}: voxels_packed has shape {vp}, expected ({(r ** 3 + 7) // 8},) for R={r}")
+            if vp != (packed_length(r),):
+                raise CacheError(f"{path}: voxels_packed has shape {vp}, expected ({packed_length(r)},) for R={r}")
             if s != len(self.sigma_fractions):
                 raise CacheError(f"{path}: {s} sigmas {small['sigmas'].tolist()} but sigma_fractions has "
                                  f"{len(self.sigma_fractions)} values {self.sigma_fractions}")

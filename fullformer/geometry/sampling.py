@@ -136,3 +136,40 @@ def farthest_point_sample(points: np.ndarray, k: int, start_index: int = 0,
         b = int(np.argmax(block_max))
         current = int(starts[b] + np.argmax(nearest_sq[starts[b]:ends[b]]))
     return chosen
+
+
+EVAL_CLOUD_POINTS = 2048  # points per cloud in the generation metrics (the paper's, PointFlow's convention)
+
+
+# --- cutting a cloud to N points (the one place; metrics, samples and reconstructions use these) -----------
+
+def fps_subset(points: np.ndarray, k: int, seed: int | None = None, pad: bool = True) -> np.ndarray:
+    """(P, 3) -> (k, 3) farthest-point subset, same dtype.
+
+    seed: None starts at index 0; an int starts at a seeded random index. When P < k: with ``pad`` the cloud
+    is topped up with seeded repeats (so every cloud of a set has k points), else returned as it is. An
+    empty cloud gives (0, 3)."""
+    pts = np.asarray(points).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.zeros((0, 3), dtype=pts.dtype if pts.dtype.kind == "f" else np.float32)
+    if len(pts) < k:
+        if not pad:
+            return pts
+        extra = np.random.default_rng(0 if seed is None else seed).choice(len(pts), k - len(pts))
+        return np.concatenate([pts, pts[extra]])
+    start = 0 if seed is None else int(np.random.default_rng(seed).integers(len(pts)))
+    return pts[farthest_point_sample(pts, k, start_index=start)]
+
+
+def resample_cloud(points: np.ndarray, n_points: int, rng: np.random.Generator) -> np.ndarray:
+    """(N, 3) -> (n_points, 3) float32, random: a seeded subsample without replacement if N >= n_points, else
+    all N points plus n_points - N drawn with replacement. Raises ValueError for an empty cloud."""
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    n = len(pts)
+    if n == n_points:
+        return pts
+    if n == 0:
+        raise ValueError("cannot resample an empty cloud")
+    if n > n_points:
+        return pts[np.sort(rng.choice(n, n_points, replace=False))]
+    return np.concatenate([pts, pts[rng.integers(0, n, n_points - n)]])

@@ -43,6 +43,7 @@ from .chamfer import CD_VARIANT, pairwise_chamfer, self_pairwise_chamfer
 from .frames import FRAME_DESCRIPTIONS, FRAMES, apply_frame
 from .generation import coverage, mmd, one_nna
 from .jsd import JSD_RESOLUTION, jsd_between_sets
+from ..geometry.sampling import EVAL_CLOUD_POINTS, resample_cloud  # resample_cloud re-exported for callers
 
 logger = logging.getLogger(__name__)
 
@@ -52,19 +53,6 @@ MIN_INTERIOR_POINTS = 16
 
 
 # --- loading ---------------------------------------------------------------------------------------------
-
-def resample_cloud(points: np.ndarray, n_points: int, rng: np.random.Generator) -> np.ndarray:
-    """(N, 3) -> (n_points, 3): seeded subsample without replacement if N >= n_points, else all N points plus
-    n_points - N drawn with replacement."""
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    n = len(pts)
-    if n == n_points:
-        return pts
-    if n == 0:
-        raise ValueError("cannot resample an empty cloud")
-    if n > n_points:
-        return pts[np.sort(rng.choice(n, n_points, replace=False))]
-    return np.concatenate([pts, pts[rng.integers(0, n, n_points - n)]])
 
 
 def _is_cache_dir(folder: Path) -> bool:
@@ -106,7 +94,7 @@ def _load_array_set(path: Path, n_points: int, seed: int, key: str | None) -> di
             "failures": []}
 
 
-def load_cloud_set(path, n_points: int = 2048, seed: int = 0, split: str | None = None,
+def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split: str | None = None,
                    key: str | None = None) -> dict:
     """Load a set of clouds. Returns {"names": [..], "clouds": (B, n_points, 3) float32, "source": str,
     "kind": "folder"|"cache"|"array", "resampled": int, "failures": [{"file", "error"}]}.
@@ -272,7 +260,7 @@ def _seed_list(seeds) -> list[int] | None:
     return [int(s) for s in seeds]
 
 
-def evaluate(generated, reference, out_dir, frame: str | None = "none", n_points: int = 2048, emd: bool = False,
+def evaluate(generated, reference, out_dir, frame: str | None = "none", n_points: int = EVAL_CLOUD_POINTS, emd: bool = False,
              seeds=None, device="auto", interior: bool = True, split: str | None = None,
              cache_dir=None, seed: int = 0, emd_method: str = "auto", n_interior: int = DEFAULT_N_INTERIOR,
              chunk: int | None = None, backend: str = "auto", progress: bool = True,

@@ -18,7 +18,7 @@ square) and needs a custom attention mask that the GPT's KV cache does not do; c
 block type. The aligned sum keeps the decoder's context at K^3 + 1 and reuses the GPT's blocks, its KV cache
 and its sampler (:func:`fullformer.generate.generate`) unchanged: :meth:`CompletionTransformer.bind` runs the
 encoder once per hull and returns a GPT-like module that :func:`generate` samples from. Cost: see
-docs/notes/completion.md.
+docs/completion.md.
 """
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from ..config import ConfigError, check_run_budget, config_to_dict, load_config
-from ..data.cache import CacheError, entry_path, load_entry, read_splits
+from ..data.cache import CacheError, entry_path, load_entry, packed_length, read_splits
 from ..farfield import FAR_KEYS, far_field_counts, rates_from_counts
 from ..models.vqudf import VQUDF, udf_loss
 from ..runs import VQUDFConfig, resolve_for_cache
@@ -44,7 +44,7 @@ def check_cache(cache_dir, input_resolution: int, splits=("train", "val")) -> di
             if r != input_resolution:
                 raise CacheError(f"{path}: voxel resolution {r}, but the model expects {input_resolution} "
                                  "(preprocess with a matching preset or set model.input_resolution)")
-            if head["voxels_packed"].shape[0] != (r ** 3 + 7) // 8:
+            if head["voxels_packed"].shape[0] != packed_length(r):
                 raise CacheError(f"{path}: voxels_packed has {head['voxels_packed'].shape[0]} bytes for R={r}")
     return ids
 

@@ -4,7 +4,7 @@
 #   [standard] the paper is silent; the most standard choice, named as such
 #   [toolkit]  a run setting with no bearing on the model (budgets, logging, hardware)
 # Not in this preset on purpose (they are not in the paper): k-means init, dead-code restarts, lr 1e-4,
-# the output-ReLU gradient pass-through, uniform far-field queries. See `recommended` and docs/notes/presets.md.
+# the output-ReLU gradient pass-through, uniform far-field queries. See `recommended` and docs/presets.md.
 model:
   input_resolution: null    # [paper] cars 256^3, planes/chairs 32^3: taken from the cache (prep preset decides)
   grid_size: 16             # [paper] K = 16 (4096 tokens per shape)

@@ -18,7 +18,7 @@ model:
     relu_passthrough_grad: true  # [toolkit] gradient passes the output ReLU while training: no dead start
 data:
   uniform_fraction: 0.1     # [toolkit, issue 19] 10% of the queries uniform in the box: trains the far field
-                            # (NDF's sigmas leave most of the box without a query; see docs/notes/farfield.md)
+                            # (NDF's sigmas leave most of the box without a query; see docs/farfield.md)
 train:
   lr: 1.0e-4                # [NDF users, REFERENCE.md 3] lr 1e-4 works far better than 1e-6
   grad_clip: 1.0            # [standard] clip the global grad norm at 1 (a guard for lr 1e-4 at batch 1)
