@@ -26,6 +26,7 @@ import math
 import time
 from pathlib import Path
 
+from fullformer.config import settings_changes
 from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
 from fullformer.geometry.interior import InteriorParams
 from fullformer.provenance import provenance
@@ -179,10 +180,9 @@ def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "
     previous = read_jsonl(scores_path)
     if meta_path.exists() and previous:
         old = json.loads(meta_path.read_text()).get("scoring", {})
-        diff = [k for k in SCORING_KEYS if old.get(k) != scoring[k]]
+        diff = settings_changes({k: old.get(k) for k in SCORING_KEYS}, {k: scoring[k] for k in SCORING_KEYS})
         if diff:
-            changes = ", ".join(f"{k}: {old.get(k)!r} -> {scoring[k]!r}" for k in diff)
-            raise ValueError(f"{out_dir} was scored with other parameters ({changes}); "
+            raise ValueError(f"{out_dir} was scored with other parameters ({'; '.join(diff)}); "
                              "use a new --out or the same parameters")
     if backend == "blender":
         from .blender import blender_version, find_blender

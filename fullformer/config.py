@@ -189,10 +189,12 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def config_to_dict(cfg) -> dict:
-    return dataclasses.asdict(cfg)
+    """A config dataclass as a plain dict (a dict passes through unchanged)."""
+    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg)
 
 
 def save_config(cfg, path) -> None:
+    """Write a config (dataclass or plain dict) as YAML, atomically."""
     from .fileio import write_text_atomic
 
     write_text_atomic(path, yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

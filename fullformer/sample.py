@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import config_to_dict, settings_changes
 from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
 
 from .fileio import atomic_path, write_json_atomic
@@ -118,11 +119,12 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
     record_path = out_dir / SAMPLES_FILE
     old = json.loads(record_path.read_text()) if record_path.exists() else None
     if old is not None:
-        diff = {k: (old.get("settings", {}).get(k), v) for k, v in run_settings.items()
-                if old.get("settings", {}).get(k) != v}
+        # only the keys this run sets: a folder sampled before an option existed still resumes without it
+        before = {k: old.get("settings", {}).get(k) for k in run_settings}
+        diff = settings_changes(before, run_settings)
         if diff:
             raise SampleError(f"{record_path}: folder holds samples made with other settings/checkpoints "
-                              f"{diff}; choose another --out")
+                              f"({'; '.join(diff[:6])}); choose another --out")
     per_sample = {int(s["index"]): s for s in (old or {}).get("samples", [])}
     todo = [i for i in range(n) if not _sample_done(out_dir, i, mesh=bool(mesh))]
     logger.info("sampling %d of %d shapes into %s (%d already done)", len(todo), n, out_dir, n - len(todo))
@@ -131,7 +133,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
         rec = provenance(None, settings=run_settings, n=n, batch_size=batch_size, device=str(dev),
                          vqudf_run=str(vqudf_run), vqudf_checkpoint=vqudf_path,
                          transformer_run=str(transformer_run), transformer_checkpoint=gpt_path,
-                         vqudf_config=_as_dict(vqudf_cfg), transformer_config=_as_dict(gpt_cfg),
+                         vqudf_config=config_to_dict(vqudf_cfg), transformer_config=config_to_dict(gpt_cfg),
                          codebook_size=int(vqudf.codebook_size), grid_size=int(vqudf.grid_size),
                          frame="toolkit frame: bbox-centred, longest side 1, [-0.5, 0.5]^3",
                          complete=done, samples=[per_sample[i] for i in sorted(per_sample) if i < n])
@@ -220,9 +222,3 @@ def _extract_inside_frame(extract, udf_fn, n_points: int, seed: int, i: int, dev
         if have >= n_points or len(pts) == 0:
             break
     return np.concatenate(kept) if kept else np.zeros((0, 3), np.float32), dropped
-
-
-def _as_dict(cfg):
-    import dataclasses
-
-    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else cfg

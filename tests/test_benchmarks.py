@@ -15,6 +15,10 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted((REPO / "benchmarks").glob("*.py"))
 PACKAGES = sorted(p.parent.name for p in REPO.glob("*/__init__.py"))  # fullformer, curation, ...
 QUICK_LIMIT_S = 120  # each script's --quick must finish in < 60 s on 2 idle cores; margin for a loaded CI box
+# The suite runs the cheapest quick modes end to end and every script's --help (imports + argument parsing from
+# the repository root); FULLFORMER_ALL_BENCHMARKS=1 runs every script's --quick (several minutes; `make bench`).
+ALL_QUICK = os.environ.get("FULLFORMER_ALL_BENCHMARKS") == "1"
+CHEAP_QUICK = {"extraction", "metrics"}
 
 
 def test_no_benchmark_shadows_a_project_package():
@@ -25,13 +29,19 @@ def test_no_benchmark_shadows_a_project_package():
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.stem for s in SCRIPTS])
-def test_every_benchmark_has_a_quick_mode(script):
-    assert "--quick" in script.read_text(), f"{script.name} has no --quick mode"
+def test_benchmark_help_runs_from_the_repo_root(script):
+    """As the README calls them: the script starts, imports the project (not a shadowing file) and parses."""
+    proc = subprocess.run([sys.executable, str(script.relative_to(REPO)), "--help"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, f"{script.name} --help failed:\n{proc.stderr[-3000:]}"
+    assert "--quick" in proc.stdout, f"{script.name} --help does not offer --quick"
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.stem for s in SCRIPTS])
 def test_benchmark_quick_mode_runs_from_the_repo_root(script, tmp_path):
+    if not ALL_QUICK and script.stem not in CHEAP_QUICK:
+        pytest.skip("set FULLFORMER_ALL_BENCHMARKS=1 to run this script's --quick (make bench runs it)")
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2"), "MPLBACKEND": "Agg",
            "TMPDIR": str(tmp_path)}
     t0 = time.time()

@@ -259,7 +259,7 @@ def pipeline(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("e2e")
     _write_tiny_cache(root / "cache")
-    train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=8,
+    train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=60,  # enough for a field with a surface
                 overrides=QUIET + ["train.val_every=0", "train.checkpoint_every=0", "data.n_points=512",
                                    "train.batch_size=2"])
     res = CliRunner().invoke(main, ["encode", "--vqudf", str(root / "vqudf"), "--cache", str(root / "cache"),
@@ -302,7 +302,8 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
     for i in range(2):
         with np.load(out / f"sample_{i:03d}.npz") as d:
             pts, sub, tokens = d["points"], d["points_2048"], d["tokens"]
-        assert pts.shape == (2000, 3) and np.all(np.isfinite(pts))
+        # up to --points: the extraction guard and the frame check may drop a few (recorded per sample)
+        assert pts.ndim == 2 and pts.shape[1] == 3 and 1000 <= len(pts) <= 2000 and np.all(np.isfinite(pts))
         assert inside_frame(pts).all()
         assert sub.shape == (2048, 3) and tokens.shape == (512,) and tokens.max() < 64
         assert (out / f"sample_{i:03d}.ply").stat().st_size > 2000 * 12

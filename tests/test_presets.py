@@ -123,7 +123,7 @@ def test_authors_and_recommended_differ_from_paper_as_documented():
     assert r.train.lr == 1e-4 and rq.init == "kmeans" and rq.restart_dead
     assert rq.min_init_vectors >= 2 * rq.codebook_size and rq.buffer_size >= rq.min_init_vectors
     # the notes table lists every preset
-    notes = (ROOT / "docs" / "notes" / "presets.md").read_text()
+    notes = (ROOT / "docs" / "presets.md").read_text()
     for kind in ("vqudf", "gpt"):
         for name in list_presets(kind):
             assert f"`{kind}/{name}`" in notes, (kind, name)

@@ -37,7 +37,12 @@ def test_cutaway_removes_the_near_half_of_clouds_and_cuts_meshes_exactly():
 
 
 def test_blender_renders_a_cloud_with_cutaway_and_a_real_mesh(tmp_path, pymeshlab_meshes):
-    pytest.importorskip("bpy")
+    import importlib.util
+
+    # Only look for bpy: importing it here, after pymeshlab in the same process, breaks it (REFERENCE.md 6);
+    # the render runs in a child process anyway.
+    if importlib.util.find_spec("bpy") is None:
+        pytest.skip("bpy is not installed")
     out = tmp_path / "cloud.png"
     res = render_blender(_car_like(), out, views=("iso", "cutaway"), **SMALL)
     img = np.asarray(Image.open(out).convert("RGB"), dtype=np.float64)

@@ -129,7 +129,9 @@ def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split
         # its points_2048 subset); the .npz wins.
         by_stem: dict[str, Path] = {}
         for p in sorted(folder.iterdir()):
-            if p.is_file() and p.suffix.lower() in CLOUD_SUFFIXES and not p.name.startswith("."):
+            # sample_000.mesh.ply is the mesh of sample_000 (`--mesh`), not another cloud
+            if (p.is_file() and p.suffix.lower() in CLOUD_SUFFIXES and not p.name.startswith(".")
+                    and not p.name.endswith(".mesh.ply")):
                 if p.stem not in by_stem or p.suffix.lower() == ".npz":
                     by_stem[p.stem] = p
         files = [by_stem[k] for k in sorted(by_stem)]

@@ -46,7 +46,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
 from .. import device as devmod
-from ..config import TrainConfig  # the train: section (lives in config.py so models/ need not import train/)
+from ..config import TrainConfig, save_config, settings_changes  # the train: section (lives in config.py so models/ need not import train/)
 from ..fileio import atomic_path, write_json_atomic
 from ..provenance import provenance
 from . import checkpoint as ckptmod
@@ -166,23 +166,12 @@ def to_device(batch, device: torch.device):
     return batch
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def check_resume_compatible(saved: dict, current: dict, path) -> None:
     """Raise CheckpointError when configs differ outside :data:`RESUME_MUTABLE_KEYS`."""
-    a, b = _flatten(saved), _flatten(current)
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUME_MUTABLE_KEYS)
+    diff = settings_changes(saved, current, ignore=RESUME_MUTABLE_KEYS)
     if diff:
-        details = ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in diff[:6])
-        raise ckptmod.CheckpointError(f"{path}: cannot resume, config differs from the checkpoint's ({details})")
+        raise ckptmod.CheckpointError(f"{path}: cannot resume, config differs from the checkpoint's "
+                                      f"({', '.join(diff[:6])})")
 
 
 # --- logging: CSV + curves ---------------------------------------------------------------------------------
@@ -424,7 +413,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
     ctx.step, ctx.epoch = step, epoch
     config = task.config_dict()
     if is_main:
-        save_config_dict(config, out_dir / "config.yaml")
+        save_config(config, out_dir / "config.yaml")
     if ckpt is None:
         task.on_train_start(ctx)
 
@@ -548,14 +537,6 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
         write_json_atomic(out_dir / "summary.json", summary)
         logger.info("finished: %s", _fmt({k: v for k, v in summary.items() if isinstance(v, (int, float))}))
     return summary
-
-
-def save_config_dict(config: dict, path: Path) -> None:
-    import yaml
-
-    from ..fileio import write_text_atomic
-
-    write_text_atomic(path, yaml.safe_dump(config, sort_keys=False))
 
 
 def _round(d: dict) -> dict:

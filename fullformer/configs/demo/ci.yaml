@@ -1,7 +1,7 @@
 # A shortened demo for the end-to-end test: same stages, fewer cars, 100 VQUDF and 40 transformer steps (the minute
 # budgets are only a safety cap, so the step count -- and the test -- does not depend on machine speed).
 seed: 0
-n_cars: 24
+n_cars: 40  # about a third are glazed cabin cars the filter keeps
 filter_backend: blender
 filter_points: 3000
 filter_min_interior_ratio: 0.03
