@@ -30,7 +30,10 @@ them. Each round's kept points pass two checks, and the drops are counted per re
   dropped -- the input has no surface there (the margin covers the gaps between sparse input points);
 - ``flat``: the true UDF rises with slope 1 away from a surface, so along one of the 6 axis directions the
   rise over ``probe`` frame units is >= probe / sqrt(3); a point where the largest of the 6 rises is below
-  ``min_slope * probe`` sits on a flat low plateau, not a surface, and is dropped.
+  ``min_slope * probe`` sits on a flat low plateau, not a surface, and is dropped. Opt-in
+  (``ExtractionGuard(min_slope=0.3)``): on a trained cpu-small VQUDF it also dropped true surface (27k points
+  of one 20k-point reconstruction, whose Chamfer rose from under 3.5e-3 to 6.4e-3), because a decoder's
+  minima are soft.
 
 "No point below threshold": when a round has no point with f < ``resample_below``, the next round re-seeds
 uniformly; after ``max_empty_rounds`` such rounds in a row the function returns what it has (possibly an
@@ -68,13 +71,13 @@ class ExtractionGuard:
     occupancy: (R, R, R) bool input grid over the frame box (nodes at ``frame.grid_node_coords(R)``), or None
     (no occupancy check); margin: allowed distance from an occupied node (frame units; 0.06 = 2 nodes at
     R = 32, 16 at R = 256); probe: the step of
-    the slope check; min_slope: required largest rise / probe (0 turns the slope check off; a true UDF gives
-    >= 1/sqrt(3) = 0.577)."""
+    the slope check; min_slope: required largest rise / probe (0, the default, turns the slope check off; a
+    true UDF gives >= 1/sqrt(3) = 0.577)."""
 
     occupancy: np.ndarray | None = None
     margin: float = 0.06
     probe: float = 0.015
-    min_slope: float = 0.3
+    min_slope: float = 0.0  # off by default: on trained fields it dropped true surface (see docstring)
 
     def __post_init__(self):
         self._tree = None

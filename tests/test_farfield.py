@@ -123,7 +123,8 @@ def test_guard_drops_a_flat_false_plateau_and_keeps_the_sphere():
     unguarded = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, guard=None)
     assert (~_near_sphere(unguarded)).sum() > 0          # without the guard the false surface is kept
     stats = {}
-    pts = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, stats=stats)
+    pts = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, stats=stats,
+                            guard=ExtractionGuard(min_slope=0.3))  # the opt-in slope check
     assert pts.shape == (4000, 3) and _near_sphere(pts).all()
     assert stats["dropped"]["flat"] > 0 and stats["dropped"]["outside_occupancy"] == 0
 

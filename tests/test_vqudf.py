@@ -274,11 +274,8 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one thread: CPU training is then bit-reproducible, so this test cannot flake
     try:
-        # NDF's near-surface sampling only: the bars below were set for the decoder's near-surface fit in
-        # OVERFIT_STEPS steps; the uniform far-field share (cpu-small: 10%) is judged in tests/test_farfield.py
         summary = train_vqudf("cpu-small", cache, run, max_steps=OVERFIT_STEPS,
-                              overrides=["train.progress=false", "train.val_every=100", "train.log_every=10",
-                                         "data.uniform_fraction=0.0"])
+                              overrides=["train.progress=false", "train.val_every=100", "train.log_every=10"])
     finally:
         torch.set_num_threads(threads)
     assert summary["steps"] == OVERFIT_STEPS
