@@ -1,6 +1,8 @@
 """`fullformer complete`: fill a hull-only shape with interiors that fit it."""
 import click
 
+from .run_options import sampling_options
+
 
 @click.command(name="complete")
 @click.option("--vqudf", "vqudf_run", required=True, type=click.Path(exists=True), help="VQUDF run folder or .pt")
@@ -10,11 +12,7 @@ import click
               help="hull mesh (OBJ/OFF/PLY/STL/GLB) or a cache .npz")
 @click.option("--n", "n", default=4, show_default=True, type=int, help="number of completions")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--points", "n_points", default=100_000, show_default=True, type=int, help="dense cloud size")
-@click.option("--temperature", default=1.0, show_default=True, type=float)
-@click.option("--top-k", default=0, show_default=True, type=int, help="0: no top-k filter")
-@click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter")
+@sampling_options
 @click.option("--max-rounds", default=None, type=int,
               help="cap on extraction rounds per cloud (default: fullformer.extract's)")
 @click.option("--device", default="auto", show_default=True)

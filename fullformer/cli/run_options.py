@@ -1,4 +1,5 @@
-"""Options every `fullformer train ...` command shares, declared once."""
+"""Options that several commands share, declared once: training runs (`fullformer train ...`) and sampling
+(`fullformer sample`, `fullformer complete`)."""
 import click
 
 
@@ -16,6 +17,19 @@ def training_run_options(command):
         click.option("--resume", is_flag=True, help="Continue from RUN/checkpoints/last.pt."),
         click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                      help="Override a config key (repeatable), e.g. train.lr=1e-4."),
+    ]):
+        command = option(command)
+    return command
+
+
+def sampling_options(command):
+    """--seed, --points, --temperature, --top-k, --top-p (keyword args seed, n_points, temperature, top_k, top_p)."""
+    for option in reversed([
+        click.option("--seed", default=0, show_default=True, type=int),
+        click.option("--points", "n_points", default=100_000, show_default=True, type=int, help="dense cloud size"),
+        click.option("--temperature", default=1.0, show_default=True, type=float),
+        click.option("--top-k", default=0, show_default=True, type=int, help="0: no top-k filter"),
+        click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter"),
     ]):
         command = option(command)
     return command

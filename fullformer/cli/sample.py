@@ -1,6 +1,8 @@
 """`fullformer sample`: new shapes from a trained transformer and VQUDF."""
 import click
 
+from .run_options import sampling_options
+
 
 @click.command(name="sample")
 @click.option("--vqudf", "vqudf_run", required=True, type=click.Path(exists=True), help="VQUDF run folder or .pt")
@@ -8,11 +10,7 @@ import click
               help="transformer run folder or .pt")
 @click.option("--n", "n", required=True, type=int, help="number of shapes")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--points", "n_points", default=100_000, show_default=True, type=int, help="dense cloud size")
-@click.option("--temperature", default=1.0, show_default=True, type=float)
-@click.option("--top-k", default=0, show_default=True, type=int, help="0: no top-k filter")
-@click.option("--top-p", default=1.0, show_default=True, type=float, help="1: no nucleus filter")
+@sampling_options
 @click.option("--batch-size", default=8, show_default=True, type=int)
 @click.option("--device", default="auto", show_default=True)
 @click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
