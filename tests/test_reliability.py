@@ -401,8 +401,15 @@ def test_reconstruct_with_an_undertrained_model_says_no_surface_was_found(synth_
     entry = preprocess_mesh(_car_paths(synth_root, 1)[0], prep, seed=0)  # the model's own voxel resolution
     target = save_entry(entry_path(tmp_path / "cache", entry.model_id), entry) or entry_path(tmp_path / "cache",
                                                                                             entry.model_id)
-    train_vqudf("cpu-small", tmp_path / "cache", tmp_path / "run", max_steps=1,  # one step: no surface yet
+    train_vqudf("cpu-small", tmp_path / "cache", tmp_path / "run", max_steps=1,
                 overrides=["train.progress=false", "train.val_every=0", "data.n_points=256", "train.batch_size=1"])
+    # A field that never comes near a surface (a diverged or badly initialised decoder): its output layer set
+    # to the constant 1.0. (A one-step model may already put a soft minimum near the input.)
+    ckpt_path = tmp_path / "run" / "checkpoints" / "last.pt"
+    ckpt = torch.load(ckpt_path, weights_only=True)
+    ckpt["model"]["decoder.out.weight"].zero_()
+    ckpt["model"]["decoder.out.bias"].fill_(1.0)
+    torch.save(ckpt, ckpt_path)
     out = tmp_path / "rec.ply"
     res = CliRunner().invoke(main, ["reconstruct", "--run", str(tmp_path / "run"), "--input", str(target),
                                     "--out", str(out), "--points", "200"])
