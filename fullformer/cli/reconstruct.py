@@ -1,6 +1,8 @@
 """`fullformer reconstruct`: encode, quantize, decode and extract one shape with a trained VQUDF."""
 import click
 
+from .run_options import output_options
+
 
 @click.command(name="reconstruct")
 @click.option("--run", "run", required=True, type=click.Path(exists=True), help="VQUDF run folder or checkpoint.")
@@ -13,13 +15,7 @@ import click
 @click.option("--points", "n_points", type=int, default=100_000, show_default=True, help="Points to extract.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True)
-@click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
-              help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure exactly.")
-@click.option("--mesh", "mesh", type=click.Choice(["udf", "bpa", "poisson"]), default=None,
-              help="Also write a triangle mesh <out stem>.mesh.ply (+ .mesh.png preview): udf meshes the decoded "
-                   "field directly (MeshUDF-style), bpa / poisson mesh the extracted cloud.")
-@click.option("--mesh-resolution", type=int, default=None,
-              help="Grid nodes per axis for --mesh udf [default: 128 on CPU, 256 on GPU].")
+@output_options
 def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extraction, mesh, mesh_resolution):
     """Encode, quantize and decode a mesh or cache entry; write its dense cloud and print the Chamfer distance."""
     import json

@@ -33,3 +33,21 @@ def sampling_options(command):
     ]):
         command = option(command)
     return command
+
+
+def output_options(command):
+    """--extraction, --mesh, --mesh-resolution (keyword args extraction, mesh, mesh_resolution): how a decoded
+    field becomes a cloud and, optionally, a mesh written as ``<name>.mesh.ply`` (+ ``.mesh.png``)."""
+    for option in reversed([
+        click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
+                     help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure "
+                          "exactly."),
+        click.option("--mesh", "mesh", type=click.Choice(["udf", "bpa", "poisson"]), default=None,
+                     help="Also write <name>.mesh.ply (+ .mesh.png): udf meshes the decoded field directly "
+                          "(MeshUDF-style), bpa / poisson mesh the dense cloud."),
+        click.option("--mesh-resolution", type=int, default=None,
+                     help="Grid nodes per axis for --mesh udf [default: 128 on CPU, 256 on GPU]."),
+    ]):
+        command = option(command)
+    return command
+

@@ -1,7 +1,7 @@
 """`fullformer sample`: new shapes from a trained transformer and VQUDF."""
 import click
 
-from .run_options import sampling_options
+from .run_options import output_options, sampling_options
 
 
 @click.command(name="sample")
@@ -13,13 +13,7 @@ from .run_options import sampling_options
 @sampling_options
 @click.option("--batch-size", default=8, show_default=True, type=int)
 @click.option("--device", default="auto", show_default=True)
-@click.option("--extraction", type=click.Choice(["default", "ndf"]), default="default", show_default=True,
-              help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure exactly.")
-@click.option("--mesh", "mesh", type=click.Choice(["udf", "bpa", "poisson"]), default=None,
-              help="Also write sample_NNN.mesh.ply (+ .mesh.png): udf meshes the decoded field directly "
-                   "(MeshUDF-style), bpa / poisson mesh the dense cloud.")
-@click.option("--mesh-resolution", type=int, default=None,
-              help="Grid nodes per axis for --mesh udf [default: 128 on CPU, 256 on GPU].")
+@output_options
 def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device,
            extraction, mesh, mesh_resolution):
     """Generate new shapes: tokens -> UDF -> dense point clouds (.ply/.npz) with PNG previews (resumable)."""
