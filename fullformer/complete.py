@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .fileio import atomic_path, write_json_atomic
+from .data.npzfile import write_npz
+from .fileio import write_json_atomic
 from .geometry.sampling import EVAL_CLOUD_POINTS
 
 logger = logging.getLogger(__name__)
@@ -166,11 +167,9 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         scores = hull_scores(fps, hull_points, interior)
         tokens = codes[i].numpy().astype(np.int32)
         stem = out_dir / completion_name(i)
-        with atomic_path(stem.with_suffix(".npz"), suffix=".npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, points=points, points_2048=fps, interior_2048=interior, tokens=tokens,
-                         hull_tokens=hull_codes[0].cpu().numpy().astype(np.int32), index=np.int64(i),
-                         seed=np.int64(seed))
+        write_npz(stem.with_suffix(".npz"), dict(points=points, points_2048=fps, interior_2048=interior, tokens=tokens,
+                                                 hull_tokens=hull_codes[0].cpu().numpy().astype(np.int32),
+                                                 index=np.int64(i), seed=np.int64(seed)))
         write_ply_points(stem.with_suffix(".ply"), points)
         render_side_by_side({"input hull": hull_points, completion_name(i): points}, stem.with_suffix(".png"),
                             title=f"{Path(hull_path).name} -> {completion_name(i)} "

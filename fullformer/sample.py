@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from .config import config_to_dict, settings_changes
+from .data.npzfile import write_npz
+from .fileio import write_json_atomic
 from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
-
-from .fileio import atomic_path, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -158,10 +158,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_
             stem = out_dir / sample_name(i)
             fps = fps_subset(points, N_FPS).astype(np.float32)
             tokens = codes[j].numpy().astype(np.int32)
-            with atomic_path(stem.with_suffix(".npz"), suffix=".npz") as tmp:
-                with open(tmp, "wb") as fh:
-                    np.savez(fh, points=points, points_2048=fps, tokens=tokens, index=np.int64(i),
-                             seed=np.int64(seed), end_prob=np.float32(stats["end_prob"][j]))
+            write_npz(stem.with_suffix(".npz"), dict(points=points, points_2048=fps, tokens=tokens, index=np.int64(i),
+                                                     seed=np.int64(seed), end_prob=np.float32(stats["end_prob"][j])))
             write_ply_points(stem.with_suffix(".ply"), points)
             render_views(points, stem.with_suffix(".png"), title=f"{sample_name(i)} ({len(points)} points)")
             per_sample[i] = {"index": i, "name": sample_name(i), "n_points": int(len(points)),

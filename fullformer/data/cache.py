@@ -38,14 +38,14 @@ meta_json           str               ()            JSON: preset parameters, pro
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_path, write_json_atomic
+from ..fileio import write_json_atomic
 from ..frame import FrameTransform
+from .npzfile import read_npz, write_npz
 
 SCHEMA_VERSION = 2
 SPLITS_FILE = "splits.json"
@@ -176,36 +176,21 @@ def save_entry(path, entry: CacheEntry) -> None:
         else:
             arrays[f.name] = np.asarray(value, dtype=np.float32)
     arrays["meta_json"] = np.array(json.dumps(entry.meta, default=str))
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+    write_npz(path, arrays)
 
 
 def load_entry(path, keys=None) -> CacheEntry | dict:
     """Load and validate a cache entry. With ``keys`` (an iterable of key names) return only those, as a dict
     of arrays (fast path for training: npz members are read lazily)."""
     path = Path(path)
-    if not path.is_file():
-        raise CacheError(f"{path}: cache entry not found")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in CACHE_KEYS if k not in data.files]
-            if missing:
-                raise CacheError(f"{path}: missing keys {missing} (schema v{SCHEMA_VERSION})")
-            version = int(data["schema_version"])
-            if version != SCHEMA_VERSION:
-                raise CacheError(f"{path}: schema version {version}, expected {SCHEMA_VERSION}; re-run prep")
-            wanted = CACHE_KEYS if keys is None else tuple(keys)
-            absent = [k for k in wanted if k not in data.files]
-            if absent:
-                raise CacheError(f"{path}: entry has no {absent}")
-            if keys is None:  # the optional keys the entry has
-                wanted += tuple(k for k in OPTIONAL_KEYS if k in data.files)
-            raw = {k: data[k] for k in wanted}
-    except CacheError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise CacheError(f"{path}: unreadable cache entry ({type(exc).__name__}: {exc})") from exc
+
+    def check_version(data) -> None:
+        version = int(data["schema_version"])
+        if version != SCHEMA_VERSION:
+            raise CacheError(f"{path}: schema version {version}, expected {SCHEMA_VERSION}; re-run prep")
+
+    raw = read_npz(path, CACHE_KEYS, CacheError, "cache entry", keys=keys, optional=OPTIONAL_KEYS,
+                   missing=f" (schema v{SCHEMA_VERSION})", check=check_version)
     for k, v in raw.items():
         kind, ndim = _SCHEMA[k]
         if v.ndim != ndim or (kind == "f" and not np.all(np.isfinite(v))):

@@ -35,13 +35,12 @@ from __future__ import annotations
 
 import json
 import logging
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_path
+from .npzfile import read_npz, write_npz
 
 logger = logging.getLogger(__name__)
 
@@ -129,26 +128,13 @@ def save_token_set(path, ts: TokenSet) -> None:
         vqudf_sha256=np.array(ts.vqudf_sha256), vqudf_checkpoint=np.array(str(ts.vqudf_checkpoint)),
         meta_json=np.array(json.dumps(ts.meta, default=str)),
     )
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+    write_npz(path, arrays)
 
 
 def load_token_set(path) -> TokenSet:
     """Load and validate one split file; any problem is a :class:`TokenError` naming the file."""
     path = Path(path)
-    if not path.is_file():
-        raise TokenError(f"{path}: token file not found (run `fullformer encode` first)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in _KEYS if k not in data.files]
-            if missing:
-                raise TokenError(f"{path}: not a token file, missing keys {missing}")
-            raw = {k: data[k] for k in _KEYS}
-    except TokenError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise TokenError(f"{path}: unreadable token file ({type(exc).__name__}: {exc})") from exc
+    raw = read_npz(path, _KEYS, TokenError, "token file", not_found=" (run `fullformer encode` first)")
     version = int(raw["format_version"])
     if version != FORMAT_VERSION:
         raise TokenError(f"{path}: token format version {version}, expected {FORMAT_VERSION}; re-run encode")
