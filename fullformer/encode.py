@@ -1,4 +1,5 @@
-"""Encoding a cache: the frozen VQUDF of a run turns every cached shape into its token sequence.
+"""Encoding a cache: the frozen VQUDF of a run turns every cached shape (and every hull input of the completion
+pairs, :func:`encode_hulls`) into its token sequence.
 
 Sits beside :mod:`fullformer.reconstruct` (both run a trained VQUDF over data); the token-set format and
 the grid <-> sequence order it writes are those of :mod:`fullformer.data.tokens`.
@@ -84,7 +85,7 @@ def encode_cache(vqudf_run, cache_dir, out_dir, device: str = "auto", batch_size
         summary["splits"][split] = {"n": len(done_ids), "skipped": False}
         summary["failures"] += failures
         logger.info("%s: %d sequences of %d tokens (%d failures)", path, len(done_ids), k ** 3, len(failures))
-    from .data.hulls import encode_hulls  # completion pairs: hull tokens by the same frozen VQUDF (TOKENS/hull/)
+    # completion pairs: hull tokens by the same frozen VQUDF (TOKENS/hull/)
     summary["hull"] = encode_hulls(model, sha, ckpt_path, cache_dir, out_dir, batch_size=batch_size, progress=progress)
     write_json_atomic(out_dir / SUMMARY_FILE, summary)
     return summary
@@ -99,6 +100,63 @@ def encode_voxels(model, voxels, device):
     with torch.no_grad():
         _, indices, _, _ = model.quantize(model.encode(x))
     return grid_to_sequence(indices).cpu().numpy().astype(np.int32)
+
+
+def encode_hulls(model, vqudf_sha256: str, vqudf_checkpoint: str, cache_dir, tokens_dir, batch_size: int = 8,
+                 progress: bool = True) -> dict:
+    """Hull tokens of every entry with a hull input (:mod:`fullformer.data.hulls`), per split, into
+    ``TOKENS/hull/<split>.npz``.
+
+    model: the frozen VQUDF (eval mode, on its device) that made ``TOKENS``; sha256 / checkpoint path are
+    recorded as in the full shapes' token set. Nothing is written when no entry has a hull. A split already
+    encoded by the same checkpoint from the same ids is kept. Returns {"n": {split: count}, "failures": [...]}.
+    """
+    from .data.cache import CacheError, entry_path, load_entry, read_splits, unpack_voxels
+    from .data.hulls import HULL_KEY, entries_with_hull, hull_tokens_dir
+    from .provenance import provenance
+
+    splits = read_splits(cache_dir)
+    ids = {s: entries_with_hull(cache_dir, splits.get(s, [])) for s in SPLIT_NAMES}
+    summary = {"n": {s: 0 for s in SPLIT_NAMES}, "failures": [], "dir": str(hull_tokens_dir(tokens_dir))}
+    if not any(ids.values()):
+        return summary
+    dev = next(model.parameters()).device
+    v, k, r = int(model.codebook_size), int(model.grid_size), int(model.input_resolution)
+    for split in SPLIT_NAMES:
+        path = split_path(hull_tokens_dir(tokens_dir), split)
+        if path.exists():
+            try:
+                old = load_token_set(path)
+                if old.vqudf_sha256 == vqudf_sha256 and set(old.ids) | set(old.meta.get("failed_ids", [])) == set(ids[split]):
+                    summary["n"][split] = len(old)
+                    continue
+            except TokenError as exc:
+                logger.warning("re-encoding %s: %s", path, exc)
+        done, seqs, failures = [], [], []
+        for start in range(0, len(ids[split]), batch_size):
+            batch, vox = [], []
+            for mid in ids[split][start:start + batch_size]:
+                try:
+                    raw = load_entry(entry_path(cache_dir, mid), keys=(HULL_KEY, "voxel_resolution"))
+                    if int(raw["voxel_resolution"]) != r:
+                        raise CacheError(f"{entry_path(cache_dir, mid)}: voxel resolution {int(raw['voxel_resolution'])}"
+                                         f", VQUDF expects {r}")
+                    vox.append(unpack_voxels(raw[HULL_KEY], r))
+                    batch.append(mid)
+                except CacheError as exc:
+                    failures.append({"id": mid, "split": split, "error": str(exc)})
+            if vox:
+                seqs.append(encode_voxels(model, vox, dev))
+                done += batch
+        meta = provenance(None, cache_dir=str(cache_dir), what="hull tokens (completion pairs)", failures=failures,
+                          failed_ids=[f["id"] for f in failures])
+        save_token_set(path, TokenSet(split=split, ids=done, sequences=np.concatenate(seqs) if seqs else
+                                      np.zeros((0, k ** 3), np.int32), codebook_size=v, grid_size=k,
+                                      vqudf_sha256=vqudf_sha256, vqudf_checkpoint=vqudf_checkpoint, meta=meta))
+        summary["n"][split] = len(done)
+        summary["failures"] += failures
+    logger.info("%s: hull tokens %s", hull_tokens_dir(tokens_dir), summary["n"])
+    return summary
 
 
 def _vqudf_checkpoint_path(vqudf_run, sha: str) -> str:

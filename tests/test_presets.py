@@ -61,14 +61,26 @@ def test_models_import_only_torch_frame_and_themselves():
     assert not _allowed(2, "train.loop") and not _allowed(0, "fullformer.config") and not _allowed(2, "config")
 
 
+def _runs_a_model(level: int, module: str) -> bool:
+    """An import by a data/ file of what loads or runs a model (models/, run loading, encoding)."""
+    name = module if level == 0 else "fullformer." + module if level == 2 else ""
+    return name.startswith(("fullformer.models", "fullformer.encode", "fullformer.runs"))
+
+
 def test_run_loading_and_encoding_live_above_models():
+    import fullformer.data.hulls as hulls
     import fullformer.data.tokens as tokens
     import fullformer.models.gpt as gpt
     import fullformer.models.vqudf as vqudf
 
     assert not hasattr(tokens, "encode_cache") and not hasattr(vqudf, "load_vqudf") and not hasattr(gpt, "load_gpt")
-    assert not any(mod.startswith(("models", "fullformer.models", "encode", "runs"))
-                   for _, mod in _imports(ROOT / "fullformer" / "data" / "tokens.py"))
+    assert not hasattr(hulls, "encode_hulls")
+    files = sorted((ROOT / "fullformer" / "data").glob("*.py"))
+    assert {"tokens.py", "hulls.py", "cache.py"} <= {f.name for f in files}
+    bad = {f.name: [f"{'.' * lvl}{mod}" for lvl, mod in _imports(f) if _runs_a_model(lvl, mod)] for f in files}
+    assert not any(bad.values()), bad
+    # the check itself can fail: the old arrows (data -> runs, data -> models) are caught
+    assert _runs_a_model(2, "runs") and _runs_a_model(2, "models.vqudf") and _runs_a_model(0, "fullformer.encode")
 
 
 # --- presets ------------------------------------------------------------------------------------------------

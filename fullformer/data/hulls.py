@@ -8,9 +8,10 @@ hull faces (the entry's preset), voxelized at the entry's R in the entry's frame
 preprocessing makes of a hull-only mesh, so a user's hull at ``fullformer complete`` time looks like the
 training hulls. Shapes without interior faces get no hull key (they are not pairs).
 
-:func:`encode_hulls` turns those inputs into hull tokens with the frozen VQUDF that made the full shapes'
-tokens, as a token set of its own at ``TOKENS/hull/<split>.npz`` (same file format, ids = the entries with a
-hull; :mod:`fullformer.data.tokens`). ``fullformer encode`` calls it after the full shapes.
+:func:`fullformer.encode.encode_hulls` (above the data layer: it runs the model) turns those inputs into hull
+tokens with the frozen VQUDF that made the full shapes' tokens, as a token set of its own at
+``TOKENS/hull/<split>.npz`` (same file format, ids = the entries with a hull, :func:`entries_with_hull`;
+:mod:`fullformer.data.tokens`). ``fullformer encode`` calls it after the full shapes.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import CacheError, entry_path, list_entries, load_entry, pack_voxels, read_splits, save_entry, unpack_voxels
+from .cache import CacheError, entry_path, list_entries, load_entry, pack_voxels, save_entry
 
 logger = logging.getLogger(__name__)
 
@@ -124,63 +125,3 @@ def entries_with_hull(cache_dir, ids) -> list[str]:
         except (OSError, ValueError):
             continue  # unreadable entries are reported by the full shapes' encoding
     return found
-
-
-def encode_hulls(model, vqudf_sha256: str, vqudf_checkpoint: str, cache_dir, tokens_dir, batch_size: int = 8,
-                 progress: bool = True) -> dict:
-    """Hull tokens of every entry with a hull input, per split, into ``TOKENS/hull/<split>.npz``.
-
-    model: the frozen VQUDF (eval mode, on its device) that made ``TOKENS``; sha256 / checkpoint path are
-    recorded as in the full shapes' token set. Nothing is written when no entry has a hull. A split already
-    encoded by the same checkpoint from the same ids is kept. Returns {"n": {split: count}, "failures": [...]}.
-    """
-    import torch
-
-    from ..provenance import provenance
-    from .tokens import SPLIT_NAMES, TokenError, TokenSet, grid_to_sequence, load_token_set, save_token_set, split_path
-
-    splits = read_splits(cache_dir)
-    ids = {s: entries_with_hull(cache_dir, splits.get(s, [])) for s in SPLIT_NAMES}
-    summary = {"n": {s: 0 for s in SPLIT_NAMES}, "failures": [], "dir": str(hull_tokens_dir(tokens_dir))}
-    if not any(ids.values()):
-        return summary
-    dev = next(model.parameters()).device
-    v, k, r = int(model.codebook_size), int(model.grid_size), int(model.input_resolution)
-    for split in SPLIT_NAMES:
-        path = split_path(hull_tokens_dir(tokens_dir), split)
-        if path.exists():
-            try:
-                old = load_token_set(path)
-                if old.vqudf_sha256 == vqudf_sha256 and set(old.ids) | set(old.meta.get("failed_ids", [])) == set(ids[split]):
-                    summary["n"][split] = len(old)
-                    continue
-            except TokenError as exc:
-                logger.warning("re-encoding %s: %s", path, exc)
-        done, seqs, failures = [], [], []
-        for start in range(0, len(ids[split]), batch_size):
-            batch, vox = [], []
-            for mid in ids[split][start:start + batch_size]:
-                try:
-                    raw = load_entry(entry_path(cache_dir, mid), keys=(HULL_KEY, "voxel_resolution"))
-                    if int(raw["voxel_resolution"]) != r:
-                        raise CacheError(f"{entry_path(cache_dir, mid)}: voxel resolution {int(raw['voxel_resolution'])}"
-                                         f", VQUDF expects {r}")
-                    vox.append(unpack_voxels(raw[HULL_KEY], r))
-                    batch.append(mid)
-                except CacheError as exc:
-                    failures.append({"id": mid, "split": split, "error": str(exc)})
-            if vox:
-                x = torch.from_numpy(np.stack(vox).astype(np.float32)).to(dev)
-                with torch.no_grad():
-                    _, indices, _, _ = model.quantize(model.encode(x))
-                seqs.append(grid_to_sequence(indices).cpu().numpy().astype(np.int32))
-                done += batch
-        meta = provenance(None, cache_dir=str(cache_dir), what="hull tokens (completion pairs)", failures=failures,
-                          failed_ids=[f["id"] for f in failures])
-        save_token_set(path, TokenSet(split=split, ids=done, sequences=np.concatenate(seqs) if seqs else
-                                      np.zeros((0, k ** 3), np.int32), codebook_size=v, grid_size=k,
-                                      vqudf_sha256=vqudf_sha256, vqudf_checkpoint=vqudf_checkpoint, meta=meta))
-        summary["n"][split] = len(done)
-        summary["failures"] += failures
-    logger.info("%s: hull tokens %s", hull_tokens_dir(tokens_dir), summary["n"])
-    return summary
