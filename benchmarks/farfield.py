@@ -2,6 +2,7 @@
 
     python benchmarks/farfield.py --quick                      # < 60 s (idle 2 cores): 20 cars, 30 steps, two candidates
     python benchmarks/farfield.py --cars 480 --steps 21000     # the acceptance run (hours on 2 cores)
+    python benchmarks/farfield.py --cars 480 --steps 42000 --judge-at 21000 --candidates uniform10  # + its 2x
     python benchmarks/farfield.py --cars 40 --steps 3000 --candidates ndf,uniform10 --out runs/farfield/c40
 
 Pipeline: ``--cars`` synthetic cars -> the cars with an interior (the synthetic ground-truth label stands in
@@ -21,6 +22,7 @@ import argparse
 import csv
 import json
 import logging
+import math
 import statistics
 import sys
 import time
@@ -38,6 +40,9 @@ CANDIDATES = {
                "model.decoder.relu_passthrough_grad=false"],        # plain ReLU gradient at the output
     "noclamp": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.01,0.49,0.5]", "loss.clamp=0"],
     "uniform10_noclamp": ["data.uniform_fraction=0.1", "loss.clamp=0"],
+    "uniform10_norestart": ["data.uniform_fraction=0.1", "model.quantizer.restart_dead=false"],  # no code restarts
+    "uniform10_lr3e-4": ["data.uniform_fraction=0.1", "train.lr=3.0e-4"],                    # a smaller step
+    "uniform25": ["data.uniform_fraction=0.25"],                                             # more far queries
 }
 QUICK_PREP = ["n_boundary_per_sigma=2000", "n_uniform=4000", "n_surface_points=4000"]  # --quick: lighter prep
 FAR_LIMIT = 0.003     # acceptance: false-surface rate of far queries after the first 10% of training
@@ -95,43 +100,55 @@ def far_series(run_dir: Path) -> list[tuple[int, float, float]]:
 
 
 def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int, test_ids: list[str],
-                  recon_points: int, extract_rounds: int, extra: list[str], no_train: bool = False) -> dict:
+                  recon_points: int, extract_rounds: int, extra: list[str], no_train: bool = False,
+                  judge_at: tuple[int, ...] = ()) -> list[dict]:
+    """Train one candidate to ``steps`` and judge it at ``steps`` and at every step of ``judge_at`` (kept
+    checkpoints of the same run: the learning rate is constant, so the first half of a 2x run *is* the 1x
+    run) -> one row per judged step."""
     from fullformer.reconstruct import reconstruct
+    from fullformer.train.checkpoint import step_checkpoint_path
     from fullformer.train.vqudf_task import train_vqudf
 
     run_dir = out / "runs" / name
+    judge = sorted({int(s) for s in judge_at if 0 < int(s) < steps} | {steps})
+    keep = math.gcd(*judge) if len(judge) > 1 else 0   # kept copies at every judged step
+    every = math.gcd(max(val_every, 100), keep) if keep else max(val_every, 100)  # copies are made at saves
     overrides = CANDIDATES[name] + [f"train.val_every={val_every}", "train.progress=false",
-                                    f"train.checkpoint_every={max(val_every, 100)}", "train.num_workers=0",
-                                    "train.device=cpu"] + list(extra)
+                                    f"train.checkpoint_every={every}", f"train.keep_checkpoint_every={keep}",
+                                    "train.num_workers=0", "train.device=cpu"] + list(extra)
     t0 = time.time()
     resume = (run_dir / "checkpoints" / "last.pt").exists()
     if no_train:  # evaluate the run as it stands (e.g. stopped early by the time budget)
         from fullformer.train.checkpoint import load_checkpoint
 
-        summary = {"steps": int(load_checkpoint(run_dir, kind="vqudf")["step"])}
+        done = int(load_checkpoint(run_dir, kind="vqudf")["step"])
+        judge = [s for s in judge if s < done] + [done]
     else:
-        summary = train_vqudf("cpu-small", cache, run_dir, max_steps=steps, resume=resume, overrides=overrides)
+        train_vqudf("cpu-small", cache, run_dir, max_steps=steps, resume=resume, overrides=overrides)
     train_s = time.time() - t0
-    steps = int(summary.get("steps", steps)) if no_train else steps
     series = far_series(run_dir)
-    after = [r for s, r, _ in series if s > 0.1 * steps]
-    recon = []
-    for mid in test_ids:
-        res = reconstruct(run_dir, cache / f"{mid}.npz", out / "recon" / name / f"{mid}.ply", n_points=recon_points,
-                          device="cpu", max_rounds=extract_rounds)
-        recon.append(res)
-    cds = [r["chamfer"] for r in recon if r["chamfer"] == r["chamfer"]]
-    ff = [r["far_field"] for r in recon if r.get("far_field")]
-    dropped = [sum((r.get("extraction") or {}).get("dropped", {}).values()) for r in recon]
-    return {
-        "candidate": name, "steps": steps, "train_s": round(train_s, 1),
-        "far_max_after_10pct": max(after) if after else None, "far_last": series[-1][1] if series else None,
-        "far_share_last": series[-1][2] if series else None, "far_series": series,
-        "cd_median": statistics.median(cds) if cds else None, "cd_max": max(cds) if cds else None,
-        "recon_far_rate_max": max(f["far_false_rate"] for f in ff) if ff else None,
-        "recon_guard_dropped": sum(dropped), "n_test": len(recon),
-        "pass": bool(after and max(after) <= FAR_LIMIT and cds and max(cds) <= CD_LIMIT),
-    }
+    rows = []
+    for at in judge:
+        ckpt = run_dir if at == judge[-1] else step_checkpoint_path(run_dir, at)
+        after = [r for s, r, _ in series if 0.1 * at < s <= at]
+        upto = [x for x in series if x[0] <= at]
+        recon = []
+        for mid in test_ids:
+            recon.append(reconstruct(ckpt, cache / f"{mid}.npz", out / "recon" / f"{name}@{at}" / f"{mid}.ply",
+                                     n_points=recon_points, device="cpu", max_rounds=extract_rounds))
+        cds = [r["chamfer"] for r in recon if r["chamfer"] == r["chamfer"]]
+        ff = [r["far_field"] for r in recon if r.get("far_field")]
+        dropped = [sum((r.get("extraction") or {}).get("dropped", {}).values()) for r in recon]
+        rows.append({
+            "candidate": name, "steps": at, "train_s": round(train_s * at / judge[-1], 1),
+            "far_max_after_10pct": max(after) if after else None, "far_last": upto[-1][1] if upto else None,
+            "far_share_last": upto[-1][2] if upto else None, "far_series": upto,
+            "cd_median": statistics.median(cds) if cds else None, "cd_max": max(cds) if cds else None,
+            "recon_far_rate_max": max(f["far_false_rate"] for f in ff) if ff else None,
+            "recon_guard_dropped": sum(dropped), "n_test": len(recon),
+            "pass": bool(after and max(after) <= FAR_LIMIT and cds and max(cds) <= CD_LIMIT),
+        })
+    return rows
 
 
 def _fmt(v, spec):
@@ -167,6 +184,9 @@ def main():
     ap.add_argument("--set", dest="extra", action="append", default=[], metavar="KEY=VALUE",
                     help="extra VQUDF override for every candidate")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
+    ap.add_argument("--judge-at", default="", metavar="STEPS",
+                    help="also judge the run at these steps (comma list; kept checkpoints), e.g. --steps 42000 "
+                         "--judge-at 21000 gives the acceptance run and its 2x in one training")
     ap.add_argument("--no-train", action="store_true",
                     help="no training: evaluate the candidates' existing runs at their last checkpoint")
     ap.add_argument("--quick", action="store_true", help="20 cars, 30 steps, 1 car reconstructed (< 60 s on idle cores)")
@@ -192,8 +212,9 @@ def main():
     for name in args.candidates.split(","):
         if name not in CANDIDATES:
             raise SystemExit(f"unknown candidate {name!r} (known: {', '.join(CANDIDATES)})")
-        rows.append(run_candidate(name, data["cache"], out, args.steps, val_every, test_ids, args.recon_points,
-                                  args.extract_rounds, args.extra, no_train=args.no_train))
+        rows += run_candidate(name, data["cache"], out, args.steps, val_every, test_ids, args.recon_points,
+                              args.extract_rounds, args.extra, no_train=args.no_train,
+                              judge_at=tuple(int(x) for x in args.judge_at.split(",") if x))
     header = {"cars": args.cars, "curated": data["n_curated"],
               **{k: len(v) for k, v in data["splits"].items()}, "steps": args.steps, "val_every": val_every,
               "reconstructed": f"{len(test_ids)} {recon_split}", "threads": args.threads, "prep_s": data["prep_s"]}

@@ -48,11 +48,12 @@ import time
 import numpy as np
 
 DEFAULTS = {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.02, "pocket_depth": 0.03,
-            "min_cavity_radius": 0.03, "margin": 1.75}
+            "min_cavity_radius": 0.03, "margin": 1.75, "window_radius": 0.08, "min_enclosed_lines": 13}
 METHOD = "closing"
 
 # ============================================================================ twin: begin
-# Verbatim copies of fullformer/geometry/interior.py (tests/test_interior.py compares the source).
+# Verbatim copies of fullformer/geometry/interior.py (tests/test_interior.py compares the source;
+# scripts/sync_interior_twin.py writes them).
 SPLAT_SPACING = 0.5  # lattice spacing in voxels (the module's SPLAT_SPACING)
 
 
@@ -192,6 +193,12 @@ def coarsen_any(grid: np.ndarray) -> np.ndarray:
     return g.reshape(x, 2, y, 2, z, 2).any(axis=(1, 3, 5))
 
 
+def upsample2(coarse: np.ndarray, shape) -> np.ndarray:
+    """Inverse of :func:`coarsen_any`'s block map: every fine voxel takes its 2x2x2 block's value, cut to ``shape``."""
+    up = np.repeat(np.repeat(np.repeat(coarse, 2, 0), 2, 1), 2, 2)
+    return up[:shape[0], :shape[1], :shape[2]]
+
+
 def near_any(grid: np.ndarray, coords: np.ndarray, radius: float) -> np.ndarray:
     """(N,) bool: some True voxel centre of ``grid`` lies within ``radius`` of each point (exact).
 
@@ -229,13 +236,79 @@ def near_any(grid: np.ndarray, coords: np.ndarray, radius: float) -> np.ndarray:
     return found
 
 
+def enclosed_lines(solid: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(N,) int: of 13 line directions through each seed voxel, how many hit ``solid`` both ways.
+
+    seeds (N, 3) int voxel indices of ``solid`` (a bool grid). The lines are the 13 antipodal pairs of the
+    26-neighbourhood; a ray steps one neighbour at a time and escapes when it leaves the grid. A point in a
+    room whose walls have window openings sees walls along most lines; a point under a car's floor sees open
+    air below it along every line that is not horizontal.
+    """
+    dirs = np.array([(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1),
+                     (0, 1, -1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1)], dtype=np.int64)
+    seeds = np.asarray(seeds, dtype=np.int64).reshape(-1, 3)
+    hi = np.asarray(solid.shape, dtype=np.int64)
+    both = np.ones((len(seeds), len(dirs)), dtype=bool)
+    for sign in (1, -1):
+        hit = np.zeros((len(seeds), len(dirs)), dtype=bool)
+        active = np.nonzero(both.reshape(-1))[0]  # (seed, direction) pairs still undecided, flat
+        pos = np.repeat(seeds, len(dirs), axis=0)[active]
+        step = sign * np.tile(dirs, (len(seeds), 1))[active]
+        while len(active):
+            pos = pos + step
+            inside = np.all((pos >= 0) & (pos < hi), axis=1)
+            active, pos, step = active[inside], pos[inside], step[inside]
+            h = solid[pos[:, 0], pos[:, 1], pos[:, 2]]
+            hit.reshape(-1)[active[h]] = True
+            active, pos, step = active[~h], pos[~h], step[~h]
+        both &= hit
+    return both.sum(axis=1)
+
+
+def window_cabins(coarse_surface: np.ndarray, air: np.ndarray, deep: np.ndarray, per_diag: float,
+                  window_radius: float, pocket_steps: int, min_lines: int, fill) -> np.ndarray:
+    """Step 4b: outside air that is really a room behind window-sized openings -> (fine shape) bool voxels.
+
+    Works on the 2x coarser grid (``coarse_surface``, ``deep``; ``air`` is the fine grid's outside air). A
+    ball of radius ``window_radius * D``, rolled from a free border of its own, cannot pass an opening
+    narrower than twice its radius (a window without glass, an open sunroof). The air the small balls reach
+    but this ball does not (after both are grown by ``pocket_steps`` fine voxels) is a *pocket*. A pocket
+    component is a cabin when one of its ``deep`` voxels (a cavity ball fits there; a strided sample of at
+    most 1024) sees the surface both ways along at least ``min_lines`` of 13 lines (:func:`enclosed_lines`):
+    the slab under a car's floor, open below, never does.
+    """
+    rb = 0.5 * window_radius * per_diag  # coarse voxels
+    k = int(math.ceil(rb)) + 1
+    pad = k + 2
+    padded = np.pad(coarse_surface, pad)
+    centres = squared_distance_truncated(padded, k) > rb * rb
+    outside = fill(centres, border_mask(padded.shape))
+    balls = (squared_distance_truncated(outside, k) <= rb * rb)[pad:-pad, pad:-pad, pad:-pad]
+    free = ~coarse_surface
+    wide = grow_within(balls & free, free, int(round(pocket_steps / 2)))
+    pocket = coarsen_any(air) & free & ~wide
+    cand = np.argwhere(pocket & deep)
+    if len(cand) == 0:
+        return np.zeros(air.shape, dtype=bool)
+    cand = cand[np.unique(np.linspace(0, len(cand) - 1, min(len(cand), 1024)).astype(np.int64))]
+    rooms = cand[enclosed_lines(coarse_surface, cand) >= int(min_lines)]
+    if len(rooms) == 0:
+        return np.zeros(air.shape, dtype=bool)
+    mark = np.zeros(coarse_surface.shape, dtype=bool)
+    mark[rooms[:, 0], rooms[:, 1], rooms[:, 2]] = True
+    # back on the fine grid: the coarse pocket lacks the voxels that share a block with the surface, so
+    # the cabin grows into the fine air beside its walls (2 steps: the width of a block), never into `wide`
+    return grow_within(upsample2(fill(pocket, mark), air.shape), air & ~upsample2(wide, air.shape), 2)
+
+
 def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float, pocket_depth: float,
-                     min_cavity_radius: float, margin: float, coords: np.ndarray,
-                     fill) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     min_cavity_radius: float, margin: float, coords: np.ndarray, fill,
+                     window_radius: float = 0.0, min_lines: int = 13) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 3-5 of the definition on a splat -> (interior (N,), exterior (N,), near_cavity (N,)) bools.
 
     coords (N, 3): the points in voxel units (``(p - origin) / h``). ``fill(mask, seeds)`` returns the
     voxels of ``mask`` 6-connected to ``seeds`` (scipy here, a numpy BFS in the Blender twin).
+    ``window_radius`` 0 skips step 4b (cabins behind window-sized openings).
     """
     r = closing_radius * per_diag
     free = ~surface
@@ -243,16 +316,19 @@ def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float
     outside = fill(centres, border_mask(surface.shape))
     # the balls themselves: centres > r from every surface voxel centre, so they hold no surface voxel
     air = free & (squared_distance_truncated(outside, int(math.ceil(r)) + 1) <= r * r)
-    air = grow_within(air, free, int(round(pocket_depth * per_diag)))
+    pocket_steps = int(round(pocket_depth * per_diag))
+    air = grow_within(air, free, pocket_steps)
     enclosed = free & ~air
     # significant cavities: enclosed space that holds a ball of min_cavity_radius, tested on a 2x coarser
     # grid (a coarse voxel is free only when all 8 fine ones are), so large radii stay cheap
-    coarse_free = ~coarsen_any(surface)
+    coarse_surface = coarsen_any(surface)
     rc = 0.5 * min_cavity_radius * per_diag
-    big = squared_distance_truncated(~coarse_free, int(math.ceil(rc)) + 1) >= rc * rc
-    seeds = np.repeat(np.repeat(np.repeat(big, 2, 0), 2, 1), 2, 2)[:surface.shape[0], :surface.shape[1],
-                                                                   :surface.shape[2]]
-    cavity = fill(enclosed, seeds & enclosed)
+    deep = squared_distance_truncated(coarse_surface, int(math.ceil(rc)) + 1) >= rc * rc
+    cavity = fill(enclosed, upsample2(deep, surface.shape) & enclosed)
+    if window_radius > 0:
+        cabin = window_cabins(coarse_surface, air, deep, per_diag, window_radius, pocket_steps, min_lines, fill)
+        cavity |= cabin
+        air &= ~cabin
     exterior = near_any(air, coords, margin)
     near_cavity = near_any(cavity, coords, margin + 1.0)
     return near_cavity & ~exterior, exterior, near_cavity
@@ -318,7 +394,8 @@ def classify_points(vertices, triangles, points, params, fill=fill_numpy):
     surface = splat_triangles(vertices, triangles, origin, h, shape)
     coords = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - origin) / h
     interior, _, _ = classify_on_grid(surface, per_diag, float(p["closing_radius"]), float(p["pocket_depth"]),
-                                      float(p["min_cavity_radius"]), float(p["margin"]), coords, fill)
+                                      float(p["min_cavity_radius"]), float(p["margin"]), coords, fill,
+                                      float(p["window_radius"]), int(p["min_enclosed_lines"]))
     return interior
 
 

@@ -1,9 +1,23 @@
 """`fullformer-curate filter|split|publish|verify`: parse arguments, call one library function, print."""
+import dataclasses
 import json
 
 import click
 
+from fullformer.geometry.interior import InteriorParams
+
 from .cli_prep import check_workers_option
+from .filter import BACKENDS, DEFAULT_MIN_INTERIOR_RATIO, DEFAULT_N_POINTS
+from .shapenet import CAR_SYNSET
+
+
+def interior_options(command):
+    """One --option per field of the interior definition, default and help from InteriorParams."""
+    for field in reversed(dataclasses.fields(InteriorParams)):
+        command = click.option(f"--{field.name.replace('_', '-')}", field.name, type=type(field.default),
+                               default=field.default, show_default=True,
+                               help="Interior definition. " + InteriorParams.HELP[field.name])(command)
+    return command
 
 
 @click.command("filter")
@@ -13,32 +27,22 @@ from .cli_prep import check_workers_option
               help="Or any tree of mesh files (ids from relative paths; map in OUT/input_ids.json).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Curation folder: scores.jsonl, selected.txt, curation.json (re-running resumes).")
-@click.option("--synset", default="02958343", show_default=True, help="Synset to score (cars: 02958343).")
-@click.option("--backend", type=click.Choice(["blender", "open3d"]), default="blender", show_default=True)
-@click.option("--points", "n_points", default=10000, show_default=True, help="Surface samples per model.")
+@click.option("--synset", default=CAR_SYNSET, show_default=True, help=f"Synset to score (cars: {CAR_SYNSET}).")
+@click.option("--backend", type=click.Choice(BACKENDS), default=BACKENDS[0], show_default=True)
+@click.option("--points", "n_points", default=DEFAULT_N_POINTS, show_default=True, help="Surface samples per model.")
 @click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,
               help="Parallel worker processes (-1: one per CPU core).")
 @click.option("--min-interior-ratio", type=float, default=None,
-              help="Keep models with interior_ratio >= R (default 0.03 when no --target-count).")
+              help=f"Keep models with interior_ratio >= R (default {DEFAULT_MIN_INTERIOR_RATIO} when no --target-count).")
 @click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
-@click.option("--resolution", default=256, show_default=True,
-              help="Interior definition: voxels along the bbox's longest side.")
-@click.option("--closing-radius", default=0.02, show_default=True,
-              help="Ball radius (fraction of the bbox diagonal): openings narrower than twice it stay closed.")
-@click.option("--pocket-depth", default=0.03, show_default=True,
-              help="Shallow pockets beyond the ball's reach (fraction of the diagonal) count as outside.")
-@click.option("--min-cavity-radius", default=0.03, show_default=True,
-              help="An enclosed cavity counts when a ball this large (fraction of the diagonal) fits in it.")
-@click.option("--margin", default=1.75, show_default=True, help="Touch tolerance in voxels.")
+@interior_options
 @click.option("--seed", default=0, show_default=True, help="Sampling seed.")
 @click.option("--timeout", "timeout_s", default=120.0, show_default=True, help="Per-model timeout (s), Blender.")
 @click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
 def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
-               resolution, closing_radius, pocket_depth, min_cavity_radius, margin, seed, timeout_s, rescore_errors):
+               seed, timeout_s, rescore_errors, **interior):
     """Score every model's interior_ratio (Blender or open3d) and select cars with interiors."""
     import logging
-
-    from fullformer.geometry.interior import InteriorParams
 
     from .filter import run_filter
 
@@ -50,9 +54,7 @@ def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, work
     try:
         summary = run_filter(shapenet_dir, out_dir, synset=synset, backend=backend, n_points=n_points,
                              workers=workers, min_interior_ratio=min_interior_ratio, target_count=target_count,
-                             interior=InteriorParams(resolution=resolution, closing_radius=closing_radius,
-                                                     pocket_depth=pocket_depth, min_cavity_radius=min_cavity_radius,
-                                                     margin=margin), seed=seed,
+                             interior=InteriorParams(**interior), seed=seed,
                              timeout_s=timeout_s, rescore_errors=rescore_errors, input_dir=input_dir)
     except (ValueError, FileNotFoundError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from exc

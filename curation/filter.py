@@ -20,6 +20,7 @@ row carries ``method`` and ``interior_params`` (the definition's parameters), an
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -34,16 +35,16 @@ from fullformer.provenance import provenance
 from .shapenet import CAR_SYNSET, model_source, write_id_map
 
 logger = logging.getLogger(__name__)
-INTERIOR_KEYS = ("resolution", "closing_radius", "pocket_depth", "min_cavity_radius", "margin")
+INTERIOR_KEYS = tuple(f.name for f in dataclasses.fields(InteriorParams))
 
 # Default threshold (data_manifests/README.md, "Choosing the parameters"): with the geometric definition,
 # hull-only cars score 0.00-0.015 (benchmarks/interior.py) and cars with a closed cabin 0.099 and up, so 0.03
 # sits in the empty gap without depending on how detailed a cabin is.
 DEFAULT_MIN_INTERIOR_RATIO = 0.03
-BACKENDS = ("blender", "open3d")
+BACKENDS = ("blender", "open3d")  # the first is the default
+DEFAULT_N_POINTS = 10000  # surface samples scored per model
 # Parameters that change the scores: a resumed run must use the same ones.
-SCORING_KEYS = ("synset", "backend", "n_points", "seed", "method", "resolution", "closing_radius", "pocket_depth",
-                "min_cavity_radius", "margin", "precheck")
+SCORING_KEYS = ("synset", "backend", "n_points", "seed", "method", *INTERIOR_KEYS, "precheck")
 
 
 def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
@@ -141,7 +142,8 @@ def _drop_torn_tail(path: Path) -> None:
             fh.truncate(data.rfind(b"\n") + 1)
 
 
-def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = "blender", n_points: int = 10000,
+def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = BACKENDS[0],
+               n_points: int = DEFAULT_N_POINTS,
                workers: int = 1, min_interior_ratio: float | None = None, target_count: int | None = None,
                interior: InteriorParams | None = None, seed: int = 0, timeout_s: float = 120.0,
                batch_size: int | None = None, precheck: bool = True,

@@ -101,13 +101,69 @@ def test_cabins_rank_above_every_hull():
     assert min(ratios[n] for n in ("cabin", "cabin_tight", "floating")) > max(ratios[n] for n in HULL_ONLY), ratios
 
 
+def _room(size, cell, windows):
+    """A closed box shell of ~``cell`` triangles (trimesh's box, subdivided) minus the faces whose centroid lies
+    in one of ``windows`` ((centre (3,), half extents (3,)) boxes): a room with glass-less windows."""
+    room = trimesh.creation.box(size)
+    while room.edges_unique_length.max() > cell:
+        room = room.subdivide()
+    c = room.triangles_center
+    keep = np.ones(len(room.faces), dtype=bool)
+    for centre, half in windows:
+        keep &= ~np.all(np.abs(c - np.asarray(centre)) <= np.asarray(half), axis=1)
+    return trimesh.Trimesh(room.vertices, room.faces[keep], process=False)
+
+
+@pytest.mark.parametrize("openings", ["side_windows", "roof_hatch"])
+def test_room_behind_glassless_windows_is_interior(openings):
+    """Built here with trimesh: a 4 x 1.8 x 1.2 room with window holes 0.4 tall (4% of the diagonal: narrower
+    than twice the window ball) and a seat and a table inside: they are interior, the room's shell is not."""
+    if openings == "side_windows":
+        wins = [((sx * 2.0, 0.2, z), (0.05, 0.2, 0.5)) for sx in (-1, 1) for z in (-0.5, 0.7)]
+    else:
+        wins = [((0.3, 0.6, 0.0), (0.5, 0.05, 0.3))]
+    room = _room((4.0, 1.2, 1.8), 0.06, wins)
+    seat = trimesh.creation.box((0.5, 0.4, 0.5))
+    seat.apply_translation((-1.0, -0.35, 0.3))
+    table = trimesh.creation.box((0.8, 0.05, 0.6))
+    table.apply_translation((0.8, -0.1, -0.2))
+    v, f, t = join_parts([(room, False), (seat, True), (table, True)])
+    acc, ratio, true_ratio = _score(v, f, t, n=4000)
+    assert acc >= 0.97 and abs(ratio - true_ratio) <= 0.03, (acc, ratio, true_ratio)
+    acc_off, ratio_off, _ = _score(v, f, t, InteriorParams(window_radius=0.0), n=4000)
+    assert ratio_off <= 0.01 < true_ratio  # without step 4b the balls come in through the windows
+
+
+def test_open_bottom_slab_and_wide_opening_are_not_cabins():
+    """Built here: a closed body on four legs (the free slab under it is open below, like a car's underbody)
+    is hull-only; a crate open on a whole side (wider than twice the window ball) holds no interior."""
+    body = trimesh.creation.box((4.0, 0.6, 1.8))
+    body.apply_translation((0.0, 0.7, 0.0))
+    legs = []
+    for x in (-1.6, 1.6):
+        for z in (-0.7, 0.7):
+            leg = trimesh.creation.cylinder(radius=0.2, height=0.4 + 1e-3, sections=24)
+            leg.apply_translation((x, 0.2, z))  # touching the body's floor from below
+            legs.append((leg, False))
+    v, f, t = join_parts([(body, False)] + legs)
+    assert _score(v, f, t, n=3000)[1] <= 0.03
+    crate = _room((2.0, 1.0, 1.0), 0.06, [((0.0, 0.5, 0.0), (0.95, 0.05, 0.45))])  # the top is gone
+    inner = trimesh.creation.box((0.5, 0.3, 0.3))
+    inner.apply_translation((0.0, -0.3, 0.0))
+    v, f, _ = join_parts([(crate, False), (inner, False)])
+    pts, _ = sample_surface_seeded(v, f, 3000, 0)
+    assert classify_points(v, f, pts).mean() <= 0.03  # in plain view from above: not inside anything
+
+
 def test_face_mask_params_record_and_bad_input():
     v, f, t = join_parts([(box((2.0, 1.0, 1.0)), False), (box((0.5, 0.3, 0.3)), True)])
     mask = interior_face_mask(v, f)
     assert mask.shape == (len(f),) and np.array_equal(mask, t)
     rec = InteriorParams().record()
     assert rec == {"method": "closing", "resolution": 256, "closing_radius": 0.02, "min_cavity_radius": 0.03,
-                   "pocket_depth": 0.03, "margin": 1.75}
+                   "pocket_depth": 0.03, "margin": 1.75, "window_radius": 0.08, "min_enclosed_lines": 13}
+    with pytest.raises(ValueError, match="window_radius"):
+        InteriorParams(window_radius=0.01)  # must exceed closing_radius (or be 0: off)
     with pytest.raises(ValueError, match="resolution"):
         InteriorParams(resolution=8)
     with pytest.raises(ValueError, match="closing_radius"):
@@ -160,8 +216,7 @@ def test_pymeshlab_bunny_with_inner_copy(pymeshlab_meshes):
 
 
 # ----------------------------------------------------------------------------- the Blender twin
-TWIN_FUNCTIONS = ["sample_surface_seeded", "grid_frame", "splat_triangles", "squared_distance_truncated",
-                  "grow_within", "border_mask", "coarsen_any", "near_any", "classify_on_grid"]
+TWIN_FUNCTIONS = gi.TWIN_FUNCTIONS
 
 
 def _function_sources(path: Path) -> dict[str, str]:

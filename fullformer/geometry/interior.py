@@ -17,19 +17,29 @@ Definition (method ``"closing"``; every length is relative to the mesh's own bbo
 4. **Cavities.** The free space that is not outside air is *enclosed*. An enclosed region counts as a
    cavity only when a ball of radius ``min_cavity_radius * D`` fits somewhere in it (tested on a 2x coarser
    grid): the tube of a closed tyre around its rim or the overlap of two intersecting parts is no cabin.
-5. **Classification.** A point is *exterior* when a voxel centre of outside air lies within ``margin``
-   voxels of it, and *interior* when it is not exterior and a cavity voxel centre lies within
-   ``margin + 1`` voxels (exact distances from the point, not from its voxel).
+   **4b. Rooms behind windows.** A second, larger ball (``window_radius * D``, on the 2x coarser grid) is
+   rolled the same way; it cannot pass an opening narrower than ``2 * window_radius`` (a window without
+   glass, an open sunroof). Outside air that only the small balls reach is a *pocket*; a pocket is a room,
+   and counts as a cavity, when a cavity ball fits in it and from some point deep in it all 13 lines of the
+   26-neighbourhood (``min_enclosed_lines``) meet the surface both ways. The slab under a car's floor, a
+   wheel's dish or the corners of an open crate are pockets too, but some line from each of their points
+   leaves into open air.
+5. **Classification.** A point is *exterior* when a voxel centre of outside air (rooms excluded) lies
+   within ``margin`` voxels of it, and *interior* when it is not exterior and a cavity voxel centre lies
+   within ``margin + 1`` voxels (exact distances from the point, not from its voxel).
 
 No step measures how far an interior part is from the shell or how cluttered its surroundings are: a thin
 rod in a closed cabin is as interior as a seat. Limits, by construction: a part closer than about
-``margin`` voxels to the outer side of the shell (0.5% of D at 256 voxels) reads as shell, and a cabin
-behind an opening wider than ``2 r`` (a window without glass, an open sunroof) is visible from outside
-and reads as exterior -- raise ``closing_radius`` to count such cabins, at the cost of closing real gaps.
+``margin`` voxels to the outer side of the shell (0.5% of D at 256 voxels) reads as shell; parts within
+``pocket_depth`` of a window opening read as exterior; a cabin behind an opening wider than
+``2 * window_radius`` (a convertible with its top down, a car body without a floor) is in plain view from
+outside and reads as exterior.
 
 Defaults (:class:`InteriorParams`): 256 voxels along the longest side, r = 2% of D (1% let the balls in
 through the 10-15 cm missing faces of coarse synthetic hulls), pocket depth 3% of D, cavity ball 3% of D,
-margin 1.75 voxels. Measured (benchmarks/interior.py, data_manifests/README.md): per-point accuracy >=
+margin 1.75 voxels, window ball 8% of D (a real car's side window is about 4.5% of D tall, a windscreen
+7-8%, a sunroof 5% wide; 8% closes all of them but not the open top of a crate or a convertible), all 13
+lines. Measured (benchmarks/interior.py, data_manifests/README.md): per-point accuracy >=
 0.97 on every variant of :mod:`fullformer.synth.variants` and on the glazed synthetic cars, hull-only
 shapes <= 0.015, ~1.8 CPU s for a 50k-face car (0.7 s at resolution 192).
 
@@ -40,7 +50,8 @@ reference: change the algorithm here and re-copy the twin.
 
 Public API::
 
-    InteriorParams(resolution=256, closing_radius=0.02, min_cavity_radius=0.03, pocket_depth=0.03, margin=1.75)
+    InteriorParams(resolution=256, closing_radius=0.02, min_cavity_radius=0.03, pocket_depth=0.03, margin=1.75,
+                   window_radius=0.08, min_enclosed_lines=13)
     classify_points(vertices (V,3), faces (F,3), points (N,3), params=None) -> (N,) bool, True = interior
     interior_face_mask(vertices, faces, params=None) -> (F,) bool
     sample_surface_seeded(vertices, faces, n, seed) -> (points (n,3), face index (n,))  (the scorers' sampler)
@@ -60,6 +71,7 @@ __all__ = [
     "classify_points",
     "classify_points_detail",
     "connected_to",
+    "enclosed_lines",
     "grid_frame",
     "grow_within",
     "interior_face_mask",
@@ -68,9 +80,15 @@ __all__ = [
     "splat_triangles",
     "squared_distance_truncated",
     "surface_grid",
+    "upsample2",
+    "window_cabins",
 ]
 
 METHOD = "closing"
+# the functions the Blender twin carries verbatim, in its order (scripts/sync_interior_twin.py copies them)
+TWIN_FUNCTIONS = ("sample_surface_seeded", "grid_frame", "splat_triangles", "squared_distance_truncated",
+                  "grow_within", "border_mask", "coarsen_any", "upsample2", "near_any", "enclosed_lines",
+                  "window_cabins", "classify_on_grid")
 SPLAT_SPACING = 0.5  # lattice spacing in voxels: <= 1/2 leaves no voxel gap a 6-connected fill could pass
 
 
@@ -90,11 +108,26 @@ class InteriorParams:
         absorbs the splat's quantisation, about one voxel).
     """
 
+    # one line per field, for command-line help (curation/cli_curate.py builds its options from these)
+    HELP = {
+        "resolution": "Voxels along the bbox's longest side.",
+        "closing_radius": "Small ball radius (fraction of the bbox diagonal): gaps narrower than twice it stay closed.",
+        "min_cavity_radius": "A cavity counts when a ball this large (fraction of the diagonal) fits in it.",
+        "pocket_depth": "Shallow pockets beyond the balls' reach (fraction of the diagonal) count as outside.",
+        "margin": "Touch tolerance in voxels.",
+        "window_radius": "Window ball radius (fraction of the diagonal): a room behind openings narrower than "
+                         "twice it (glass-less windows, open sunroof) counts as a cabin; 0 turns this off.",
+        "min_enclosed_lines": "A pocket is a room when some deep point in it sees walls both ways along at least "
+                              "this many of 13 lines.",
+    }
+
     resolution: int = 256
     closing_radius: float = 0.02
     min_cavity_radius: float = 0.03
     pocket_depth: float = 0.03
     margin: float = 1.75
+    window_radius: float = 0.08
+    min_enclosed_lines: int = 13
 
     def __post_init__(self):
         if int(self.resolution) < 32:
@@ -108,6 +141,11 @@ class InteriorParams:
             raise ValueError(f"InteriorParams.pocket_depth must be in [0, 0.5), got {self.pocket_depth}")
         if not 0.0 <= float(self.margin) <= 16.0:
             raise ValueError(f"InteriorParams.margin must be in [0, 16] voxels, got {self.margin}")
+        if not (float(self.window_radius) == 0.0 or float(self.closing_radius) < float(self.window_radius) < 0.5):
+            raise ValueError("InteriorParams.window_radius must be 0 (off) or in (closing_radius, 0.5), got "
+                             f"{self.window_radius}")
+        if not 1 <= int(self.min_enclosed_lines) <= 13:
+            raise ValueError(f"InteriorParams.min_enclosed_lines must be in [1, 13], got {self.min_enclosed_lines}")
 
     def record(self) -> dict:
         """The dict stored in score rows and manifests: {"method": "closing", resolution, closing_radius, margin}."""
@@ -291,13 +329,85 @@ def near_any(grid: np.ndarray, coords: np.ndarray, radius: float) -> np.ndarray:
     return found
 
 
+def upsample2(coarse: np.ndarray, shape) -> np.ndarray:
+    """Inverse of :func:`coarsen_any`'s block map: every fine voxel takes its 2x2x2 block's value, cut to ``shape``."""
+    up = np.repeat(np.repeat(np.repeat(coarse, 2, 0), 2, 1), 2, 2)
+    return up[:shape[0], :shape[1], :shape[2]]
+
+
+def enclosed_lines(solid: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(N,) int: of 13 line directions through each seed voxel, how many hit ``solid`` both ways.
+
+    seeds (N, 3) int voxel indices of ``solid`` (a bool grid). The lines are the 13 antipodal pairs of the
+    26-neighbourhood; a ray steps one neighbour at a time and escapes when it leaves the grid. A point in a
+    room whose walls have window openings sees walls along most lines; a point under a car's floor sees open
+    air below it along every line that is not horizontal.
+    """
+    dirs = np.array([(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1),
+                     (0, 1, -1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1)], dtype=np.int64)
+    seeds = np.asarray(seeds, dtype=np.int64).reshape(-1, 3)
+    hi = np.asarray(solid.shape, dtype=np.int64)
+    both = np.ones((len(seeds), len(dirs)), dtype=bool)
+    for sign in (1, -1):
+        hit = np.zeros((len(seeds), len(dirs)), dtype=bool)
+        active = np.nonzero(both.reshape(-1))[0]  # (seed, direction) pairs still undecided, flat
+        pos = np.repeat(seeds, len(dirs), axis=0)[active]
+        step = sign * np.tile(dirs, (len(seeds), 1))[active]
+        while len(active):
+            pos = pos + step
+            inside = np.all((pos >= 0) & (pos < hi), axis=1)
+            active, pos, step = active[inside], pos[inside], step[inside]
+            h = solid[pos[:, 0], pos[:, 1], pos[:, 2]]
+            hit.reshape(-1)[active[h]] = True
+            active, pos, step = active[~h], pos[~h], step[~h]
+        both &= hit
+    return both.sum(axis=1)
+
+
+def window_cabins(coarse_surface: np.ndarray, air: np.ndarray, deep: np.ndarray, per_diag: float,
+                  window_radius: float, pocket_steps: int, min_lines: int, fill) -> np.ndarray:
+    """Step 4b: outside air that is really a room behind window-sized openings -> (fine shape) bool voxels.
+
+    Works on the 2x coarser grid (``coarse_surface``, ``deep``; ``air`` is the fine grid's outside air). A
+    ball of radius ``window_radius * D``, rolled from a free border of its own, cannot pass an opening
+    narrower than twice its radius (a window without glass, an open sunroof). The air the small balls reach
+    but this ball does not (after both are grown by ``pocket_steps`` fine voxels) is a *pocket*. A pocket
+    component is a cabin when one of its ``deep`` voxels (a cavity ball fits there; a strided sample of at
+    most 1024) sees the surface both ways along at least ``min_lines`` of 13 lines (:func:`enclosed_lines`):
+    the slab under a car's floor, open below, never does.
+    """
+    rb = 0.5 * window_radius * per_diag  # coarse voxels
+    k = int(math.ceil(rb)) + 1
+    pad = k + 2
+    padded = np.pad(coarse_surface, pad)
+    centres = squared_distance_truncated(padded, k) > rb * rb
+    outside = fill(centres, border_mask(padded.shape))
+    balls = (squared_distance_truncated(outside, k) <= rb * rb)[pad:-pad, pad:-pad, pad:-pad]
+    free = ~coarse_surface
+    wide = grow_within(balls & free, free, int(round(pocket_steps / 2)))
+    pocket = coarsen_any(air) & free & ~wide
+    cand = np.argwhere(pocket & deep)
+    if len(cand) == 0:
+        return np.zeros(air.shape, dtype=bool)
+    cand = cand[np.unique(np.linspace(0, len(cand) - 1, min(len(cand), 1024)).astype(np.int64))]
+    rooms = cand[enclosed_lines(coarse_surface, cand) >= int(min_lines)]
+    if len(rooms) == 0:
+        return np.zeros(air.shape, dtype=bool)
+    mark = np.zeros(coarse_surface.shape, dtype=bool)
+    mark[rooms[:, 0], rooms[:, 1], rooms[:, 2]] = True
+    # back on the fine grid: the coarse pocket lacks the voxels that share a block with the surface, so
+    # the cabin grows into the fine air beside its walls (2 steps: the width of a block), never into `wide`
+    return grow_within(upsample2(fill(pocket, mark), air.shape), air & ~upsample2(wide, air.shape), 2)
+
+
 def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float, pocket_depth: float,
-                     min_cavity_radius: float, margin: float, coords: np.ndarray,
-                     fill) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     min_cavity_radius: float, margin: float, coords: np.ndarray, fill,
+                     window_radius: float = 0.0, min_lines: int = 13) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 3-5 of the definition on a splat -> (interior (N,), exterior (N,), near_cavity (N,)) bools.
 
     coords (N, 3): the points in voxel units (``(p - origin) / h``). ``fill(mask, seeds)`` returns the
     voxels of ``mask`` 6-connected to ``seeds`` (scipy here, a numpy BFS in the Blender twin).
+    ``window_radius`` 0 skips step 4b (cabins behind window-sized openings).
     """
     r = closing_radius * per_diag
     free = ~surface
@@ -305,16 +415,19 @@ def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float
     outside = fill(centres, border_mask(surface.shape))
     # the balls themselves: centres > r from every surface voxel centre, so they hold no surface voxel
     air = free & (squared_distance_truncated(outside, int(math.ceil(r)) + 1) <= r * r)
-    air = grow_within(air, free, int(round(pocket_depth * per_diag)))
+    pocket_steps = int(round(pocket_depth * per_diag))
+    air = grow_within(air, free, pocket_steps)
     enclosed = free & ~air
     # significant cavities: enclosed space that holds a ball of min_cavity_radius, tested on a 2x coarser
     # grid (a coarse voxel is free only when all 8 fine ones are), so large radii stay cheap
-    coarse_free = ~coarsen_any(surface)
+    coarse_surface = coarsen_any(surface)
     rc = 0.5 * min_cavity_radius * per_diag
-    big = squared_distance_truncated(~coarse_free, int(math.ceil(rc)) + 1) >= rc * rc
-    seeds = np.repeat(np.repeat(np.repeat(big, 2, 0), 2, 1), 2, 2)[:surface.shape[0], :surface.shape[1],
-                                                                   :surface.shape[2]]
-    cavity = fill(enclosed, seeds & enclosed)
+    deep = squared_distance_truncated(coarse_surface, int(math.ceil(rc)) + 1) >= rc * rc
+    cavity = fill(enclosed, upsample2(deep, surface.shape) & enclosed)
+    if window_radius > 0:
+        cabin = window_cabins(coarse_surface, air, deep, per_diag, window_radius, pocket_steps, min_lines, fill)
+        cavity |= cabin
+        air &= ~cabin
     exterior = near_any(air, coords, margin)
     near_cavity = near_any(cavity, coords, margin + 1.0)
     return near_cavity & ~exterior, exterior, near_cavity
@@ -352,7 +465,7 @@ def classify_points_detail(vertices, faces, points, params: InteriorParams | Non
     surface, origin, h, per_diag = surface_grid(vertices, faces, params)
     interior, exterior, near_cavity = classify_on_grid(
         surface, per_diag, params.closing_radius, params.pocket_depth, params.min_cavity_radius,
-        params.margin, (points - origin) / h, connected_to)
+        params.margin, (points - origin) / h, connected_to, params.window_radius, params.min_enclosed_lines)
     return {"interior": interior, "exterior": exterior, "near_cavity": near_cavity}
 
 

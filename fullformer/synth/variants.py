@@ -17,6 +17,9 @@ along z); :func:`join_parts` turns them into (vertices, faces, per-face truth), 
 ``cabin_tight``           the cabin car with every interior part within 1% of the diagonal of the shell
 ``hull_arches``           the cabin car's body and wheels only (hull-only: wheels in deep arches)
 ``hull_touching``         a plain closed body with wheels touching its floor from below (hull-only)
+``open_windows``          box body of 5 cm quads with six glass-less windows (30 cm tall, 3.3% of the
+                          diagonal), the cabin parts inside and wheels touching the floor from below
+``open_sunroof``          the same body closed but for an open sunroof (50 x 70 cm) in the roof
 ``floating``              closed body with interior parts floating free (no support), far from the walls
 ``skin_skeleton``         the non-car: closed capsule skin with 250 thin closed rods packed inside (>40% area)
 ========================  ===================================================================================
@@ -73,7 +76,8 @@ def rod(p0, p1, radius, sections=10):
 
 def grid_box_shell(size, cell, holes=()):
     """Closed axis-aligned box surface of quads with edge ~``cell``, minus the quads whose centres fall in
-    ``holes`` (a list of (centre (3,), half-width) squares): a shell with holes of known width."""
+    ``holes`` (a list of (centre (3,), half-width) squares or (centre, half extents (3,)) boxes): a shell
+    with holes of known width."""
     import trimesh
 
     size = np.asarray(size, dtype=float)
@@ -91,7 +95,7 @@ def grid_box_shell(size, cell, holes=()):
                     q[:, u_ax] = [us[i], us[i + 1], us[i + 1], us[i]]
                     q[:, v_ax] = [vs[j], vs[j], vs[j + 1], vs[j + 1]]
                     c = q.mean(axis=0)
-                    if any(np.all(np.abs(c - np.asarray(hc)) <= hw) for hc, hw in holes):
+                    if any(np.all(np.abs(c - np.asarray(hc)) <= np.asarray(hw)) for hc, hw in holes):
                         continue
                     k = len(verts) * 4
                     verts.append(q)
@@ -219,6 +223,16 @@ def build_variant(name: str, seed: int = 0):
         if name == "hull_arches":
             return body
         return body + [(p, True) for p in _cabin_parts(rng, tight=name == "cabin_tight")]
+    if name in ("open_windows", "open_sunroof"):
+        if name == "open_windows":  # (centre, half extents) of each hole, in the body's own frame
+            holes = [((sx * 0.9, 0.25, z), (0.01, 0.15, 0.4)) for sx in (-1, 1) for z in (-0.1, 0.9)]
+            holes += [((0.0, 0.25, 2.0), (0.6, 0.15, 0.01)), ((0.0, 0.25, -2.0), (0.6, 0.15, 0.01))]
+        else:
+            holes = [((0.0, 0.45, 0.3), (0.25, 0.01, 0.35))]
+        shell = grid_box_shell((1.8, 0.9, 4.0), 0.05, holes=holes)
+        shell.apply_translation((0.0, 0.75, 2.0))  # the arch body's frame: y 0.3-1.2, z 0-4
+        return ([(shell, False)] + [(w, False) for w in wheels(ARCHES, 0.3, 0.0, 0.75)]
+                + [(p, True) for p in _cabin_parts(rng)])
     if name == "hull_touching":
         return [(arch_body(arches=()), False)] + [(w, False) for w in wheels(ARCHES, 0.3, 0.0, 0.75)]
     if name == "floating":
@@ -233,7 +247,7 @@ def build_variant(name: str, seed: int = 0):
 
 
 VARIANTS = ("rods", "holed_shell", "slit_shell", "double_wall", "bulky_near_walls", "cabin", "cabin_tight",
-            "hull_arches", "hull_touching", "floating", "skin_skeleton")
+            "open_windows", "open_sunroof", "hull_arches", "hull_touching", "floating", "skin_skeleton")
 HULL_ONLY = ("hull_arches", "hull_touching")
 
 
