@@ -115,7 +115,7 @@ def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
 
 
 def _fixed(points, n, seed):
-    from fullformer.metrics.evaluate import resample_cloud
+    from fullformer.geometry.sampling import resample_cloud
 
     return resample_cloud(points, n, np.random.default_rng(seed)) if len(points) else np.zeros((n, 3), np.float32)
 

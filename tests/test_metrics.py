@@ -12,7 +12,9 @@ import torch
 from fullformer.metrics import (chamfer_distance, coverage, jsd_between_sets, mmd, one_nna, paper_table,
                                 pairwise_chamfer, self_pairwise_chamfer)
 from fullformer.metrics.emd import emd_exact, emd_sinkhorn, pairwise_emd
-from fullformer.metrics.evaluate import evaluate, load_cloud_set, resample_cloud
+from fullformer.geometry.sampling import resample_cloud
+from fullformer.metrics.cloudsets import load_cloud_set
+from fullformer.metrics.evaluate import evaluate
 from fullformer.metrics.frames import apply_frame, normalize_cloud
 from fullformer.metrics.interior import interior_mask
 
@@ -299,3 +301,15 @@ def test_paper_table_rows():
     rows = {r["dataset"]: r for r in paper_table()}
     assert rows["Full Cars"]["MMD-CD x1e3"] == 0.93 and rows["ShapeNet Cars"]["COV-CD %"] == 29.72
     assert rows["ShapeNet Planes"]["JSD (paper scale)"] == 0.83 and len(paper_table(include_baselines=True)) == 16
+
+
+def test_interior_method_string_is_built_from_the_constants_in_use():
+    from fullformer.metrics import interior
+    from fullformer.metrics.scores import MIN_INTERIOR_POINTS, interior_method
+
+    text = interior_method(300)
+    assert f"({interior.auto_resolution(interior.SPLAT_POINTS)}^3 at {interior.SPLAT_POINTS} points)" in text
+    assert f"{interior.DEFAULT_DIRECTIONS} ray directions" in text and "no ray escapes" in text
+    assert "resampled to 300 points" in text and f"< {MIN_INTERIOR_POINTS} interior points" in text
+    # the rule follows the threshold the mask applies: 2 escaping rays of 10 pass at threshold 0.25
+    assert "at most 2 of 10 rays escape" in interior.method_description(n_directions=10, escape_threshold=0.25)

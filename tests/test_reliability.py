@@ -374,7 +374,7 @@ def test_verify_reports_models_the_manifest_does_not_list(synth_root, tmp_path):
 
 def test_evaluating_clouds_of_one_point_warns(tmp_path):
     from fullformer.meshio import write_ply_points
-    from fullformer.metrics.evaluate import load_cloud_set
+    from fullformer.metrics.cloudsets import load_cloud_set
 
     rng = np.random.default_rng(0)
     for folder, n in (("one", 1), ("many", 64)):

@@ -1,7 +1,10 @@
 """`fullformer evaluate`: MMD / COV / 1-NNA (CD, optional EMD), JSD and interior metrics -> REPORT_DIR."""
 import click
 
-from ..geometry.sampling import EVAL_CLOUD_POINTS
+from ..metrics.evaluate import EvaluateConfig
+from ..metrics.frames import FRAMES
+
+_D = EvaluateConfig  # the library's defaults
 
 
 @click.command(name="evaluate")
@@ -14,20 +17,20 @@ from ..geometry.sampling import EVAL_CLOUD_POINTS
 @click.option("--generated-key", default=None, help="npz array / HDF5 dataset in --generated (e.g. 02958343/test).")
 @click.option("--reference-key", default=None, help="npz array / HDF5 dataset in --reference.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="REPORT_DIR.")
-@click.option("--frame", type=click.Choice(["none", "bbox_pm1", "bbox_unit"]), default=None,
+@click.option("--frame", type=click.Choice(FRAMES), default=None,
               help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]; default none for "
                    "folders and caches; required when a set is an array file).")
-@click.option("--points", "n_points", type=int, default=EVAL_CLOUD_POINTS, show_default=True,
+@click.option("--points", "n_points", type=int, default=_D.n_points, show_default=True,
               help="Points per cloud (others are resampled, seeded).")
 @click.option("--emd", is_flag=True,
               help="Also MMD/COV/1-NNA with EMD (Euclidean cost; exact on CPU, approximate Sinkhorn on CUDA; slow).")
-@click.option("--seeds", type=int, default=None, help="Mean ± std over K generated subsets of the reference size.")
-@click.option("--split", default=None, help="Cache split to use (train / val / test).")
-@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1, ...")
+@click.option("--seeds", type=int, default=_D.seeds, help="Mean ± std over K generated subsets of the reference size.")
+@click.option("--split", default=_D.split, help="Cache split to use (train / val / test).")
+@click.option("--device", default=_D.device, show_default=True, help="auto, cpu, cuda, cuda:1, ...")
 @click.option("--no-interior", is_flag=True, help="Skip the interior split and interior metrics.")
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Where reference-reference distance blocks are cached (default REPORT_DIR/../.metric_cache).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed for resampling and subsets.")
+@click.option("--seed", type=int, default=_D.seed, show_default=True, help="Seed for resampling and subsets.")
 def evaluate(generated, reference, generated_key, reference_key, out_dir, frame, n_points, emd, seeds, split, device,
              no_interior, cache_dir, seed):
     """Score generated clouds against a reference set: MMD/COV/1-NNA (CD, EMD), JSD, interior metrics."""

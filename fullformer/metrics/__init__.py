@@ -6,13 +6,25 @@ generation  MMD, COV, 1-NNA (+ per-set accuracies) from distance matrices
 jsd         JSD on the 28^3 grid inside the radius-0.5 sphere (base 2)
 frames      normalisation frames none / bbox_unit / bbox_pm1
 interior    exterior / interior split of a cloud (visibility on a voxel splat)
-evaluate    `fullformer evaluate`: folders or caches in, metrics.json + metrics.md out
+evaluate    `fullformer evaluate`: its settings (EvaluateConfig) and the job; loading the two sets in
+            cloudsets, computing in scores, the Markdown table in report
 paper       the paper's published table
-"""
-from .chamfer import CD_VARIANT, chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
-from .generation import coverage, generation_metrics, mmd, one_nna
-from .jsd import jsd_between_sets
-from .paper import paper_table
 
-__all__ = ["CD_VARIANT", "chamfer_distance", "pairwise_chamfer", "self_pairwise_chamfer", "mmd", "coverage",
-           "one_nna", "generation_metrics", "jsd_between_sets", "paper_table"]
+The names below are imported on first use, so that importing a light submodule (the CLI reads
+``evaluate.EvaluateConfig`` and ``frames.FRAMES`` at start-up) does not import torch.
+"""
+from importlib import import_module
+
+_EXPORTS = {
+    "CD_VARIANT": "chamfer", "chamfer_distance": "chamfer", "pairwise_chamfer": "chamfer",
+    "self_pairwise_chamfer": "chamfer", "coverage": "generation", "generation_metrics": "generation",
+    "mmd": "generation", "one_nna": "generation", "jsd_between_sets": "jsd", "paper_table": "paper",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -97,7 +97,8 @@ def _chamfer_of_pairs(xs: torch.Tensor, ys: torch.Tensor, gi: torch.Tensor, rj: 
     return out
 
 
-def _pick_backend(backend: str, device: torch.device) -> str:
+def pick_backend(backend: str, device: torch.device) -> str:
+    """The backend ``backend`` names on ``device``: "auto" is kdtree on CPU, torch on CUDA."""
     if backend == "auto":
         return "torch" if device.type == "cuda" else "kdtree"
     if backend not in ("torch", "kdtree"):
@@ -145,7 +146,7 @@ def pairwise_chamfer(gen, ref, device="cpu", chunk: int | None = None, progress:
     computes in float32, the kdtree backend in float64.
     """
     device = select_device(device or "auto")
-    if _pick_backend(backend, device) == "kdtree":
+    if pick_backend(backend, device) == "kdtree":
         g, r = _as_numpy_set(gen), _as_numpy_set(ref)
         return _one_sided_kdtree(g, r, progress, "chamfer gen->ref") + \
             _one_sided_kdtree(r, g, progress, "chamfer ref->gen").T
@@ -165,7 +166,7 @@ def self_pairwise_chamfer(clouds, device="cpu", chunk: int | None = None, progre
     """(N, N) symmetric Chamfer matrix of one set (N, P, 3) with a zero diagonal (CD(x, x) = 0 exactly);
     the torch backend computes only the N(N-1)/2 upper pairs."""
     device = select_device(device or "auto")
-    if _pick_backend(backend, device) == "kdtree":
+    if pick_backend(backend, device) == "kdtree":
         c = _as_numpy_set(clouds)
         one = _one_sided_kdtree(c, c, progress, "chamfer (self)")
         out = one + one.T

@@ -39,7 +39,8 @@ from scipy import ndimage
 
 from ..frame import frame_transform_for
 
-DEFAULT_RESOLUTION = None  # None: 48 at 2048 points, scaled with sqrt(N / 2048) (splat density), in [16, 64]
+SPLAT_RESOLUTION, SPLAT_POINTS = 48, 2048  # 48^3 voxels for 2048 points: the splat density auto_resolution keeps
+DEFAULT_RESOLUTION = None  # None: auto_resolution(N), 48 at 2048 points, scaled with sqrt(N / 2048), in [16, 64]
 DEFAULT_DIRECTIONS = 64
 DEFAULT_ESCAPE_THRESHOLD = 0.01  # with 64 directions: no ray escapes
 
@@ -56,7 +57,7 @@ def fibonacci_directions(n: int) -> np.ndarray:
 
 def auto_resolution(n_points: int) -> int:
     """Grid resolution that keeps the splat about as dense as 2048 points at 48^3 (surface ~ res^2)."""
-    return int(np.clip(round(48 * np.sqrt(n_points / 2048)), 16, 64))
+    return int(np.clip(round(SPLAT_RESOLUTION * np.sqrt(n_points / SPLAT_POINTS)), 16, 64))
 
 
 def escape_fractions(points: np.ndarray, resolution: int = DEFAULT_RESOLUTION,
@@ -108,8 +109,10 @@ def interior_mask(points: np.ndarray, resolution: int = DEFAULT_RESOLUTION, n_di
     return escape_fractions(points, resolution, n_directions, dilate, stop_after=stop) <= escape_threshold
 
 
-def split_interior(points: np.ndarray, **kwargs) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) -> (exterior points (Ne, 3), interior points (Ni, 3)); kwargs go to :func:`interior_mask`."""
-    pts = np.asarray(points)
-    mask = interior_mask(pts, **kwargs)
-    return pts[~mask], pts[mask]
+def method_description(n_directions: int = DEFAULT_DIRECTIONS,
+                       escape_threshold: float = DEFAULT_ESCAPE_THRESHOLD) -> str:
+    """How :func:`interior_mask` decides, in words, built from its settings (the defaults unless given)."""
+    escapes = int(np.floor(escape_threshold * n_directions))  # most escaping rays an interior point may have
+    rule = "no ray escapes" if escapes == 0 else f"at most {escapes} of {n_directions} rays escape"
+    return (f"visibility on a splat ({SPLAT_RESOLUTION}^3 at {SPLAT_POINTS} points), {n_directions} ray "
+            f"directions, interior = {rule}")

@@ -1,0 +1,187 @@
+"""Computing the metrics of `fullformer evaluate` from two normalised cloud sets (the job: :mod:`.evaluate`).
+
+Distance blocks gen x ref, gen x gen, ref x ref (the last cached on disk by a hash of the normalised
+reference set) -> per generated subset MMD / COV / 1-NNA / JSD (+ EMD, + interior metrics) -> mean and
+standard deviation over the subsets.
+
+Interior metrics: every cloud is split with :func:`.interior.interior_mask`; the interior parts are
+resampled to ``n_interior`` points (seeded) and compared with Chamfer distance: ``MMD-CD-interior`` and
+``COV-CD-interior`` over the clouds with at least :data:`MIN_INTERIOR_POINTS` interior points (those counts
+are recorded), plus the mean interior fraction of each set.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry.sampling import resample_cloud
+from .chamfer import CD_VARIANT, pairwise_chamfer, self_pairwise_chamfer
+from .generation import coverage, mmd, one_nna
+from .jsd import jsd_between_sets
+
+logger = logging.getLogger(__name__)
+
+MIN_INTERIOR_POINTS = 16
+
+
+def set_hash(clouds: np.ndarray, *tags) -> str:
+    """sha256 (hex, first 24) of a cloud set's float32 bytes and extra tags (frame, variant, ...)."""
+    h = hashlib.sha256(np.ascontiguousarray(clouds, dtype=np.float32).tobytes())
+    h.update(repr((clouds.shape,) + tags).encode())
+    return h.hexdigest()[:24]
+
+
+def cached_self_block(name: str, clouds: np.ndarray, cache_dir: Path | None, compute, tags: tuple):
+    """Load the (R, R) block for ``clouds`` from ``cache_dir`` or compute and store it."""
+    if cache_dir is None:
+        return compute(), None
+    key = set_hash(clouds, name, *tags)
+    path = Path(cache_dir) / f"{name}-{key}.npy"
+    if path.is_file():
+        try:
+            block = np.load(path)
+            if block.shape == (len(clouds), len(clouds)):
+                logger.info("reference block %s loaded from %s", name, path)
+                return block, str(path)
+        except (OSError, ValueError) as exc:
+            logger.warning("ignoring unreadable metric cache %s (%s)", path, exc)
+    block = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        np.save(fh, block)
+    tmp.replace(path)
+    return block, str(path)
+
+
+def subset_metrics(sel: np.ndarray, gen: np.ndarray, ref: np.ndarray, blocks: dict, interior: dict | None) -> dict:
+    """All metrics for the generated clouds ``sel`` (indices into the generated set)."""
+    d_gr = blocks["cd_gr"][sel]
+    d_gg = blocks["cd_gg"][np.ix_(sel, sel)]
+    nna = one_nna(d_gg, blocks["cd_rr"], d_gr)
+    out = {"MMD-CD": mmd(d_gr), "COV-CD": coverage(d_gr), "1-NNA-CD": nna["accuracy"],
+           "1-NNA-CD-acc-generated": nna["acc_generated"], "1-NNA-CD-acc-reference": nna["acc_reference"],
+           "JSD": jsd_between_sets(gen[sel], ref)}
+    if "emd_gr" in blocks:
+        e_gr = blocks["emd_gr"][sel]
+        e_nna = one_nna(blocks["emd_gg"][np.ix_(sel, sel)], blocks["emd_rr"], e_gr)
+        out.update({"MMD-EMD": mmd(e_gr), "COV-EMD": coverage(e_gr), "1-NNA-EMD": e_nna["accuracy"],
+                    "1-NNA-EMD-acc-generated": e_nna["acc_generated"],
+                    "1-NNA-EMD-acc-reference": e_nna["acc_reference"]})
+    if interior is not None:
+        g_ok = np.isin(interior["gen_index"], sel)  # rows of the interior matrix that belong to this subset
+        d = interior["cd_gr"][g_ok]
+        out["interior_fraction_generated"] = float(interior["frac_gen"][sel].mean())
+        out["interior_fraction_reference"] = float(interior["frac_ref"].mean())
+        out["n_generated_with_interior"] = int(g_ok.sum())
+        out["n_reference_with_interior"] = int(d.shape[1])
+        out["MMD-CD-interior"] = mmd(d) if d.shape[0] and d.shape[1] else None
+        out["COV-CD-interior"] = coverage(d) if d.shape[1] else None
+    return out
+
+
+def interior_parts(clouds: np.ndarray, n_interior: int, seed: int, tag: int, progress: bool):
+    """-> (fractions (B,), indices of clouds with enough interior points, their resampled interiors)."""
+    from .interior import interior_mask
+
+    it = range(len(clouds))
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="interior split", unit="cloud", leave=False)
+    fracs, keep, parts = np.zeros(len(clouds)), [], []
+    for i in it:
+        mask = interior_mask(clouds[i])
+        fracs[i] = mask.mean()
+        if mask.sum() >= MIN_INTERIOR_POINTS:
+            keep.append(i)
+            parts.append(resample_cloud(clouds[i][mask], n_interior, np.random.default_rng([seed, tag, i])))
+    return fracs, np.asarray(keep, dtype=np.int64), (np.stack(parts) if parts else np.zeros((0, n_interior, 3),
+                                                                                            np.float32))
+
+def distance_blocks(gen: np.ndarray, ref: np.ndarray, frame: str, cache_dir, cd_kw: dict, emd: bool,
+                    emd_method: str, dev, progress: bool) -> tuple[dict, str | None, str | None]:
+    """-> (blocks {"cd_gr", "cd_gg", "cd_rr"[, "emd_gr", "emd_gg", "emd_rr"]}, path of the cached cd_rr block
+    or None, EMD variant label or None). cd_kw: keyword arguments of :func:`.chamfer.pairwise_chamfer`."""
+    from .emd import emd_variant, pairwise_emd
+
+    blocks = {"cd_gr": pairwise_chamfer(gen, ref, **cd_kw), "cd_gg": self_pairwise_chamfer(gen, **cd_kw)}
+    blocks["cd_rr"], cd_cache = cached_self_block("cd_rr", ref, cache_dir,
+                                                  lambda: self_pairwise_chamfer(ref, **cd_kw), (frame, CD_VARIANT))
+    emd_label = None
+    if emd:
+        # On CPU the exact assignment is both faster and exact (2048 points: ~8 s vs ~70 s per pair measured
+        # on a loaded 2-core box); the batched Sinkhorn approximation is for CUDA.
+        method = ("sinkhorn" if dev.type == "cuda" else "exact") if emd_method == "auto" else emd_method
+        emd_label = emd_variant(method, "euclidean", 0.002 if method == "sinkhorn" else None,
+                                100 if method == "sinkhorn" else None)
+        kw = dict(method=method, cost="euclidean", device=dev, progress=progress)
+        blocks["emd_gr"] = pairwise_emd(gen, ref, **kw)
+        blocks["emd_gg"] = pairwise_emd(gen, gen, symmetric=True, **kw)
+        blocks["emd_rr"], _ = cached_self_block("emd_rr", ref, cache_dir,
+                                                lambda: pairwise_emd(ref, ref, symmetric=True, **kw),
+                                                (frame, emd_label))
+    return blocks, cd_cache, emd_label
+
+
+def interior_blocks(gen: np.ndarray, ref: np.ndarray, n_interior: int, seed: int, cd_kw: dict,
+                    progress: bool) -> dict:
+    """Interior fractions of both sets and the Chamfer matrix of their interior parts (those with enough
+    interior points): {"frac_gen", "frac_ref", "gen_index", "cd_gr"}."""
+    # The split is computed in each cloud's own bbox frame, so it does not depend on the evaluation frame;
+    # the interior parts are compared in that frame like everything else.
+    frac_g, keep_g, parts_g = interior_parts(gen, n_interior, seed, 1, progress)
+    frac_r, keep_r, parts_r = interior_parts(ref, n_interior, seed, 2, progress)
+    cd = (pairwise_chamfer(parts_g, parts_r, **cd_kw) if len(parts_g) and len(parts_r)
+          else np.zeros((len(parts_g), len(parts_r))))
+    return {"frac_gen": frac_g, "frac_ref": frac_r, "gen_index": keep_g, "cd_gr": cd}
+
+
+def interior_method(n_interior: int) -> str:
+    """metrics.json's ``interior_method``: the split's rule (:func:`.interior.method_description`) and how the
+    interior parts are compared, read from the constants in use."""
+    from .interior import method_description
+
+    return (f"{method_description()}; interior parts resampled to {n_interior} points, clouds with < "
+            f"{MIN_INTERIOR_POINTS} interior points left out")
+
+
+def generated_subsets(n_generated: int, n_reference: int, seed: int, seeds: list[int] | None) -> list[np.ndarray]:
+    """Indices of the generated clouds each metric row uses: all of them once (``seeds`` None), else one
+    random subset of the reference set's size per seed, drawn without replacement."""
+    if seeds is None:
+        return [np.arange(n_generated)]
+    if n_generated < n_reference:
+        raise ValueError(f"--seeds needs at least as many generated clouds ({n_generated}) as reference clouds "
+                         f"({n_reference})")
+    if n_generated == n_reference:
+        logger.warning("generated and reference sets have the same size: every seeded subset is the whole set")
+    return [np.sort(np.random.default_rng([seed, s]).choice(n_generated, n_reference, replace=False)) for s in seeds]
+
+
+def seed_list(seeds) -> list[int] | None:
+    if seeds is None:
+        return None
+    if isinstance(seeds, (int, np.integer)):
+        if seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {seeds}")
+        return list(range(int(seeds)))
+    return [int(s) for s in seeds]
+
+
+def aggregate(per_seed: list[dict]) -> tuple[dict, dict]:
+    """Per-subset metric dicts -> (mean, std) over the subsets (a count shared by all subsets stays an int)."""
+    mean, std = {}, {}
+    for key in per_seed[0]:
+        vals = [r[key] for r in per_seed if r[key] is not None]
+        if not vals:
+            mean[key], std[key] = None, None
+            continue
+        arr = np.asarray(vals, dtype=np.float64)
+        is_count = key.startswith("n_")
+        mean[key] = int(arr[0]) if is_count and len(set(vals)) == 1 else float(arr.mean())
+        std[key] = float(arr.std()) if len(arr) > 1 else 0.0
+    return mean, std
