@@ -119,7 +119,15 @@ def test_prefix_stable_across_counts(tmp_path):
     write_synthetic_shapenet(tmp_path / "small", n_cars=2, seed=5, progress=False)
     write_synthetic_shapenet(tmp_path / "big", n_cars=3, seed=5, progress=False)
     small, big = all_files(tmp_path / "small"), all_files(tmp_path / "big")
-    assert all(big[k] == v for k, v in small.items() if k.endswith((".obj", ".json", ".mtl")))
+
+    def model_files(files):
+        return {k: v for k, v in files.items() if k.endswith((".obj", ".json", ".mtl"))}
+
+    small_models, big_models = model_files(small), model_files(big)
+    # obj, mtl, json and truth.json per car: a run that wrote nothing (or fewer cars) fails here
+    assert len(small_models) == 2 * 4 and len(big_models) == 3 * 4
+    # the first two cars of the bigger run are the smaller run's, byte for byte
+    assert {k: big_models.get(k) for k in small_models} == small_models
 
 
 # ----------------------------------------------------------------------------------------- layout

@@ -78,16 +78,6 @@ def mirror_x(mesh: Mesh) -> Mesh:
     return v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1].copy()
 
 
-def concat(meshes: list[Mesh]) -> Mesh:
-    """Concatenate meshes into one (vertex indices offset)."""
-    vs, fs, off = [], [], 0
-    for v, f in meshes:
-        vs.append(v)
-        fs.append(f + off)
-        off += len(v)
-    return np.concatenate(vs), np.concatenate(fs)
-
-
 # ----------------------------------------------------------------------------------------- grids and lofts
 def grid_faces(n_rows: int, n_cols: int, wrap: bool = False) -> np.ndarray:
     """Triangles of a row-major vertex grid (vertex ``r * n_cols + c``).
