@@ -2,8 +2,8 @@
 
 A model plugs in through a :class:`TrainTask` (datasets + loss + hooks); the loop owns everything else:
 device and mixed precision (:mod:`fullformer.device`), Adam, gradient clipping, DDP under ``torchrun``,
-checkpoints with exact resume (:mod:`fullformer.train.checkpoint`), validation, CSV log, curve PNG, tqdm bar,
-step and wall-clock budgets. Usage::
+checkpoints with exact resume (:mod:`fullformer.train.checkpoint`), validation, the run log (log.csv) and its
+curves.png (:mod:`fullformer.train.runlog`), tqdm bar, step and wall-clock budgets. Usage::
 
     class MyTask(TrainTask):
         kind = "gpt"
@@ -31,9 +31,7 @@ Run folder layout and checkpoint contents: see :mod:`fullformer.train.checkpoint
 """
 from __future__ import annotations
 
-import csv
 import logging
-import math
 import random
 import time
 from dataclasses import dataclass
@@ -47,9 +45,10 @@ from torch.utils.data.distributed import DistributedSampler
 
 from .. import device as devmod
 from ..config import TrainConfig, save_config, settings_changes  # the train: section (lives in config.py so models/ need not import train/)
-from ..fileio import atomic_path, write_json_atomic
+from ..fileio import write_json_atomic
 from ..provenance import provenance
 from . import checkpoint as ckptmod
+from .runlog import RunLog, plot_curves, round_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -172,123 +171,6 @@ def check_resume_compatible(saved: dict, current: dict, path) -> None:
     if diff:
         raise ckptmod.CheckpointError(f"{path}: cannot resume, config differs from the checkpoint's "
                                       f"({', '.join(diff[:6])})")
-
-
-# --- logging: CSV + curves ---------------------------------------------------------------------------------
-
-class RunLog:
-    """log.csv rows (step, epoch, split, time_s, metrics...); a new metric column rewrites the file."""
-
-    FIXED = ["step", "epoch", "split", "time_s"]
-
-    def __init__(self, path: Path, enabled: bool):
-        self.path, self.enabled = Path(path), enabled
-        self.rows: list[dict] = []
-        self.columns = list(self.FIXED)
-        self._resumed: dict[tuple, int] = {}  # (step, epoch, split) of rows read back by load_until -> index
-
-    def load_until(self, step: int) -> None:
-        """Resume: keep the rows of steps <= ``step`` (later rows came from the interrupted tail)."""
-        if not self.path.exists():
-            return
-        with open(self.path, newline="") as fh:
-            for row in csv.DictReader(fh):
-                try:
-                    if int(row["step"]) > step:
-                        continue
-                except (KeyError, ValueError):
-                    continue  # a torn last line
-                self.rows.append({k: v for k, v in row.items() if v not in ("", None)})
-        for i, row in enumerate(self.rows):
-            self._resumed[self._key(row)] = i
-            for k in row:
-                if k not in self.columns:
-                    self.columns.append(k)
-        if self.enabled:
-            self._rewrite()
-
-    @staticmethod
-    def _key(row: dict) -> tuple:
-        return str(row.get("step")), str(row.get("epoch")), str(row.get("split"))
-
-    def add(self, row: dict) -> None:
-        # A row the interrupted run wrote after its last checkpoint at the same step (e.g. the epoch-end row
-        # that follows a checkpoint on an epoch's last batch) is written again on resume: replace, not repeat.
-        old = self._resumed.pop(self._key(row), None)
-        if old is not None:
-            self.rows[old] = row
-            if self.enabled:
-                self.columns += [k for k in row if k not in self.columns]
-                self._rewrite()
-            return
-        self.rows.append(row)
-        if not self.enabled:
-            return
-        new = [k for k in row if k not in self.columns]
-        if new or not self.path.exists():
-            self.columns += new
-            self._rewrite()
-        else:
-            with open(self.path, "a", newline="") as fh:
-                csv.DictWriter(fh, fieldnames=self.columns, restval="").writerow(row)
-
-    def _rewrite(self) -> None:
-        with atomic_path(self.path) as tmp:
-            with open(tmp, "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=self.columns, restval="")
-                w.writeheader()
-                w.writerows(self.rows)
-
-    def series(self, key: str, split: str) -> tuple[list, list]:
-        xs, ys = [], []
-        for r in self.rows:
-            if r.get("split") == split and r.get(key) not in (None, ""):
-                try:
-                    xs.append(int(r["step"]))
-                    ys.append(float(r[key]))
-                except ValueError:
-                    pass
-        return xs, ys
-
-
-def plot_curves(log: RunLog, path: Path, curve_keys=()) -> None:
-    """curves.png: loss (train, val) and each task curve (from any split) against the step."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    keys = [k for k in curve_keys if any(k in r for r in log.rows)]
-    fig, axes = plt.subplots(1 + len(keys), 1, figsize=(7, 2.6 * (1 + len(keys))), squeeze=False)
-    ax = axes[0, 0]
-    for split in ("train", "val"):
-        xs, ys = log.series("loss", split)
-        if xs:
-            ax.plot(xs, ys, label=split, marker="." if split == "val" else None)
-    ax.set_ylabel("loss")
-    if any(y > 0 for r in log.rows for y in [_as_float(r.get("loss"))] if y is not None):
-        ax.set_yscale("log")
-    ax.legend()
-    for i, key in enumerate(keys, start=1):
-        ax = axes[i, 0]
-        for split in ("train", "val", "epoch"):
-            xs, ys = log.series(key, split)
-            if xs:
-                ax.plot(xs, ys, label=split, marker="." if split != "train" else None)
-        ax.set_ylabel(key)
-        ax.legend()
-    axes[-1, 0].set_xlabel("step")
-    fig.subplots_adjust(left=0.14, right=0.97, top=0.97, bottom=0.08, hspace=0.35)  # tight_layout costs seconds
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-
-
-def _as_float(v):
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return None
 
 
 # --- the loop ------------------------------------------------------------------------------------------
@@ -441,7 +323,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             return None
         metrics = _validate(task, model, val_set, cfg, device, amp)
         run_log.add({"step": step, "epoch": epoch, "split": "val", "time_s": round(time.time() - t0, 3),
-                     **_round(metrics)})
+                     **round_metrics(metrics)})
         logger.info("step %d val %s", step, _fmt(metrics))
         plot_curves(run_log, out_dir / "curves.png", task.curve_keys)
         return metrics
@@ -494,7 +376,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
                 pbar.set_postfix(loss=f"{last_train_loss:.4g}")
             if step % max(cfg.log_every, 1) == 0:
                 run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
-                             **_round({k: float(v) / acc_n for k, v in acc.items()})})
+                             **round_metrics({k: float(v) / acc_n for k, v in acc.items()})})
                 acc, acc_n = {}, 0
             if cfg.val_every and step % cfg.val_every == 0:
                 last_val = validate() or last_val
@@ -510,7 +392,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             epoch_metrics = task.on_epoch_end(epoch, ctx) or {}
             if epoch_metrics:
                 run_log.add({"step": step, "epoch": epoch, "split": "epoch",
-                             "time_s": round(time.time() - t0, 3), **_round(epoch_metrics)})
+                             "time_s": round(time.time() - t0, 3), **round_metrics(epoch_metrics)})
                 logger.info("epoch %d end: %s", epoch, _fmt(epoch_metrics))
             epoch += 1
             batch_in_epoch = 0
@@ -519,7 +401,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
         pbar.close()
     if acc_n:
         run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
-                     **_round({k: float(v) / acc_n for k, v in acc.items()})})
+                     **round_metrics({k: float(v) / acc_n for k, v in acc.items()})})
     if not (cfg.val_every and step % cfg.val_every == 0 and step > start_step):
         last_val = validate() or last_val
     save(step)
@@ -539,15 +421,9 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
     return summary
 
 
-def _round(d: dict) -> dict:
-    # 7 significant digits keep log.csv readable and still compare runs step by step
-    return {k: (float(f"{float(v):.7g}") if isinstance(v, (int, float)) and math.isfinite(float(v)) else v)
-            for k, v in d.items()}
-
-
 def _fmt(d: dict) -> str:
     return " ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in d.items())
 
 
 __all__ = ["TrainConfig", "TrainTask", "TrainContext", "run_training", "seed_everything", "epoch_indices",
-           "to_device", "check_resume_compatible", "RESUME_MUTABLE_KEYS", "plot_curves", "RunLog"]
+           "to_device", "check_resume_compatible", "RESUME_MUTABLE_KEYS"]
