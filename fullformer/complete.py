@@ -29,6 +29,7 @@ import numpy as np
 from .data.npzfile import write_npz
 from .fileio import write_json_atomic
 from .geometry.sampling import EVAL_CLOUD_POINTS
+from .sample import SampleConfig as _D  # the sampling defaults (shared with `fullformer sample`)
 
 logger = logging.getLogger(__name__)
 
@@ -102,10 +103,10 @@ def hull_scores(points: np.ndarray, hull_points: np.ndarray | None, interior: np
     return out
 
 
-def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
-                  temperature: float = 1.0, top_k: int | None = None, top_p: float | None = None,
-                  batch_size: int = 8, device: str = "auto", amp: str = "auto", progress: bool = True,
-                  extract_options: dict | None = None) -> dict:
+def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: int = _D.seed,
+                  n_points: int = _D.n_points, temperature: float = _D.temperature, top_k: int | None = _D.top_k,
+                  top_p: float | None = _D.top_p, batch_size: int = _D.batch_size, device: str = _D.device,
+                  amp: str = _D.amp, progress: bool = True, extract_options: dict | None = None) -> dict:
     """Write ``n`` completions of the hull ``hull_path`` into ``out_dir`` (module docstring); returns the
     completion.json dict. Raises CompletionError / SampleError / CheckpointError with the file named.
     extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud` (e.g. max_rounds)."""

@@ -20,7 +20,9 @@ from __future__ import annotations
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -33,6 +35,28 @@ logger = logging.getLogger(__name__)
 
 SAMPLES_FILE = "samples.json"
 N_FPS = EVAL_CLOUD_POINTS
+
+
+@dataclass
+class SampleConfig:
+    """The settings of a sampling run and their defaults: :func:`sample_shapes` takes them as keyword arguments
+    (:func:`fullformer.complete.complete_hull` the sampling ones), and the `fullformer sample` / `complete`
+    options read their defaults from here."""
+
+    seed: int = 0                   # sample i draws from the random stream (seed, i)
+    n_points: int = 100_000         # dense cloud size per shape
+    batch_size: int = 8             # shapes per batch of token sampling
+    temperature: float = 1.0
+    top_k: Optional[int] = None     # keep the k most likely codes; None (or 0): no top-k filter
+    top_p: Optional[float] = None   # nucleus: smallest set with probability >= p; None (or 1): no nucleus filter
+    device: str = "auto"            # auto | cpu | cuda | cuda:N
+    amp: str = "auto"               # token sampling on CUDA: auto | off | bf16 | fp16 (CPU: fp32)
+    extraction: str = "default"     # dense cloud procedure, one of fullformer.extract.METHODS
+    mesh: Optional[str] = None      # also a mesh per sample: one of fullformer.mesh.MESH_METHODS
+    mesh_resolution: Optional[int] = None  # grid nodes per axis for mesh "udf" (None: by device)
+
+
+_D = SampleConfig  # the defaults below
 
 
 class SampleError(ValueError):
@@ -69,11 +93,11 @@ def check_compatible(vqudf, gpt_cfg, gpt_task_state: dict, vqudf_sha: str, gpt_p
                           f"{trained_on[:16]}..., but {vqudf_path} has sha256 {vqudf_sha[:16]}...")
 
 
-def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = 0, n_points: int = 100_000,
-                  batch_size: int = 8, temperature: float = 1.0, top_k: int | None = None,
-                  top_p: float | None = None, device: str = "auto", progress: bool = True,
-                  extract_options: dict | None = None, amp: str = "auto", mesh: str | None = None,
-                  mesh_resolution: int | None = None) -> dict:
+def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.seed, n_points: int = _D.n_points,
+                  batch_size: int = _D.batch_size, temperature: float = _D.temperature, top_k: int | None = _D.top_k,
+                  top_p: float | None = _D.top_p, device: str = _D.device, progress: bool = True,
+                  extract_options: dict | None = None, amp: str = _D.amp, mesh: str | None = _D.mesh,
+                  mesh_resolution: int | None = _D.mesh_resolution) -> dict:
     """Generate ``n`` shapes into ``out_dir`` (see the module docstring); returns the samples.json dict.
 
     amp: mixed precision of the token sampling on CUDA (auto | off | bf16 | fp16; CPU always runs fp32).

@@ -60,3 +60,33 @@ def test_synth_command_writes_shapenet_layout(tmp_path):
             assert len(obj.parent.parent.name) == 32
             assert (obj.parent / "model_normalized.mtl").exists() and (obj.parent / "model_normalized.json").exists()
     assert (tmp_path / "synth_labels.csv").exists()
+
+
+def test_options_read_their_defaults_and_choices_from_the_library():
+    """`sample`, `complete` and `evaluate` restate no library default: change the dataclass, the CLI follows."""
+    from fullformer.extract import METHODS
+    from fullformer.mesh import MESH_METHODS
+    from fullformer.metrics.evaluate import EvaluateConfig
+    from fullformer.metrics.frames import FRAMES
+    from fullformer.sample import SampleConfig
+
+    def params(name):
+        return {p.name: p for p in main.commands[name].params}
+
+    sample, evaluate = params("sample"), params("evaluate")
+    for key in ("seed", "n_points", "temperature", "top_k", "top_p", "batch_size", "device", "extraction", "mesh",
+                "mesh_resolution"):
+        assert sample[key].default == getattr(SampleConfig, key), key
+    for key in ("seed", "n_points", "temperature", "top_k", "top_p", "device"):
+        assert params("complete")[key].default == getattr(SampleConfig, key), key
+    for key in ("n_points", "seeds", "split", "device", "seed"):
+        assert evaluate[key].default == getattr(EvaluateConfig, key), key
+    assert tuple(evaluate["frame"].type.choices) == FRAMES
+    # the two lists that live in torch modules (the CLI must not import torch to start) are checked here
+    assert tuple(sample["extraction"].type.choices) == METHODS and tuple(sample["mesh"].type.choices) == MESH_METHODS
+
+
+def test_the_cli_starts_without_importing_torch():
+    code = "import sys, fullformer.cli; print(sorted(m for m in ('torch', 'scipy') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", (out.stdout, out.stderr)

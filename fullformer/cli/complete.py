@@ -1,6 +1,7 @@
 """`fullformer complete`: fill a hull-only shape with interiors that fit it."""
 import click
 
+from ..sample import SampleConfig
 from .run_options import sampling_options
 
 
@@ -15,7 +16,7 @@ from .run_options import sampling_options
 @sampling_options
 @click.option("--max-rounds", default=None, type=int,
               help="cap on extraction rounds per cloud (default: fullformer.extract's)")
-@click.option("--device", default="auto", show_default=True)
+@click.option("--device", default=SampleConfig.device, show_default=True)
 def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, temperature, top_k, top_p, max_rounds, device):
     """Complete HULL N times: clouds (.ply/.npz), PNG previews with a cut-away, a JSON per shape with how well
     the hull was kept."""
@@ -28,7 +29,8 @@ def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, t
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         rec = complete_hull(vqudf_run, completion_run, hull_path, n, out_dir, seed=seed, n_points=n_points,
-                            temperature=temperature, top_k=top_k or None, top_p=top_p if top_p < 1.0 else None,
+                            temperature=temperature, top_k=top_k or None,
+                            top_p=top_p if top_p is not None and top_p < 1.0 else None,
                             device=device, extract_options={"max_rounds": max_rounds} if max_rounds else None)
     except (CompletionError, SampleError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc

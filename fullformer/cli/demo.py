@@ -1,13 +1,15 @@
 """`fullformer demo`: the whole pipeline on a built-in synthetic default."""
 import click
 
+from ..config import list_presets
+
 
 @click.command()
 @click.option("--out", "out_dir", default="runs/demo", show_default=True, type=click.Path(file_okay=False),
               help="Output folder (re-running resumes finished stages).")
 @click.option("--minutes", type=float, default=None, help="Total training budget in minutes (VQUDF + transformer).")
 @click.option("--config", "config", default="default", show_default=True,
-              help="Demo preset name (default, ci) or a YAML file.")
+              help=f"Demo preset name ({', '.join(list_presets('demo'))}) or a YAML file.")
 @click.option("--set", "overrides", multiple=True, help="Override a config key, e.g. --set n_cars=30.")
 def demo(out_dir, minutes, config, overrides):
     """Run synth -> curate -> prep -> train -> sample -> evaluate on CPU and write REPORT.md."""

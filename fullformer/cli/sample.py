@@ -1,7 +1,10 @@
 """`fullformer sample`: new shapes from a trained transformer and VQUDF."""
 import click
 
+from ..sample import SampleConfig
 from .run_options import output_options, sampling_options
+
+_S = SampleConfig  # the library's defaults
 
 
 @click.command(name="sample")
@@ -11,8 +14,8 @@ from .run_options import output_options, sampling_options
 @click.option("--n", "n", required=True, type=int, help="number of shapes")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 @sampling_options
-@click.option("--batch-size", default=8, show_default=True, type=int)
-@click.option("--device", default="auto", show_default=True)
+@click.option("--batch-size", default=_S.batch_size, show_default=True, type=int)
+@click.option("--device", default=_S.device, show_default=True)
 @output_options
 def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device,
            extraction, mesh, mesh_resolution):
@@ -27,7 +30,7 @@ def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, 
     try:
         rec = sample_shapes(vqudf_run, transformer_run, n, out_dir, seed=seed, n_points=n_points,
                             batch_size=batch_size, temperature=temperature, top_k=top_k or None,
-                            top_p=top_p if top_p < 1.0 else None, device=device,
+                            top_p=top_p if top_p is not None and top_p < 1.0 else None, device=device,
                             extract_options={"method": "ndf"} if extraction == "ndf" else None,
                             mesh=mesh, mesh_resolution=mesh_resolution)
     except (SampleError, TokenError, CheckpointError, ValueError) as exc:

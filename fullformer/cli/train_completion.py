@@ -9,7 +9,7 @@ from .run_options import training_run_options
               help="VQUDF run folder or .pt that made TOKENS (checked).")
 @click.option("--tokens", "tokens_dir", required=True, type=click.Path(exists=True, file_okay=False),
               help="Token set written by `fullformer encode` from a cache with hull inputs (TOKENS/hull/).")
-@training_run_options
+@training_run_options("completion")
 def completion(vqudf_run, tokens_dir, config, out_dir, max_steps, max_minutes, resume, overrides):
     """Train the completion transformer on the (hull, shape) pairs of TOKENS into RUN."""
     import logging

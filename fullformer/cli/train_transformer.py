@@ -7,7 +7,7 @@ from .run_options import training_run_options
 @click.command(name="transformer")
 @click.option("--tokens", "tokens_dir", required=True, type=click.Path(exists=True, file_okay=False),
               help="Token set written by `fullformer encode`.")
-@training_run_options
+@training_run_options("gpt")
 def transformer(tokens_dir, config, out_dir, max_steps, max_minutes, resume, overrides):
     """Train the GPT on TOKENS into RUN (checkpoints, log.csv, curves.png, summary.json)."""
     import logging

@@ -6,7 +6,7 @@ from .run_options import training_run_options
 
 @click.command(name="vqudf")
 @click.option("--cache", "cache", required=True, type=click.Path(file_okay=False), help="UDF cache folder.")
-@training_run_options
+@training_run_options("vqudf")
 def vqudf(cache, config, out_dir, max_steps, max_minutes, resume, overrides):
     """Train VQUDF (IF-Net encoder + codebook + UDF decoder); writes checkpoints, log.csv, curves.png."""
     import json
