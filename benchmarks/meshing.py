@@ -208,7 +208,9 @@ def bench_pipeline(args, cars, work: Path):
                     overrides=["train.progress=false", "train.val_every=0", "train.log_every=50"])
         run = work / "vqudf"
         print(f"  trained cpu-small VQUDF for {args.steps} steps in {time.perf_counter() - t:.0f} s", flush=True)
-    dev = torch.device(args.device)
+    from fullformer.device import select_device
+
+    dev = select_device(args.device)
     model, _, _ = load_vqudf(run, device=dev)
     if prep is None:
         from fullformer.config import load_config

@@ -59,7 +59,9 @@ def dense_pair_seconds(gen, ref, n_pairs: int, device: str) -> dict:
 
     rng = np.random.default_rng(0)
     pairs = [(int(rng.integers(len(gen))), int(rng.integers(len(ref)))) for _ in range(n_pairs)]
-    dev = torch.device(device)
+    from fullformer.device import select_device
+
+    dev = select_device(device)
     t0 = time.perf_counter()
     for i, j in pairs:
         d = torch.cdist(torch.as_tensor(gen[i], device=dev), torch.as_tensor(ref[j], device=dev)).pow(2)

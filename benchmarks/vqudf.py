@@ -113,7 +113,9 @@ def main():
     from fullformer.config import load_config
     from fullformer.runs import VQUDFConfig
 
-    device = torch.device(args.device)
+    from fullformer.device import select_device
+
+    device = select_device(args.device)
     batch = args.batch or load_config(VQUDFConfig, args.preset, args.overrides).train.batch_size
     res = bench_train(args.preset, device, batch, args.steps, args.warmup, args.overrides)
     res.update(bench_extract(args.run, args.input, device, args.extract_points, args.extract_batch))

@@ -1,4 +1,7 @@
-"""Devices, precision and distributed set-up are chosen here and nowhere else.
+"""Devices, precision and distributed set-up are chosen here: every command turns its ``device`` setting
+("auto", "cpu", "cuda", "cuda:N") into a torch device with :func:`select_device`, and its precision with
+:func:`amp_dtype`. Other modules take the device they are given; some adapt *how* they compute to its type
+(the Chamfer backend, EMD method, block sizes, default mesh resolution), none picks a device of its own.
 
 CPU by default on machines without a GPU; CUDA when present. Mixed precision (bf16 where supported, else
 fp16 with a grad scaler) only on CUDA. Under ``torchrun`` (env ``WORLD_SIZE`` > 1) :func:`init_distributed`

@@ -1,5 +1,7 @@
 """The one coordinate convention of the toolkit: frame, grid nodes, cell centres, grid_sample coordinates.
-Modules that need one of these import it from here.
+Modules of the toolkit that need one of these import it from here; the one copy outside is deliberate:
+``benchmarks/prep.py`` times a stand-in for NDF's own preprocessing script, written the NDF way on purpose.
+(Grids of other meanings, e.g. the per-cloud splat of :mod:`fullformer.metrics.interior`, are their own.)
 
 **Toolkit frame ("NDF frame")**: a shape's axis-aligned bounding box is centred at the origin and scaled
 uniformly so its longest side is 1, so the shape lies inside ``[-0.5, 0.5]^3``. Axes keep the source's
