@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-DEFAULTS = {"n_points": 10000, "seed": 0, "resolution": 256, "closing_radius": 0.02, "pocket_depth": 0.03,
+DEFAULTS = {"n_points": 10000, "seed": 0, "resolution": 192, "closing_radius": 0.02, "pocket_depth": 0.03,
             "min_cavity_radius": 0.03, "margin": 1.75, "window_radius": 0.08, "min_enclosed_lines": 13}
 METHOD = "closing"
 
@@ -296,9 +296,12 @@ def window_cabins(coarse_surface: np.ndarray, air: np.ndarray, deep: np.ndarray,
         return np.zeros(air.shape, dtype=bool)
     mark = np.zeros(coarse_surface.shape, dtype=bool)
     mark[rooms[:, 0], rooms[:, 1], rooms[:, 2]] = True
+    # the grown `wide` only separates rooms from the outside; a room takes back the part of the growth that
+    # the window ball itself does not reach (a dashboard just behind an open windscreen is in the cabin)
+    room = grow_within(fill(pocket, mark), free & coarsen_any(air) & ~balls, int(round(pocket_steps / 2)))
     # back on the fine grid: the coarse pocket lacks the voxels that share a block with the surface, so
-    # the cabin grows into the fine air beside its walls (2 steps: the width of a block), never into `wide`
-    return grow_within(upsample2(fill(pocket, mark), air.shape), air & ~upsample2(wide, air.shape), 2)
+    # the room grows into the fine air beside its walls (2 steps: the width of a block), never into a ball
+    return grow_within(upsample2(room, air.shape), air & ~upsample2(balls, air.shape), 2)
 
 
 def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float, pocket_depth: float,

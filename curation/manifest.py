@@ -10,8 +10,9 @@ manifest.json, ``schema_version`` 1::
     {"schema_version": 1, "name": str, "created_utc": str,
      "source": {"dataset": "ShapeNetCore v2 layout", "synset": "02958343",
                 "path_template": "{synset}/{id}/models/model_normalized.obj"},
-     "curation": {"scoring": {backend, n_points, seed, method, resolution, closing_radius, pocket_depth,
-                              min_cavity_radius, margin, precheck, synset},
+     "curation": {"scoring": {backend, n_points, seed, method, precheck, synset, and every field of
+                              fullformer.geometry.interior.InteriorParams (resolution, closing_radius,
+                              pocket_depth, min_cavity_radius, margin, window_radius, min_enclosed_lines)},
                   "blender_version": str | null, "selection": {"rule", ...}, "split": {"seed", "rule"}},
      "counts": {"scored", "errors", "selected", "train", "val", "test"},
      "interior_ratio_histogram": {"bin_edges": [...], "scored": [...], "selected": [...]},
@@ -244,7 +245,9 @@ counts as *interior* when it is not on the outer shell (method `{sc.get('method'
 fullformer/geometry/interior.py: surface splat at {sc.get('resolution')} voxels along the longest side, closing
 of the free space with a ball of radius {sc.get('closing_radius')} x bbox diagonal flood-filled from outside,
 pockets up to {sc.get('pocket_depth')} x diagonal deep count as outside, cavities must hold a ball of
-{sc.get('min_cavity_radius')} x diagonal, margin {sc.get('margin')} voxels). `interior_ratio` is the
+{sc.get('min_cavity_radius')} x diagonal, margin {sc.get('margin')} voxels; rooms behind openings narrower than a
+ball of {sc.get('window_radius')} x diagonal count as cavities when enclosed along {sc.get('min_enclosed_lines')} of
+13 lines). `interior_ratio` is the
 interior share of the samples. Backend: **{sc['backend']}** (Blender {m['curation'].get('blender_version')}).
 Selection: {rule}. Split: seeded shuffle (seed {split.get('seed')}), val = int(0.2 n), test = int(0.1 n),
 train = the rest.
@@ -254,6 +257,7 @@ train = the rest.
 fullformer-curate filter --shapenet-dir SHAPENET --out cur --synset {sc['synset']} --backend {sc['backend']} \\
     --points {sc['n_points']} --resolution {sc.get('resolution')} --closing-radius {sc.get('closing_radius')} \\
     --pocket-depth {sc.get('pocket_depth')} --min-cavity-radius {sc.get('min_cavity_radius')} --margin {sc.get('margin')} \\
+    --window-radius {sc.get('window_radius')} --min-enclosed-lines {sc.get('min_enclosed_lines')} \\
     --seed {sc['seed']} {select_flag} --workers 2
 fullformer-curate split --selected cur/selected.txt --out cur --seed {split.get('seed')}
 fullformer-curate verify --manifest data_manifests/{m['name']}/manifest.json --shapenet-dir SHAPENET

@@ -160,7 +160,7 @@ def test_face_mask_params_record_and_bad_input():
     mask = interior_face_mask(v, f)
     assert mask.shape == (len(f),) and np.array_equal(mask, t)
     rec = InteriorParams().record()
-    assert rec == {"method": "closing", "resolution": 256, "closing_radius": 0.02, "min_cavity_radius": 0.03,
+    assert rec == {"method": "closing", "resolution": 192, "closing_radius": 0.02, "min_cavity_radius": 0.03,
                    "pocket_depth": 0.03, "margin": 1.75, "window_radius": 0.08, "min_enclosed_lines": 13}
     with pytest.raises(ValueError, match="window_radius"):
         InteriorParams(window_radius=0.01)  # must exceed closing_radius (or be 0: off)

@@ -121,7 +121,7 @@ class InteriorParams:
                               "this many of 13 lines.",
     }
 
-    resolution: int = 256
+    resolution: int = 192
     closing_radius: float = 0.02
     min_cavity_radius: float = 0.03
     pocket_depth: float = 0.03
@@ -395,9 +395,12 @@ def window_cabins(coarse_surface: np.ndarray, air: np.ndarray, deep: np.ndarray,
         return np.zeros(air.shape, dtype=bool)
     mark = np.zeros(coarse_surface.shape, dtype=bool)
     mark[rooms[:, 0], rooms[:, 1], rooms[:, 2]] = True
+    # the grown `wide` only separates rooms from the outside; a room takes back the part of the growth that
+    # the window ball itself does not reach (a dashboard just behind an open windscreen is in the cabin)
+    room = grow_within(fill(pocket, mark), free & coarsen_any(air) & ~balls, int(round(pocket_steps / 2)))
     # back on the fine grid: the coarse pocket lacks the voxels that share a block with the surface, so
-    # the cabin grows into the fine air beside its walls (2 steps: the width of a block), never into `wide`
-    return grow_within(upsample2(fill(pocket, mark), air.shape), air & ~upsample2(wide, air.shape), 2)
+    # the room grows into the fine air beside its walls (2 steps: the width of a block), never into a ball
+    return grow_within(upsample2(room, air.shape), air & ~upsample2(balls, air.shape), 2)
 
 
 def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float, pocket_depth: float,
