@@ -121,6 +121,28 @@ def test_ema_quantizer_moves_codes_to_data():
     assert float((used.mean(0) - 3.0).abs().max()) < 0.5
 
 
+@pytest.mark.parametrize("ema", [False, True])
+def test_quantizer_steps_return_tensor_stats_without_reading_the_device(ema, monkeypatch):
+    """A training step between restart checks reads nothing back (no host-device sync, costly on a GPU):
+    every value-reading conversion raises while it runs, and the stats come back as 0-d tensors."""
+    torch.manual_seed(0)
+    data = torch.randn(2, 8, 6, 6, 6)
+    vq = VectorQuantizer(16, 8, init="random", ema=ema, restart_dead=True, restart_every=50).train()
+    vq(data)  # anything done once (first call) is out of the way
+
+    def read_back(*args, **kwargs):
+        raise AssertionError("the quantizer read a value back from the device")
+
+    for name in ("item", "tolist", "numpy", "__bool__", "__int__", "__float__", "__index__"):
+        monkeypatch.setattr(torch.Tensor, name, read_back)
+    for _ in range(3):
+        _, _, loss, stats = vq(data)
+    monkeypatch.undo()
+    assert set(stats) == {"codebook_loss", "commitment_loss", "perplexity", "batch_usage", "restarted"}
+    assert all(torch.is_tensor(v) and v.dim() == 0 and not v.requires_grad for v in stats.values()), stats
+    assert float(stats["perplexity"]) >= 1.0 and 0.0 < float(stats["batch_usage"]) <= 1.0 and loss.dim() == 0
+
+
 # --- extraction ----------------------------------------------------------------------------------------
 
 def test_dense_point_cloud_on_a_sphere_is_seeded_and_handles_no_surface():
