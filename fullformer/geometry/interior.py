@@ -305,7 +305,13 @@ def near_any(grid: np.ndarray, coords: np.ndarray, radius: float) -> np.ndarray:
     c = np.clip(np.asarray(coords, dtype=np.float64) - 0.5, m, hi - m)
     own = np.floor(c + 0.5).astype(np.int64)  # the voxel holding each point
     k = int(math.ceil(radius + 1.0)) + 1
-    d_own = np.sqrt(squared_distance_truncated(grid, k)[own[:, 0], own[:, 1], own[:, 2]].astype(np.float64))
+    # the transform only where it is read: the points' voxel box plus k (exact there: features farther
+    # than k do not change a truncated distance)
+    lo_box = np.maximum(own.min(axis=0) - k, 0) if len(own) else np.zeros(3, dtype=np.int64)
+    hi_box = np.minimum(own.max(axis=0) + k + 1, hi + 1) if len(own) else np.ones(3, dtype=np.int64)
+    sub = grid[lo_box[0]:hi_box[0], lo_box[1]:hi_box[1], lo_box[2]:hi_box[2]]
+    rel = own - lo_box
+    d_own = np.sqrt(squared_distance_truncated(sub, k)[rel[:, 0], rel[:, 1], rel[:, 2]].astype(np.float64))
     slack = 0.5 * math.sqrt(3.0) + 1e-9
     found = d_own <= radius - slack
     todo = np.nonzero((d_own <= radius + slack) & ~found)[0]
@@ -346,21 +352,24 @@ def enclosed_lines(solid: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     dirs = np.array([(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1),
                      (0, 1, -1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1)], dtype=np.int64)
     seeds = np.asarray(seeds, dtype=np.int64).reshape(-1, 3)
-    hi = np.asarray(solid.shape, dtype=np.int64)
+    # one flat int8 grid with a rim: 0 free, 1 solid, 2 beyond the grid (a ray stops on 1 or 2)
+    cells = np.pad(solid.astype(np.int8), 1, constant_values=2)
+    flat = cells.reshape(-1)
+    strides = np.array([cells.shape[1] * cells.shape[2], cells.shape[2], 1], dtype=np.int64)
+    start = (seeds + 1) @ strides
     both = np.ones((len(seeds), len(dirs)), dtype=bool)
     for sign in (1, -1):
-        hit = np.zeros((len(seeds), len(dirs)), dtype=bool)
+        hit = np.zeros(both.size, dtype=bool)
         active = np.nonzero(both.reshape(-1))[0]  # (seed, direction) pairs still undecided, flat
-        pos = np.repeat(seeds, len(dirs), axis=0)[active]
-        step = sign * np.tile(dirs, (len(seeds), 1))[active]
+        pos = start[active // len(dirs)]
+        step = (sign * dirs @ strides)[active % len(dirs)]
         while len(active):
             pos = pos + step
-            inside = np.all((pos >= 0) & (pos < hi), axis=1)
-            active, pos, step = active[inside], pos[inside], step[inside]
-            h = solid[pos[:, 0], pos[:, 1], pos[:, 2]]
-            hit.reshape(-1)[active[h]] = True
-            active, pos, step = active[~h], pos[~h], step[~h]
-        both &= hit
+            v = flat[pos]
+            stop = v > 0
+            hit[active[v == 1]] = True
+            active, pos, step = active[~stop], pos[~stop], step[~stop]
+        both &= hit.reshape(both.shape)
     return both.sum(axis=1)
 
 
