@@ -1,6 +1,6 @@
 """Benchmark: per-model preprocessing cost, fullformer vs a reference written the NDF way.
 
-    python benchmarks/prep.py [--faces 50000] [--preset full_cars] [--ref-queries 3000] [--repeats 2]
+    python benchmarks/prep.py [--faces 50000] [--preset full-cars] [--ref-queries 3000] [--repeats 2]
     python benchmarks/prep.py --quick          # 5k faces, cpu_small, 300 reference queries, 1 repeat (< 60 s)
 
 One ~50k-face synthetic car (``fullformer.synth.make_car``) is written to OBJ; then, each in its own child
@@ -16,7 +16,7 @@ process (so peak memory is per method and includes library imports):
 
 Reported: wall seconds, CPU seconds (user + sys of the child; the honest per-core figure on a busy machine),
 peak RSS (``ru_maxrss``) and the UDF-query share. Targets (issue #4): <= 2 s per model per core with
-full_cars, >= 20x faster than the reference, < 2 GB peak memory per worker.
+full-cars, >= 20x faster than the reference, < 2 GB peak memory per worker.
 """
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def write_benchmark_car(path: Path, faces: int, seed: int = 0) -> int:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--faces", type=int, default=50000, help="target face count of the synthetic car")
-    ap.add_argument("--preset", default="full_cars")
+    ap.add_argument("--preset", default="full-cars")
     ap.add_argument("--ref-queries", type=int, default=3000, help="reference queries per sigma (extrapolated)")
     ap.add_argument("--repeats", type=int, default=2, help="fullformer runs (best CPU time reported)")
     ap.add_argument("--json", type=Path, default=None, help="also write the numbers here")

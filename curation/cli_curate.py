@@ -7,8 +7,9 @@ import click
 from fullformer.geometry.interior import InteriorParams
 
 from .cli_prep import check_workers_option
-from .filter import BACKENDS, DEFAULT_MIN_INTERIOR_RATIO, DEFAULT_N_POINTS
-from .shapenet import CAR_SYNSET
+from .filter import BACKENDS, FilterConfig
+
+DEFAULTS = FilterConfig()
 
 
 def interior_options(command):
@@ -27,17 +28,17 @@ def interior_options(command):
               help="Or any tree of mesh files (ids from relative paths; map in OUT/input_ids.json).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Curation folder: scores.jsonl, selected.txt, curation.json (re-running resumes).")
-@click.option("--synset", default=CAR_SYNSET, show_default=True, help=f"Synset to score (cars: {CAR_SYNSET}).")
-@click.option("--backend", type=click.Choice(BACKENDS), default=BACKENDS[0], show_default=True)
-@click.option("--points", "n_points", default=DEFAULT_N_POINTS, show_default=True, help="Surface samples per model.")
-@click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,
+@click.option("--synset", default=DEFAULTS.synset, show_default=True, help=f"Synset to score (cars: {DEFAULTS.synset}).")
+@click.option("--backend", type=click.Choice(BACKENDS), default=DEFAULTS.backend, show_default=True)
+@click.option("--points", "n_points", default=DEFAULTS.n_points, show_default=True, help="Surface samples per model.")
+@click.option("--workers", default=DEFAULTS.workers, show_default=True, type=int, callback=check_workers_option,
               help="Parallel worker processes (-1: one per CPU core).")
 @click.option("--min-interior-ratio", type=float, default=None,
-              help=f"Keep models with interior_ratio >= R (default {DEFAULT_MIN_INTERIOR_RATIO} when no --target-count).")
+              help=f"Keep models with interior_ratio >= R (default {DEFAULTS.min_interior_ratio} when no --target-count).")
 @click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
 @interior_options
-@click.option("--seed", default=0, show_default=True, help="Sampling seed.")
-@click.option("--timeout", "timeout_s", default=120.0, show_default=True, help="Per-model timeout (s), Blender.")
+@click.option("--seed", default=DEFAULTS.seed, show_default=True, help="Sampling seed.")
+@click.option("--timeout", "timeout_s", default=DEFAULTS.timeout_s, show_default=True, help="Per-model timeout (s), Blender.")
 @click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
 def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
                seed, timeout_s, rescore_errors, **interior):

@@ -1,7 +1,10 @@
 """`fullformer-prep sample-udf`: parse arguments, call :func:`curation.prep.run_sample_udf`, print the summary."""
 import click
 
-PRESETS = ("full_cars", "shapenet_cars", "planes", "chairs", "cpu-small")
+from fullformer.config import list_presets
+
+PRESETS = tuple(list_presets("prep"))
+DEFAULT_PRESET = "full-cars"  # the paper's Full Cars preprocessing
 
 
 def check_workers_option(ctx, param, value):
@@ -24,7 +27,7 @@ def check_workers_option(ctx, param, value):
               help="Published manifest.json (or its folder); without it every model of the synset is processed.")
 @click.option("--split", type=click.Choice(["train", "val", "test", "all"]), default="all", show_default=True,
               help="Which manifest split to process.")
-@click.option("--preset", default="full_cars", show_default=True,
+@click.option("--preset", default=DEFAULT_PRESET, show_default=True,
               help=f"Preprocessing preset ({', '.join(PRESETS)}) or a YAML file.")
 @click.option("--synset", default=None, help="ShapeNet synset to process (default: the preset's / manifest's).")
 @click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,

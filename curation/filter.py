@@ -42,7 +42,28 @@ INTERIOR_KEYS = tuple(f.name for f in dataclasses.fields(InteriorParams))
 # sits in the empty gap without depending on how detailed a cabin is.
 DEFAULT_MIN_INTERIOR_RATIO = 0.03
 BACKENDS = ("blender", "open3d")  # the first is the default
-DEFAULT_N_POINTS = 10000  # surface samples scored per model
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterConfig:
+    """The defaults of :func:`run_filter` and of `fullformer-curate filter` (one place; the CLI reads them).
+
+    synset: ShapeNet synset scored; backend: one of BACKENDS; n_points: surface samples per model; seed:
+    sampling seed; workers: parallel batches; timeout_s: per model (Blender backend); min_interior_ratio:
+    the keep-threshold when no target count is given; interior: the definition's parameters.
+    """
+
+    synset: str = CAR_SYNSET
+    backend: str = BACKENDS[0]
+    n_points: int = 10000
+    seed: int = 0
+    workers: int = 1
+    timeout_s: float = 120.0
+    min_interior_ratio: float = DEFAULT_MIN_INTERIOR_RATIO
+    interior: InteriorParams = dataclasses.field(default_factory=InteriorParams)
+
+
+DEFAULT_N_POINTS = FilterConfig.n_points
 # Parameters that change the scores: a resumed run must use the same ones.
 SCORING_KEYS = ("synset", "backend", "n_points", "seed", "method", *INTERIOR_KEYS, "precheck")
 
@@ -142,10 +163,11 @@ def _drop_torn_tail(path: Path) -> None:
             fh.truncate(data.rfind(b"\n") + 1)
 
 
-def run_filter(shapenet_dir, out_dir, synset: str = CAR_SYNSET, backend: str = BACKENDS[0],
-               n_points: int = DEFAULT_N_POINTS,
-               workers: int = 1, min_interior_ratio: float | None = None, target_count: int | None = None,
-               interior: InteriorParams | None = None, seed: int = 0, timeout_s: float = 120.0,
+def run_filter(shapenet_dir, out_dir, synset: str = FilterConfig.synset, backend: str = FilterConfig.backend,
+               n_points: int = FilterConfig.n_points, workers: int = FilterConfig.workers,
+               min_interior_ratio: float | None = None, target_count: int | None = None,
+               interior: InteriorParams | None = None, seed: int = FilterConfig.seed,
+               timeout_s: float = FilterConfig.timeout_s,
                batch_size: int | None = None, precheck: bool = True,
                rescore_errors: bool = False, progress: bool = True, points_dir=None,
                fault_injection: dict | None = None, input_dir=None) -> dict:

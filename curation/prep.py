@@ -29,7 +29,7 @@ system) for the ShapeNet folder and ``OUT``::
     from dask.distributed import Client
     client = Client("tcp://scheduler:8786")
     with joblib.parallel_config(backend="dask"):
-        run_sample_udf(shapenet_dir, out_dir, preset="full_cars", workers=-1)
+        run_sample_udf(shapenet_dir, out_dir, preset="full-cars", workers=-1)
 
     # Ray: pip install "ray[default]"; `ray start --head` on one node, `ray start --address=...` on others
     import joblib, ray
@@ -37,7 +37,7 @@ system) for the ShapeNet folder and ``OUT``::
     ray.init(address="auto")
     register_ray()
     with joblib.parallel_config(backend="ray"):
-        run_sample_udf(shapenet_dir, out_dir, preset="full_cars", workers=-1)
+        run_sample_udf(shapenet_dir, out_dir, preset="full-cars", workers=-1)
 
 ``workers=-1`` lets the backend use every worker of the cluster. Only the main process writes
 ``errors.jsonl`` and ``splits.json``; workers write their own ``.npz`` entries atomically, so a crashed
@@ -67,13 +67,13 @@ ERRORS_FILE = "errors.jsonl"
 SUMMARY_FILE = "prep_summary.json"
 
 
-def run_sample_udf(shapenet_dir, out_dir, preset="full_cars", manifest=None, split: str = "all",
+def run_sample_udf(shapenet_dir, out_dir, preset="full-cars", manifest=None, split: str = "all",
                    workers: int = 1, seed: int = 0, progress: bool = True, model_paths=None,
                    overrides=None, synset: str | None = None, input_dir=None, allow_changed: bool = False) -> dict:
     """Preprocess a dataset into ``out_dir`` (one ``.npz`` per model). Returns the run summary.
 
     shapenet_dir: ShapeNetCore v2 layout ``DIR/<synset>/<id>/models/model_normalized.obj``.
-    preset: a preset name (``full_cars``, ``shapenet_cars``, ``planes``, ``chairs``, ``cpu-small``), a YAML
+    preset: a preset name (``full-cars``, ``shapenet-cars``, ``planes``, ``chairs``, ``cpu-small``), a YAML
         path, a dict or a :class:`PrepConfig`; ``overrides``: ``["n_boundary_per_sigma=50000", ...]``.
     manifest: a published ``manifest.json`` (or its folder); its ``split`` ids are processed (``all``: every
         split). Without a manifest every model of the synset (``synset`` or the preset's) under

@@ -175,3 +175,12 @@ def test_underscore_preset_spelling_is_accepted_with_a_warning(caplog):
     assert any("deprecated" in r.message and "cpu-small" in r.message for r in caplog.records)
     with pytest.raises(ConfigError, match="available: .*cpu-small"):
         load_prep_config("cpu_smal")
+    assert load_prep_config("full_cars").name == "full-cars"  # the old name of the paper's preprocessing
+
+
+def test_every_preset_name_uses_hyphens():
+    from fullformer.config import PRESET_ROOT, list_presets
+
+    for group in sorted(p.name for p in PRESET_ROOT.iterdir() if p.is_dir()):
+        for name in list_presets(group):
+            assert "_" not in name, f"{group}/{name}.yaml: preset names use hyphens"

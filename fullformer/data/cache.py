@@ -10,7 +10,7 @@ key                 dtype             shape         meaning
 schema_version      int32             ()            :data:`SCHEMA_VERSION`
 model_id            str               ()            ShapeNet model id (32 hex digits)
 synset              str               ()            ShapeNet synset id, e.g. ``02958343``
-preset              str               ()            preprocessing preset name (``full_cars``, ...)
+preset              str               ()            preprocessing preset name (``full-cars``, ...)
 seed                int64             ()            RNG seed the samples were drawn with
 source_sha256       str               ()            sha256 of the source mesh file's bytes
 frame_center        float64           (3,)          source-frame bbox centre (see ``FrameTransform``)

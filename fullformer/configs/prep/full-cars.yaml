@@ -1,5 +1,5 @@
 # Full Cars (FullFormer paper): ShapeNetCore v2 cars with interiors; input 10000 points at 256^3.
-name: full_cars
+name: full-cars
 synset: "02958343"
 n_input_points: 10000
 voxel_resolution: 256

@@ -1,5 +1,5 @@
 # ShapeNet Cars (paper table): all ShapeNetCore v2 cars; input 10000 points at 256^3.
-name: shapenet_cars
+name: shapenet-cars
 synset: "02958343"
 n_input_points: 10000
 voxel_resolution: 256
