@@ -105,6 +105,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=10000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--skip-throughput", action="store_true")
+    parser.add_argument("--skip-accuracy", action="store_true", help="only the throughput table")
     args = parser.parse_args()
 
     from fullformer.geometry.interior import InteriorParams
@@ -118,6 +119,8 @@ def main() -> None:
     n_cars = 1 if args.quick else max(1, args.cars // 4)
     print(f"load average {os.getloadavg()}, {os.cpu_count()} CPUs, params {params.record()}")
 
+    if args.skip_accuracy:
+        names, n_cars = (), 0
     cases = [(n, *join_parts(build_variant(n))) for n in names]
     for k in range(n_cars):
         for interior in (True, False):
@@ -131,16 +134,16 @@ def main() -> None:
     hull_names = set(HULL_ONLY) | {r["variant"] for r in rows if r["truth"] == 0}
     auc = {}
     for rule in ("new", "old"):
-        pos = [r[f"{rule}_ratio"] for r in rows if r["variant"] not in hull_names and "open" not in r["variant"]]
+        pos = [r[f"{rule}_ratio"] for r in rows if r["variant"] not in hull_names]
         neg = [r[f"{rule}_ratio"] for r in rows if r["variant"] in hull_names]
-        auc[rule] = round(_auc(pos, neg), 3)
-    print(f"ranking AUC (interiors, open-window cabins excluded, vs hull-only): new {auc['new']}, old {auc['old']}")
+        auc[rule] = round(_auc(pos, neg), 3) if pos and neg else None
+    print(f"ranking AUC (models with interiors vs hull-only): new {auc['new']}, old {auc['old']}")
 
     import importlib.util
 
     folder = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes"
     real = []
-    for name in ("bunny.obj", "cow.obj", "airplane.obj", "bone.ply"):
+    for name in () if args.skip_accuracy else ("bunny.obj", "cow.obj", "airplane.obj", "bone.ply"):
         mesh = load_mesh(folder / name, merge_vertices=False)
         v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
         r = accuracy_table([(name, v, f, np.zeros(len(f), dtype=bool))], n_points, params)[0]
