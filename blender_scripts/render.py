@@ -9,7 +9,9 @@ JOB.json::
 
     {"geometry": "GEOM.npz",            # "points" (N, 3) or "vertices" (V, 3) + "faces" (F, 3), toolkit frame
      "views": [{"name": "iso", "file": "iso.png", "geometry": "GEOM.npz"}, ...],  # per view (a cut-away
-                                        #   view has its own, already cut, geometry file)
+                                        #   view has its own, already cut, geometry file); optional per view:
+                                        #   "ground": GEOM.npz whose lowest point the ground plane touches
+                                        #   (default: the first geometry), "point_radius", "direction"
      "resolution": [1024, 768], "samples": 32, "engine": "cycles" | "eevee", "threads": 0,
      "point_radius": 0.004, "result": "RESULT.json"}
 
@@ -17,7 +19,8 @@ Coordinates come in the toolkit frame (y up, shapes in [-0.5, 0.5]^3) and are tu
 here (x, y, z) -> (x, -z, y). Points become a point cloud object (Geometry Nodes "Mesh to Points"), which
 Cycles renders natively as spheres, so 100k points cost one BVH build instead of 100k objects; meshes are
 shaded smooth. One sun with a soft angle casts a ground shadow on a plane under the shape; a grey world gives
-fill light. The camera positions depend only on the view name (fixed rig), so figures compare across runs.
+fill light. Several shapes in one job (a batch: one Blender start for many previews) are built once each and
+shown one at a time; each view moves the ground plane under its own full shape ("ground"). The camera positions depend only on the view name (fixed rig), so figures compare across runs.
 RESULT.json: {"seconds": {"build", "render"}, "blender_version", "engine", "views": [...]}.
 """
 import argparse
@@ -183,14 +186,18 @@ def main(argv):
     scene, cam = setup_scene(bpy, job)
     body = make_material(bpy, "body", tuple(job.get("color", (0.85, 0.42, 0.18))))
     ground_mat = make_material(bpy, "ground", (0.9, 0.9, 0.9), roughness=0.9)
-    radius = float(job.get("point_radius", 0.004))
-    built, times, outputs = {}, [], []
-    ground = None
+    job_radius = float(job.get("point_radius", 0.004))
+    built, ground_z, times, outputs = {}, {}, [], []
+    ground = mesh_object(bpy, "ground", np.array([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]]),
+                         np.array([[0, 1, 2], [0, 2, 3]]))
+    ground.data.materials.append(ground_mat)
+    first = job["views"][0]["geometry"] if job["views"] else None
     for view in job["views"]:
         for obj in list(scene.collection.objects):
             if obj.get("fullformer_geometry"):
                 obj.hide_render = True
         key = view["geometry"]
+        radius = float(view.get("point_radius", job_radius))
         if key not in built:
             verts, faces = load_geometry(key)
             obj = mesh_object(bpy, f"shape{len(built)}", verts, faces)
@@ -199,15 +206,14 @@ def main(argv):
                 points_modifier(bpy, obj, radius, body)
             else:
                 obj.data.materials.append(body)
-            built[key] = (obj, verts)
-        obj, verts = built[key]
-        obj.hide_render = False
-        if ground is None:
-            # The ground plane stays under the *full* shape (first geometry), so all views share it.
-            z0 = float(verts[:, 2].min()) - (radius if faces is None else 0.0)
-            ground = mesh_object(bpy, "ground", np.array([[-6, -6, z0], [6, -6, z0], [6, 6, z0], [-6, 6, z0]]),
-                                 np.array([[0, 1, 2], [0, 2, 3]]))
-            ground.data.materials.append(ground_mat)
+            built[key] = obj
+        built[key].hide_render = False
+        # The ground plane stays under the *full* shape (not its cut-away), so the views of a shape share it.
+        ground_key = view.get("ground", first)
+        if ground_key not in ground_z:
+            verts, faces = load_geometry(ground_key)
+            ground_z[ground_key] = float(verts[:, 2].min()) - (radius if faces is None else 0.0)
+        ground.location.z = ground_z[ground_key]
         direction, _ = RIG.get(view.get("rig", view["name"]), RIG["iso"])
         if view.get("direction") is not None:
             direction = np.asarray(view["direction"], dtype=np.float64)

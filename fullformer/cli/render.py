@@ -1,7 +1,7 @@
 """`fullformer render`: a figure of a point cloud or mesh with Blender (Cycles, CPU) or matplotlib."""
 import click
 
-VIEWS = ("iso", "front", "side", "top", "back", "cutaway")
+from ..render_blender import BLENDER_VIEWS as VIEWS, DEFAULT_ENGINE, RENDER_ENGINES
 
 
 @click.command(name="render")
@@ -11,7 +11,7 @@ VIEWS = ("iso", "front", "side", "top", "back", "cutaway")
 @click.option("--views", default="iso", show_default=True,
               help=f"Comma-separated views, tiled left to right: {', '.join(VIEWS)}.")
 @click.option("--cutaway", is_flag=True, help="Add the cut-away view (one half removed: the cabin shows).")
-@click.option("--engine", type=click.Choice(["auto", "blender", "matplotlib"]), default="auto", show_default=True,
+@click.option("--engine", type=click.Choice(RENDER_ENGINES), default=DEFAULT_ENGINE, show_default=True,
               help="auto: Blender when installed, else (or when it fails) matplotlib.")
 @click.option("--width", type=int, default=1024, show_default=True, help="Pixels per view (Blender).")
 @click.option("--height", type=int, default=768, show_default=True)
