@@ -53,7 +53,7 @@ class DemoConfig:
     eval_points: int = EVAL_CLOUD_POINTS
     reference_split: str = "test"
     mesh_resolution: int = 96  # meshes of the first reconstruction and of the samples (0: no meshes)
-    figure_engine: str = "auto"  # report figures: blender (when present) | matplotlib | auto
+    figure_engine: str = "auto"  # report figures and sample previews: fullformer.render_blender.RENDER_ENGINES
     figure_size: list[int] = field(default_factory=lambda: [640, 480])  # pixels per view (width, height)
 
 
@@ -298,16 +298,19 @@ def _train_transformer(cfg: DemoConfig, p: DemoPaths) -> dict:
 def _sample(cfg: DemoConfig, p: DemoPaths) -> dict:
     from .sample import sample_shapes
 
+    # the previews are the report's figures (iso + cut-away, Blender when present): rendered once, in one batch
     rec = sample_shapes(p.vqudf, p.gpt, cfg.n_samples, p.samples, seed=cfg.seed, n_points=cfg.sample_points,
                         extract_options={"max_rounds": cfg.extract_max_rounds},
-                        mesh="udf" if cfg.mesh_resolution else None, mesh_resolution=cfg.mesh_resolution or None)
+                        mesh="udf" if cfg.mesh_resolution else None, mesh_resolution=cfg.mesh_resolution or None,
+                        preview_engine=cfg.figure_engine, preview_resolution=tuple(cfg.figure_size))
     figures = []
     for s in rec.get("samples", [])[:2]:  # the report's figures: the first two samples
         stem = p.samples / s["name"]
-        geometry = stem.with_suffix(".mesh.ply") if s.get("mesh_faces") else stem.with_suffix(".ply")
-        if s.get("n_points"):
-            figures.append({"name": s["name"], "geometry": str(geometry),
-                            **_figure(cfg, geometry, p.samples / f"{s['name']}.figure.png")})
+        geometry, preview = ((stem.with_suffix(".mesh.ply"), s.get("mesh_preview")) if s.get("mesh_faces")
+                             else (stem.with_suffix(".ply"), s.get("preview")))
+        if s.get("n_points") and preview:
+            figures.append({"name": s["name"], "geometry": str(geometry), "figure": str(p.samples / preview["file"]),
+                            "figure_renderer": preview["renderer"]})
     return {"n": cfg.n_samples, "figures": figures,
             "meshes": sum(1 for s in rec.get("samples", []) if s.get("mesh_faces"))}
 

@@ -7,13 +7,21 @@ cloud (:func:`fullformer.extract.dense_point_cloud`, NDF's algorithm) in the too
     sample_000.ply        the dense cloud (frame units)
     sample_000.npz        points (P, 3) float32, points_2048 (2048, 3) farthest-point subset (metrics),
                           tokens (K^3,) int32 code sequence, index, seed, end_prob
-    sample_000.png        preview: front / side / top / iso views + a cut-away showing the interior
+    sample_000.png        preview: iso view + a cut-away showing the interior (Blender), or front / side /
+                          top / iso + cut-away (matplotlib)
     sample_000.mesh.ply   with ``mesh``: triangle mesh (frame units; :mod:`fullformer.mesh`)
-    sample_000.mesh.png   with ``mesh``: shaded views of the mesh + the cut-away
-    samples.json          settings, seeds, checkpoint paths + sha256s, per-sample stats, provenance
+    sample_000.mesh.png   with ``mesh``: the mesh's preview, the same views
+    samples.json          settings, seeds, checkpoint paths + sha256s, per-sample stats (``preview`` /
+                          ``mesh_preview``: file and the renderer that made it), ``previews``, provenance
 
-Resume: samples whose ``.npz``, ``.ply`` and ``.png`` (and, with ``mesh``, ``.mesh.ply``) exist are skipped; a folder made with other checkpoints
-or settings is refused (choose another ``--out``).
+Previews (``preview_engine``, :data:`fullformer.render_blender.PREVIEW_ENGINES`): ``auto`` renders them with
+Blender when it is present (a child process, never bpy in this one) and with matplotlib otherwise or when
+Blender fails; ``blender`` insists; ``matplotlib``; ``none`` writes none. They are made after all shapes are
+sampled, all in ONE Blender process (:func:`fullformer.render_blender.render_previews`).
+
+Resume: samples whose ``.npz`` and ``.ply`` (and, with ``mesh``, ``.mesh.ply``) exist are skipped, and only
+their missing previews are made; a folder made with other checkpoints or settings is refused (choose another
+``--out``); the preview engine is not a setting (a folder may be re-previewed with another one).
 """
 from __future__ import annotations
 
@@ -30,6 +38,7 @@ from .config import config_to_dict, settings_changes
 from .data.npzfile import write_npz
 from .fileio import write_json_atomic
 from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
+from .render_blender import DEFAULT_ENGINE, PREVIEW_RESOLUTION
 
 logger = logging.getLogger(__name__)
 
@@ -54,6 +63,7 @@ class SampleConfig:
     extraction: str = "default"     # dense cloud procedure, one of fullformer.extract.METHODS
     mesh: Optional[str] = None      # also a mesh per sample: one of fullformer.mesh.MESH_METHODS
     mesh_resolution: Optional[int] = None  # grid nodes per axis for mesh "udf" (None: by device)
+    preview_engine: str = DEFAULT_ENGINE  # PNG previews: one of fullformer.render_blender.PREVIEW_ENGINES
 
 
 _D = SampleConfig  # the defaults below
@@ -69,7 +79,7 @@ def sample_name(i: int) -> str:
 
 def _sample_done(out_dir: Path, i: int, mesh: bool = False) -> bool:
     stem = out_dir / sample_name(i)
-    if not all((stem.with_suffix(s)).is_file() for s in (".npz", ".ply", ".png")):
+    if not all((stem.with_suffix(s)).is_file() for s in (".npz", ".ply")):
         return False
     if mesh and not (out_dir / f"{sample_name(i)}.mesh.ply").is_file():
         return False
@@ -97,13 +107,16 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
                   batch_size: int = _D.batch_size, temperature: float = _D.temperature, top_k: int | None = _D.top_k,
                   top_p: float | None = _D.top_p, device: str = _D.device, progress: bool = True,
                   extract_options: dict | None = None, amp: str = _D.amp, mesh: str | None = _D.mesh,
-                  mesh_resolution: int | None = _D.mesh_resolution) -> dict:
+                  mesh_resolution: int | None = _D.mesh_resolution, preview_engine: str = _D.preview_engine,
+                  preview_resolution=PREVIEW_RESOLUTION) -> dict:
     """Generate ``n`` shapes into ``out_dir`` (see the module docstring); returns the samples.json dict.
 
     amp: mixed precision of the token sampling on CUDA (auto | off | bf16 | fp16; CPU always runs fp32).
     mesh: also write ``sample_000.mesh.ply`` + a shaded ``sample_000.mesh.png`` (:func:`fullformer.mesh.mesh_to_file`:
     ``udf`` meshes the decoded field at ``mesh_resolution`` nodes per axis, ``bpa`` / ``poisson`` mesh the cloud);
     a sample without surface gets no mesh file (a warning, ``mesh_error`` in samples.json).
+    preview_engine: auto | blender | matplotlib | none (module docstring); preview_resolution: (width, height)
+    pixels per view of a Blender preview.
     extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud`."""
     import torch
     from tqdm import tqdm
@@ -115,11 +128,12 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
     from .meshio import write_ply_points
     from .runs import load_gpt, load_vqudf
     from .provenance import provenance
-    from .render import render_views
+    from .render_blender import PREVIEW_ENGINES, check_engine
     from .train.checkpoint import load_checkpoint, resolve_checkpoint
 
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
+    check_engine(preview_engine, PREVIEW_ENGINES)
     settings = SamplingSettings(temperature=temperature, top_k=top_k or None, top_p=top_p)
     settings.check()
     dev = select_device(device)
@@ -153,6 +167,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
     todo = [i for i in range(n) if not _sample_done(out_dir, i, mesh=bool(mesh))]
     logger.info("sampling %d of %d shapes into %s (%d already done)", len(todo), n, out_dir, n - len(todo))
 
+    previews = (old or {}).get("previews")
+
     def record(done: bool) -> dict:
         rec = provenance(None, settings=run_settings, n=n, batch_size=batch_size, device=str(dev),
                          vqudf_run=str(vqudf_run), vqudf_checkpoint=vqudf_path,
@@ -160,7 +176,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
                          vqudf_config=config_to_dict(vqudf_cfg), transformer_config=config_to_dict(gpt_cfg),
                          codebook_size=int(vqudf.codebook_size), grid_size=int(vqudf.grid_size),
                          frame="toolkit frame: bbox-centred, longest side 1, [-0.5, 0.5]^3",
-                         complete=done, samples=[per_sample[i] for i in sorted(per_sample) if i < n])
+                         complete=done, previews=previews,
+                         samples=[per_sample[i] for i in sorted(per_sample) if i < n])
         write_json_atomic(record_path, rec)
         return rec
 
@@ -185,7 +202,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
             write_npz(stem.with_suffix(".npz"), dict(points=points, points_2048=fps, tokens=tokens, index=np.int64(i),
                                                      seed=np.int64(seed), end_prob=np.float32(stats["end_prob"][j])))
             write_ply_points(stem.with_suffix(".ply"), points)
-            render_views(points, stem.with_suffix(".png"), title=f"{sample_name(i)} ({len(points)} points)")
+            stem.with_suffix(".png").unlink(missing_ok=True)  # a redone sample's old previews are stale
+            (out_dir / f"{sample_name(i)}.mesh.png").unlink(missing_ok=True)
             per_sample[i] = {"index": i, "name": sample_name(i), "n_points": int(len(points)),
                              "dropped_outside_frame": int(n_outside),
                              "end_prob": float(stats["end_prob"][j]), "distinct_codes": int(len(np.unique(tokens))),
@@ -198,6 +216,8 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
             bar.update(1)
         record(False)
     bar.close()
+    if preview_engine != "none":
+        previews = _previews(out_dir, range(n), per_sample, preview_engine, preview_resolution) or previews
     rec = record(True)
     logger.info("wrote %d samples to %s", n, out_dir)
     return rec
@@ -211,11 +231,46 @@ def _mesh_sample(out_dir: Path, i: int, method: str, udf_fn, points: np.ndarray,
     kw = {"udf_offset": estimate_udf_offset(udf_fn, points, device)} if method == "udf" else {}
     try:
         rec = mesh_to_file(out_dir / f"{sample_name(i)}.mesh.ply", method, udf_fn=udf_fn, points=points,
-                           resolution=resolution, device=device, title=f"{sample_name(i)} mesh ({method})", **kw)
+                           resolution=resolution, device=device, preview=False, **kw)
     except NoSurfaceError as exc:
         logger.warning("%s: no mesh: %s", sample_name(i), exc)
         return {"mesh_error": str(exc)}
     return {"mesh_faces": rec["faces"], "seconds_mesh": rec["seconds"]}
+
+
+def _previews(out_dir: Path, indices, per_sample: dict, engine: str, resolution) -> dict | None:
+    """Make the missing ``sample_i.png`` (and, where a mesh exists, ``sample_i.mesh.png``) of ``indices``, all in
+    one :func:`fullformer.render_blender.render_previews` call; record each one's renderer in ``per_sample``.
+    -> the ``previews`` summary of samples.json (None when none was missing)."""
+    from .render_blender import PREVIEW_VIEWS, load_geometry, render_previews
+
+    items, where = [], []
+    for i in indices:
+        stem = out_dir / sample_name(i)
+        if not stem.with_suffix(".png").is_file() and stem.with_suffix(".npz").is_file():
+            with np.load(stem.with_suffix(".npz"), allow_pickle=False) as d:
+                points = np.asarray(d["points"], np.float32)
+            items.append({"geometry": {"points": points}, "out_png": stem.with_suffix(".png"),
+                          "title": f"{sample_name(i)} ({len(points)} points)"})
+            where.append((i, "preview"))
+        mesh_ply, mesh_png = out_dir / f"{sample_name(i)}.mesh.ply", out_dir / f"{sample_name(i)}.mesh.png"
+        if mesh_ply.is_file() and not mesh_png.is_file():
+            items.append({"geometry": load_geometry(mesh_ply), "out_png": mesh_png, "title": f"{sample_name(i)} mesh"})
+            where.append((i, "mesh_preview"))
+    if not items:
+        return None
+    t0 = time.perf_counter()
+    results = render_previews(items, engine=engine, resolution=resolution)
+    seconds = time.perf_counter() - t0
+    for (i, key), res in zip(where, results):
+        entry = {"file": Path(res["out_png"]).name, "renderer": res["renderer"]}
+        if res.get("fallback_reason"):
+            entry["fallback_reason"] = res["fallback_reason"]
+        per_sample.setdefault(i, {"index": i, "name": sample_name(i)})[key] = entry
+    renderers = sorted({r["renderer"] for r in results})
+    logger.info("%d previews (%s) in %.1f s", len(results), ", ".join(renderers), seconds)
+    return {"engine": engine, "renderers": renderers, "n": len(results), "seconds": round(seconds, 3),
+            "blender_views": list(PREVIEW_VIEWS), "blender_resolution": [int(v) for v in resolution]}
 
 
 def _extract_seed(seed: int, i: int, attempt: int = 0) -> int:

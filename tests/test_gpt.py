@@ -293,7 +293,8 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
 
     out = tmp_path / "samples"
     args = ["sample", "--vqudf", str(pipeline / "vqudf"), "--transformer", str(pipeline / "gpt"), "--n", "2",
-            "--out", str(out), "--points", "2000", "--batch-size", "2", "--top-k", "20", "--device", "cpu"]
+            "--out", str(out), "--points", "2000", "--preview-engine", "matplotlib", "--batch-size", "2",
+            "--top-k", "20", "--device", "cpu"]
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     rec = json.loads((out / "samples.json").read_text())
@@ -309,12 +310,16 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
         assert sub.shape == ((2048, 3) if len(pts) else (0, 3)) and tokens.shape == (512,) and tokens.max() < 64
         assert (out / f"sample_{i:03d}.ply").stat().st_size >= len(pts) * 12
         assert (out / f"sample_{i:03d}.png").stat().st_size > 1000
+        assert rec["samples"][i]["preview"] == {"file": f"sample_{i:03d}.png", "renderer": "matplotlib"}
+    assert rec["previews"]["engine"] == "matplotlib" and rec["previews"]["n"] == 2
     # resume: finished samples are not redone; a folder from other settings is refused
     mtime = (out / "sample_000.npz").stat().st_mtime_ns
     (out / "sample_001.png").unlink()
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     assert (out / "sample_000.npz").stat().st_mtime_ns == mtime and (out / "sample_001.png").is_file()
+    rec = json.loads((out / "samples.json").read_text())
+    assert rec["previews"]["n"] == 1 and rec["samples"][1]["preview"]["renderer"] == "matplotlib"
     res = CliRunner().invoke(main, args[:-4] + ["--seed", "5", "--device", "cpu"])
     assert res.exit_code != 0 and "other settings" in res.output
 

@@ -81,3 +81,82 @@ def test_cli_render_matplotlib_and_bad_input(tmp_path):
     res = runner.invoke(main, ["render", "--input", str(tmp_path / "car.npy"), "--out", str(tmp_path / "b.png"),
                                "--views", "iso,diagonal"])
     assert res.exit_code != 0 and "diagonal" in res.output
+
+
+def _preview_folder(tmp_path):
+    """What `fullformer sample` leaves before its previews: two clouds (one empty) and one mesh."""
+    from fullformer.meshio import write_ply_points
+
+    out = tmp_path / "samples"
+    out.mkdir()
+    pts = _car_like() * np.float32(0.9)
+    for i, cloud in enumerate((pts, np.zeros((0, 3), np.float32))):
+        np.savez(out / f"sample_{i:03d}.npz", points=cloud)
+        write_ply_points(out / f"sample_{i:03d}.ply", cloud)
+    shell = trimesh.creation.box(extents=(0.9, 0.35, 0.45))
+    seat = trimesh.creation.box(extents=(0.2, 0.15, 0.2))
+    trimesh.util.concatenate([shell, seat]).export(out / "sample_000.mesh.ply")
+    return out
+
+
+def _assert_real_image(png, size):
+    img = np.asarray(Image.open(png).convert("RGB"), dtype=np.float64)
+    assert (img.shape[1], img.shape[0]) == size, img.shape
+    assert img.std() > 10, img.std()  # not blank: a shape on a background
+    return img
+
+
+@pytest.mark.slow
+def test_sample_previews_render_with_blender_in_one_batch(tmp_path):
+    """The preview pass `fullformer sample` runs (sample._previews): one Blender process for every preview,
+    each of the requested size and not blank, the renderer recorded per sample; an empty cloud -> matplotlib."""
+    import importlib.util
+    import time
+
+    from fullformer.render_blender import PREVIEW_VIEWS
+    from fullformer.sample import _previews
+
+    if importlib.util.find_spec("bpy") is None:
+        pytest.skip("bpy is not installed")
+    out = _preview_folder(tmp_path)
+    per_sample = {}
+    t0 = time.perf_counter()
+    summary = _previews(out, range(2), per_sample, "blender", (160, 120))
+    seconds = time.perf_counter() - t0
+    print(f"blender preview batch (2 shapes x {len(PREVIEW_VIEWS)} views, 160x120): {seconds:.1f} s")
+    for name in ("sample_000.png", "sample_000.mesh.png"):
+        img = _assert_real_image(out / name, (160 * len(PREVIEW_VIEWS), 120))
+        assert ((img[..., 0] - img[..., 2]) > 60).mean() > 0.02  # the orange shape, in Blender's colours
+    assert per_sample[0]["preview"] == {"file": "sample_000.png", "renderer": "blender"}
+    assert per_sample[0]["mesh_preview"] == {"file": "sample_000.mesh.png", "renderer": "blender"}
+    assert per_sample[1]["preview"]["renderer"] == "matplotlib"  # nothing to frame: a blank matplotlib panel
+    assert (out / "sample_001.png").stat().st_size > 1000
+    assert summary["engine"] == "blender" and summary["n"] == 3 and summary["renderers"] == ["blender", "matplotlib"]
+    assert _previews(out, range(2), {}, "blender", (160, 120)) is None  # resume: nothing missing, nothing made
+
+
+def test_previews_fall_back_to_matplotlib_when_blender_is_switched_off(tmp_path, monkeypatch):
+    from fullformer.render_blender import (BLENDER_ENV, BlenderNotFound, blender_available, find_blender,
+                                           render_previews)
+    from fullformer.sample import _previews
+
+    monkeypatch.setenv(BLENDER_ENV, "none")
+    assert not blender_available()
+    out = _preview_folder(tmp_path)
+    per_sample = {}
+    summary = _previews(out, range(2), per_sample, "auto", (160, 120))
+    assert summary["renderers"] == ["matplotlib"]
+    for key in ("preview", "mesh_preview"):
+        assert per_sample[0][key]["renderer"] == "matplotlib" and BLENDER_ENV in per_sample[0][key]["fallback_reason"]
+    for name in ("sample_000.png", "sample_000.mesh.png", "sample_001.png"):
+        assert Image.open(out / name).size[0] > 100
+    _assert_real_image(out / "sample_000.mesh.png", Image.open(out / "sample_000.mesh.png").size)
+    with pytest.raises(BlenderNotFound, match=BLENDER_ENV):
+        render_previews([{"geometry": _car_like(), "out_png": tmp_path / "x.png"}], engine="blender")
+    assert render_previews([{"geometry": _car_like(), "out_png": tmp_path / "y.png"}], engine="none") == [
+        {"out_png": None, "renderer": None}] and not (tmp_path / "y.png").exists()
+    with pytest.raises(ValueError, match="unknown render engine"):
+        render_previews([], engine="mitsuba")
+    monkeypatch.setenv(BLENDER_ENV, str(tmp_path / "no-such-blender"))
+    with pytest.raises(BlenderNotFound, match="not an executable"):
+        find_blender()

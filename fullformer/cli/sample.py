@@ -1,6 +1,7 @@
 """`fullformer sample`: new shapes from a trained transformer and VQUDF."""
 import click
 
+from ..render_blender import PREVIEW_ENGINES
 from ..sample import SampleConfig
 from .run_options import output_options, sampling_options
 
@@ -17,8 +18,11 @@ _S = SampleConfig  # the library's defaults
 @click.option("--batch-size", default=_S.batch_size, show_default=True, type=int)
 @click.option("--device", default=_S.device, show_default=True)
 @output_options
+@click.option("--preview-engine", type=click.Choice(PREVIEW_ENGINES), default=_S.preview_engine, show_default=True,
+              help="PNG previews: auto = Blender when present (one child process for all), else matplotlib; "
+                   "none = no previews.")
 def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, top_k, top_p, batch_size, device,
-           extraction, mesh, mesh_resolution):
+           extraction, mesh, mesh_resolution, preview_engine):
     """Generate new shapes: tokens -> UDF -> dense point clouds (.ply/.npz) with PNG previews (resumable)."""
     import logging
 
@@ -32,8 +36,14 @@ def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, 
                             batch_size=batch_size, temperature=temperature, top_k=top_k or None,
                             top_p=top_p if top_p is not None and top_p < 1.0 else None, device=device,
                             extract_options={"method": "ndf"} if extraction == "ndf" else None,
-                            mesh=mesh, mesh_resolution=mesh_resolution)
+                            mesh=mesh, mesh_resolution=mesh_resolution, preview_engine=preview_engine)
     except (SampleError, TokenError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     pts = [s["n_points"] for s in rec["samples"]]
     click.echo(f"{out_dir}: {len(pts)} samples, {min(pts) if pts else 0}-{max(pts) if pts else 0} points each")
+    made = rec.get("previews") or {}
+    if made.get("n"):
+        click.echo(f"previews: {made['n']} by {', '.join(made['renderers'])} in {made['seconds']:.1f} s")
+    fallbacks = {s["preview"]["fallback_reason"] for s in rec["samples"] if s.get("preview", {}).get("fallback_reason")}
+    for reason in sorted(fallbacks):
+        click.echo(f"previews fell back to matplotlib: {reason}", err=True)
