@@ -247,8 +247,8 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=None, help="work folder (default: a temp dir); stages resume")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--interior-resolution", type=int, default=256,
-                    help="THE interior definition's grid (hull inputs and the test hulls)")
+    ap.add_argument("--interior-resolution", type=int, default=None,
+                    help="THE interior definition's grid (hull inputs and the test hulls; default: its own)")
     ap.add_argument("--prep-queries", type=int, default=20000, help="UDF queries per sigma (cpu-small: 20000)")
     ap.add_argument("--max-rounds", type=int, default=10, help="cap on extraction rounds per cloud")
     ap.add_argument("--test-hulls", type=int, default=0, help="evaluate only the first N test hulls (0: all)")
@@ -286,7 +286,7 @@ def main(argv=None) -> int:
         vq = dict(max_minutes=a.vqudf_minutes, overrides=quiet + ["train.max_steps=100000"])
         gp = dict(max_minutes=a.gpt_minutes, overrides=quiet + ["train.max_steps=100000"])
         cp = dict(gp)
-        n_comp, n_points, iparams = a.completions, a.points, InteriorParams(resolution=a.interior_resolution)
+        n_comp, n_points, iparams = a.completions, a.points, InteriorParams(**({} if a.interior_resolution is None else {"resolution": a.interior_resolution}))
         extract = {"max_rounds": a.max_rounds, "attempts": a.attempts}
     tmp = None
     if a.work is None:

@@ -1,14 +1,15 @@
 """`fullformer-prep hulls`: completion training pairs -- store each cabin car's hull input in its cache entry."""
 import click
 
+from .cli_curate import interior_options
+
 
 @click.command("hulls")
 @click.option("--cache", "cache_dir", required=True, type=click.Path(exists=True, file_okay=False),
               help="cache written by `fullformer-prep sample-udf` (entries keep their source mesh path)")
-@click.option("--resolution", default=256, show_default=True, type=int,
-              help="voxels along the longest side for THE interior definition (fullformer.geometry.interior)")
+@interior_options
 @click.option("--overwrite", is_flag=True, help="recompute hulls already stored")
-def hulls_cmd(cache_dir, resolution, overwrite):
+def hulls_cmd(cache_dir, overwrite, **interior):
     """Add the optional `hull_voxels_packed` key (the hull = exterior faces, same frame and sampling) to every
     entry whose shape has interior faces; `fullformer encode` then writes hull tokens to TOKENS/hull/."""
     import logging
@@ -17,7 +18,7 @@ def hulls_cmd(cache_dir, resolution, overwrite):
     from fullformer.geometry.interior import InteriorParams
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    out = add_hull_inputs(cache_dir, mask_fn=interior_faces_fn(InteriorParams(resolution=resolution)),
+    out = add_hull_inputs(cache_dir, mask_fn=interior_faces_fn(InteriorParams(**interior)),
                           overwrite=overwrite)
     click.echo(f"{cache_dir}: {len(out['added'])} hulls added, {len(out['kept'])} kept, "
                f"{len(out['no_interior'])} shapes without interior (no pair), {len(out['failures'])} failures")
