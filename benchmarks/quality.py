@@ -232,15 +232,20 @@ def stage_reference_lines(cfg, paths, q: Path, n_points_eval: int) -> dict:
                                       q / "lines" / "reconstructions" / "report", n_points_eval)
     # unigram floor: per-position code frequencies of the training tokens
     train = load_tokens(paths.tokens, splits=("train",))["train"].sequences
-    rng = np.random.default_rng(cfg.seed + 7)
-    picks = rng.integers(0, len(train), size=(n_test, train.shape[1]))
-    unigram = np.take_along_axis(train, picks.T, axis=0).T  # each position from a random training shape
+    unigram = unigram_sequences(train, n_test, np.random.default_rng(cfg.seed + 7))
     clouds = _decode(paths.vqudf, unigram, cfg.sample_points, cfg.seed,
                      {"max_rounds": cfg.extract_max_rounds})
     _write_clouds(q / "lines" / "unigram" / "clouds", clouds, n_points_eval)
     lines["unigram"] = _score(q / "lines" / "unigram" / "clouds", paths.cache, q / "lines" / "unigram" / "report",
                               n_points_eval)
     return {"lines": lines, "n_shapes": n_test}
+
+
+def unigram_sequences(train: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, L) token sequences whose every position is drawn from that position's codes in ``train`` (N, L):
+    the per-position code frequencies with no correlation between positions (the floor generator)."""
+    picks = rng.integers(0, len(train), size=(n, train.shape[1]))  # a random training shape per position
+    return train[picks, np.arange(train.shape[1])]
 
 
 # --- report -------------------------------------------------------------------------------------------------

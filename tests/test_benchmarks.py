@@ -55,3 +55,21 @@ def test_benchmark_quick_mode_runs_from_the_repo_root(script, tmp_path):
     assert proc.returncode == 0, f"{script.name} --quick failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     assert re.search(r"\d", proc.stdout), f"{script.name} --quick printed no numbers"
+
+
+def test_quality_unigram_floor_draws_each_position_from_that_position():
+    """The quality benchmark's floor generator: position j of every sequence is some training shape's code at
+    position j, and the shapes differ between positions (no copy of one training shape)."""
+    import importlib.util
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("quality_benchmark", REPO / "benchmarks" / "quality.py")
+    quality = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(quality)
+    train = np.stack([np.arange(512) * 5 + k for k in range(5)])  # 5 shapes x 512 tokens, distinct everywhere
+    out = quality.unigram_sequences(train, 3, np.random.default_rng(0))
+    assert out.shape == (3, 512)
+    shape_of = (out - np.arange(512) * 5)  # which training shape each token came from
+    assert np.all((shape_of >= 0) & (shape_of < 5))
+    assert all(len(set(row.tolist())) > 1 for row in shape_of)
