@@ -151,7 +151,7 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
         sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=cfg.sample_points,
                       progress=False, extract_options={"max_rounds": cfg.extract_max_rounds})
         scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval)
-        row = {"segment": k, "step": int(summary.get("step", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
+        row = {"segment": k, "step": int(summary.get("steps", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
                "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD")}
         from fullformer.fileio import write_json_atomic
 
@@ -339,7 +339,9 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
         ("reference_lines", lambda: stage_reference_lines(cfg, paths, q, n_eval)),
     ]
     summaries = run_stages(out, stages, progress)
-    return write_quality_report(q, summaries, cfg, time.time() - t0)
+    # the stages' own times add up across resumed invocations (this one alone may have run only the last)
+    staged = sum(float(v.get("seconds") or 0.0) for v in summaries.values() if isinstance(v, dict))
+    return write_quality_report(q, summaries, cfg, max(staged, time.time() - t0))
 
 
 def main(argv=None) -> None:
