@@ -53,7 +53,8 @@ def main(argv=None):
     from fullformer.geometry.sampling import sample_surface
     from fullformer.meshio import load_mesh, read_points
     from fullformer.metrics.chamfer import chamfer_distance
-    from fullformer.reconstruct import _fps, reconstruct
+    from fullformer.geometry.sampling import fps_subset
+    from fullformer.reconstruct import reconstruct
     from fullformer.synth import write_synthetic_shapenet
     from fullformer.train.vqudf_task import train_vqudf
 
@@ -79,7 +80,7 @@ def main(argv=None):
     for model_id in test_ids:
         entry = load_entry(entry_path(cache, model_id))
         mesh_path = Path(entry.meta["source_path"])
-        gt = _fps(entry.surface_points, 2048, 0)
+        gt = fps_subset(entry.surface_points, 2048, 0, pad=False)
         mesh = load_mesh(mesh_path)
         rng = np.random.default_rng(5)
         dense_src = sample_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), 10_000, rng).astype(np.float32)
@@ -103,7 +104,7 @@ def main(argv=None):
                 # Output is in the input's units (mesh / 10k cloud: source units): back to the mesh's frame.
                 # The partial clouds are given in that frame already, so their output is in it too.
                 pts = to_frame(pts)
-            cd = chamfer_distance(_fps(np.asarray(pts, np.float32), 2048, 0), gt) if len(pts) else float("nan")
+            cd = chamfer_distance(fps_subset(np.asarray(pts, np.float32), 2048, 0, pad=False), gt) if len(pts) else float("nan")
             rows.setdefault(label, []).append(cd)
     seconds = time.perf_counter() - t0
     print(f"VQUDF cpu-small, {steps} steps on {len(train_ids)} cars ({'given run' if args.vqudf else 'trained here'});"

@@ -73,3 +73,23 @@ def test_quality_unigram_floor_draws_each_position_from_that_position():
     shape_of = (out - np.arange(512) * 5)  # which training shape each token came from
     assert np.all((shape_of >= 0) & (shape_of < 5))
     assert all(len(set(row.tolist())) > 1 for row in shape_of)
+
+
+def test_every_project_name_a_benchmark_imports_exists():
+    """Benchmarks import most project names inside main(), which --help never reaches: a renamed or deleted
+    function (e.g. a private helper folded into a shared one) must fail here, not in a user's hour-long run."""
+    import ast
+    import importlib
+
+    missing = []
+    for script in SCRIPTS:
+        for node in ast.walk(ast.parse(script.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] in PACKAGES:
+                module = importlib.import_module(node.module)
+                for alias in node.names:
+                    if not hasattr(module, alias.name):
+                        try:
+                            importlib.import_module(f"{node.module}.{alias.name}")
+                        except ImportError:
+                            missing.append(f"{script.name}: {node.module}.{alias.name}")
+    assert not missing, missing
