@@ -62,8 +62,6 @@ class FilterConfig:
     min_interior_ratio: float = DEFAULT_MIN_INTERIOR_RATIO
     interior: InteriorParams = dataclasses.field(default_factory=InteriorParams)
 
-
-DEFAULT_N_POINTS = FilterConfig.n_points
 # Parameters that change the scores: a resumed run must use the same ones.
 SCORING_KEYS = ("synset", "backend", "n_points", "seed", "method", *INTERIOR_KEYS, "precheck")
 

@@ -394,7 +394,8 @@ def window_cabins(coarse_surface: np.ndarray, air: np.ndarray, deep: np.ndarray,
     balls = (squared_distance_truncated(outside, k) <= rb * rb)[pad:-pad, pad:-pad, pad:-pad]
     free = ~coarse_surface
     wide = grow_within(balls & free, free, int(round(pocket_steps / 2)))
-    pocket = coarsen_any(air) & free & ~wide
+    coarse_air = coarsen_any(air) & free
+    pocket = coarse_air & ~wide
     cand = np.argwhere(pocket & deep)
     if len(cand) == 0:
         return np.zeros(air.shape, dtype=bool)
@@ -406,7 +407,7 @@ def window_cabins(coarse_surface: np.ndarray, air: np.ndarray, deep: np.ndarray,
     mark[rooms[:, 0], rooms[:, 1], rooms[:, 2]] = True
     # the grown `wide` only separates rooms from the outside; a room takes back the part of the growth that
     # the window ball itself does not reach (a dashboard just behind an open windscreen is in the cabin)
-    room = grow_within(fill(pocket, mark), free & coarsen_any(air) & ~balls, int(round(pocket_steps / 2)))
+    room = grow_within(fill(pocket, mark), coarse_air & ~balls, int(round(pocket_steps / 2)))
     # back on the fine grid: the coarse pocket lacks the voxels that share a block with the surface, so
     # the room grows into the fine air beside its walls (2 steps: the width of a block), never into a ball
     return grow_within(upsample2(room, air.shape), air & ~upsample2(balls, air.shape), 2)
