@@ -25,6 +25,14 @@ like. Chamfer: squared, sum of means, frame units^2, shown x 10^3.
   unconditional sample.
 * **diversity**: mean pairwise CD between the completions of one hull (whole clouds and interiors).
 
+``--vqudf RUN --cache CACHE`` judges a VQUDF trained elsewhere (frozen; e.g. the far-field acceptance run of
+``benchmarks/farfield.py``) on the cache it was trained on: the cache is linked into ``WORK/cache`` (entries
+that get a hull input become new files, the original cache is not touched), its own split is kept (the test
+hulls are cars the VQUDF never saw), and only the two transformers are trained.
+
+    python benchmarks/completion.py --vqudf runs/farfield/accept/runs/uniform10 \
+        --cache runs/farfield/accept/cache --gpt-minutes 20 --work runs/bench_completion_accept
+
 Writes ``WORK/results.json`` and prints a markdown table. Stages resume when re-run with the same ``--work``.
 """
 from __future__ import annotations
@@ -77,6 +85,26 @@ def prep_cars(root: Path, cache: Path, ids: list[str], overrides: list[str], see
                          "test": ids[n - n_test:]})
 
 
+def link_cache(src: Path, dst: Path) -> list[str]:
+    """Hard-link (copy where linking fails) the ``.npz`` entries and ``splits.json`` of ``src`` into ``dst``
+    -> the entry ids. Entries are rewritten by temp file + rename, so a rewrite in ``dst`` never reaches ``src``."""
+    import os
+    import shutil
+
+    from fullformer.data.cache import list_entries
+
+    if not src.is_dir():
+        raise SystemExit(f"--cache {src}: not a folder")
+    dst.mkdir(parents=True, exist_ok=True)
+    for path in sorted(src.iterdir()):
+        if path.suffix in (".npz", ".json") and not path.name.startswith(".") and not (dst / path.name).exists():
+            try:
+                os.link(path, dst / path.name)
+            except OSError:
+                shutil.copy2(path, dst / path.name)
+    return [p.stem for p in list_entries(dst)]
+
+
 def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None):
     """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud."""
     import torch
@@ -121,7 +149,7 @@ def _fixed(points, n, seed):
 
 
 def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, interior_params, n_interior: int = 512,
-             extract: dict | None = None, max_hulls: int = 0) -> dict:
+             extract: dict | None = None, max_hulls: int = 0, vqudf_run: Path | None = None) -> dict:
     import torch
 
     from fullformer.data.hulls import hull_tokens_dir
@@ -130,7 +158,7 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     from fullformer.runs import load_gpt, load_vqudf
     from fullformer.train.completion_task import load_completion
 
-    vqudf, _, _ = load_vqudf(work / "vqudf", dev)
+    vqudf, _, _ = load_vqudf(vqudf_run or work / "vqudf", dev)
     comp, _, _, _ = load_completion(work / "completion", dev)
     gpt, _, _ = load_gpt(work / "gpt", dev)
     full = load_tokens(work / "tokens", splits=("test",))["test"]
@@ -253,7 +281,12 @@ def main(argv=None) -> int:
     ap.add_argument("--max-rounds", type=int, default=10, help="cap on extraction rounds per cloud")
     ap.add_argument("--test-hulls", type=int, default=0, help="evaluate only the first N test hulls (0: all)")
     ap.add_argument("--attempts", type=int, default=2, help="extraction attempts per cloud (top-ups after frame drops)")
+    ap.add_argument("--vqudf", type=Path, default=None, metavar="RUN",
+                    help="a trained VQUDF run (or .pt) to use frozen instead of synthetic cars + a new VQUDF; needs --cache")
+    ap.add_argument("--cache", type=Path, default=None, help="with --vqudf: the cache that VQUDF was trained on")
     a = ap.parse_args(argv)
+    if (a.vqudf is None) != (a.cache is None):
+        ap.error("--vqudf and --cache go together (the VQUDF run and the cache it was trained on)")
 
     import logging
 
@@ -307,28 +340,36 @@ def main(argv=None) -> int:
         timings[name] = round(time.time() - t, 1)
 
     ids = []
-    stage("synth cars", False, lambda: ids.extend(make_cars(work / "synth", n_cars, a.seed)))
-    stage("preprocess", False, lambda: prep_cars(work / "synth", work / "cache", ids, prep_over, a.seed))
+    if a.vqudf is not None:  # a VQUDF trained elsewhere, on its own cache and split
+        stage("link cache", False, lambda: ids.extend(link_cache(a.cache, work / "cache")))
+        n_cars = len(ids)
+    else:
+        stage("synth cars", False, lambda: ids.extend(make_cars(work / "synth", n_cars, a.seed)))
+        stage("preprocess", False, lambda: prep_cars(work / "synth", work / "cache", ids, prep_over, a.seed))
+    vq_run = a.vqudf if a.vqudf is not None else work / "vqudf"
     hs = {}
     stage("hull inputs", False, lambda: hs.update(add_hull_inputs(work / "cache", mask_fn=interior_faces_fn(iparams),
                                                                   progress=False)))
     _log(f"  hulls: {len(hs.get('added', [])) + len(hs.get('kept', []))} pairs, "
          f"{len(hs.get('no_interior', []))} without interior, {len(hs.get('failures', []))} failures")
-    stage("train vqudf", (work / "vqudf" / "checkpoints" / "last.pt").is_file(),
+    stage("train vqudf", a.vqudf is not None or (work / "vqudf" / "checkpoints" / "last.pt").is_file(),
           lambda: train_vqudf("cpu-small", work / "cache", work / "vqudf", **vq))
-    stage("encode", False, lambda: encode_cache(work / "vqudf", work / "cache", work / "tokens", device=a.device,
+    stage("encode", False, lambda: encode_cache(vq_run, work / "cache", work / "tokens", device=a.device,
                                                 progress=False))
     stage("train completion", (work / "completion" / "checkpoints" / "last.pt").is_file(),
-          lambda: train_completion("cpu-small", work / "tokens", work / "completion", vqudf_run=work / "vqudf", **cp))
+          lambda: train_completion("cpu-small", work / "tokens", work / "completion", vqudf_run=vq_run, **cp))
     stage("train gpt", (work / "gpt" / "checkpoints" / "last.pt").is_file(),
           lambda: train_transformer("cpu-small", work / "tokens", work / "gpt", **gp))
     res = {}
     stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract,
-                                                             max_hulls=a.test_hulls)))
+                                                             max_hulls=a.test_hulls, vqudf_run=vq_run)))
     res.update(empty_clouds=len(EMPTY_CLOUDS), cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
                work=str(work), device=str(dev))
-    for run in ("vqudf", "completion", "gpt"):
-        p = work / run / "summary.json"
+    from fullformer.train.checkpoint import load_checkpoint
+
+    res["vqudf_run"], res["vqudf_step"] = str(vq_run), int(load_checkpoint(vq_run, kind="vqudf")["step"])
+    for run, folder in (("vqudf", Path(vq_run)), ("completion", work / "completion"), ("gpt", work / "gpt")):
+        p = (folder if folder.is_dir() else folder.parent.parent) / "summary.json"
         if p.is_file():
             s = json.loads(p.read_text())
             res[f"{run}_training"] = {k: s.get(k) for k in ("steps", "final_train_loss", "final_val_loss", "wall_s")}

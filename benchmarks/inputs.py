@@ -107,7 +107,13 @@ def main(argv=None):
             cd = chamfer_distance(fps_subset(np.asarray(pts, np.float32), 2048, 0, pad=False), gt) if len(pts) else float("nan")
             rows.setdefault(label, []).append(cd)
     seconds = time.perf_counter() - t0
-    print(f"VQUDF cpu-small, {steps} steps on {len(train_ids)} cars ({'given run' if args.vqudf else 'trained here'});"
+    if args.vqudf:  # the given run's own step count; its training cars are not these
+        from fullformer.train.checkpoint import load_checkpoint
+
+        what = f"given run {args.vqudf} at step {int(load_checkpoint(args.vqudf, kind='vqudf')['step'])}"
+    else:
+        what = f"{steps} steps on {len(train_ids)} cars, trained here"
+    print(f"VQUDF cpu-small, {what};"
           f" {len(test_ids)} held-out test cars; {n_extract} extracted points; prep {t_prep:.0f} s, "
           f"train {t_train:.0f} s, total {seconds:.0f} s; prep failures {summary['failed']}")
     print(f"{'input':<36} {'Chamfer x10^3 (mean)':>21} {'per car':>30}")

@@ -318,7 +318,9 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
 
 
 def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, segments: int = 3,
-                quick: bool = False, device: str = "auto", progress: bool = True) -> Path:
+                quick: bool = False, device: str = "auto", progress: bool = True, until: str | None = None) -> Path | None:
+    """Run (or resume) every stage; ``until``: stop after that stage (e.g. ``prep`` builds the data on a CPU
+    box and leaves training for later) -> the report's path, or None when stopped early."""
     from fullformer.demo import DemoPaths, pipeline_stages, run_stages
 
     t0 = time.time()
@@ -338,7 +340,15 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
         ("reconstruction", lambda: stage_reconstruction(cfg, paths, q)),
         ("reference_lines", lambda: stage_reference_lines(cfg, paths, q, n_eval)),
     ]
+    names = [name for name, _ in stages]
+    if until is not None:
+        if until not in names:
+            raise ValueError(f"--until {until!r}: not a stage; the stages are {', '.join(names)}")
+        stages = stages[:names.index(until) + 1]
     summaries = run_stages(out, stages, progress)
+    if until is not None and until != names[-1]:
+        logger.info("stopped after stage %r as asked (%s); re-run without --until to go on", until, out)
+        return None
     # the stages' own times add up across resumed invocations (this one alone may have run only the last)
     staged = sum(float(v.get("seconds") or 0.0) for v in summaries.values() if isinstance(v, dict))
     return write_quality_report(q, summaries, cfg, max(staged, time.time() - t0))
@@ -353,14 +363,19 @@ def main(argv=None) -> None:
     ap.add_argument("--segments", type=int, default=3, help="points of the learning curve")
     ap.add_argument("--device", default="auto")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run: 40 cars, 60 steps per model")
+    ap.add_argument("--until", default=None, metavar="STAGE",
+                    help="stop after this stage (synth, filter, split, publish, prep, train_vqudf, encode, curve, "
+                         "generation, reconstruction); re-run without it to go on")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     if args.quick:
         args.cars, args.minutes, args.segments = 40, 2.0, 2
         if args.out == "runs/quality":
             args.out = "runs/quality-quick"
-    report = run_quality(args.out, args.minutes, args.cars, args.seed, args.segments, args.quick, args.device)
-    print(Path(report).read_text())
+    report = run_quality(args.out, args.minutes, args.cars, args.seed, args.segments, args.quick, args.device,
+                         until=args.until)
+    if report is not None:
+        print(Path(report).read_text())
 
 
 if __name__ == "__main__":

@@ -14,9 +14,13 @@ Outputs in ``OUT``::
 
     completion_000.ply / .npz   dense cloud (frame units); npz: points, points_2048, interior_2048 (bool),
                                 tokens, hull_tokens, index, seed
-    completion_000.png          the input hull and the completion: front / side / iso + cut-away
+    completion_000.png          preview of the completion: iso view + a cut-away showing the interior (Blender),
+                                or front / side / top / iso + cut-away (matplotlib); ``preview_engine`` as in
+                                ``fullformer sample`` (auto | blender | matplotlib | none)
+    completion_000.hull.png     the input hull next to the completion (matplotlib; not with engine none)
+    completion_000.mesh.ply     with ``mesh``: triangle mesh (frame units; :mod:`fullformer.mesh`) + .mesh.png
     completion_000.json         how well the hull was kept (units: frame units, squared for Chamfer)
-    completion.json             settings, checkpoints + sha256s, all per-shape records, provenance
+    completion.json             settings, checkpoints + sha256s, all per-shape records, previews, provenance
 """
 from __future__ import annotations
 
@@ -29,6 +33,7 @@ import numpy as np
 from .data.npzfile import write_npz
 from .fileio import write_json_atomic
 from .geometry.sampling import EVAL_CLOUD_POINTS
+from .render_blender import PREVIEW_RESOLUTION
 from .sample import SampleConfig as _D  # the sampling defaults (shared with `fullformer sample`)
 
 logger = logging.getLogger(__name__)
@@ -106,10 +111,13 @@ def hull_scores(points: np.ndarray, hull_points: np.ndarray | None, interior: np
 def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: int = _D.seed,
                   n_points: int = _D.n_points, temperature: float = _D.temperature, top_k: int | None = _D.top_k,
                   top_p: float | None = _D.top_p, batch_size: int = _D.batch_size, device: str = _D.device,
-                  amp: str = _D.amp, progress: bool = True, extract_options: dict | None = None) -> dict:
+                  amp: str = _D.amp, progress: bool = True, extract_options: dict | None = None,
+                  mesh: str | None = _D.mesh, mesh_resolution: int | None = _D.mesh_resolution,
+                  preview_engine: str = _D.preview_engine, preview_resolution=PREVIEW_RESOLUTION) -> dict:
     """Write ``n`` completions of the hull ``hull_path`` into ``out_dir`` (module docstring); returns the
     completion.json dict. Raises CompletionError / SampleError / CheckpointError with the file named.
-    extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud` (e.g. max_rounds)."""
+    extract_options: extra keyword arguments of :func:`fullformer.extract.dense_point_cloud` (e.g. max_rounds).
+    mesh / mesh_resolution / preview_engine / preview_resolution: as :func:`fullformer.sample.sample_shapes`."""
     import torch
 
     from .data.tokens import grid_to_sequence, sequence_to_grid
@@ -122,7 +130,8 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
     from .render import render_side_by_side
     from .runs import load_vqudf
     from .geometry.sampling import fps_subset
-    from .sample import N_FPS, _extract_inside_frame, check_compatible
+    from .render_blender import PREVIEW_ENGINES, check_engine
+    from .sample import N_FPS, _extract_inside_frame, check_compatible, make_previews, mesh_shape
     from .train.checkpoint import load_checkpoint, resolve_checkpoint
     from .train.completion_task import load_completion
 
@@ -130,9 +139,14 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         raise CompletionError(f"n must be >= 1, got {n}")
     if not Path(hull_path).is_file():
         raise CompletionError(f"{hull_path}: hull file not found")
+    check_engine(preview_engine, PREVIEW_ENGINES)
     settings = SamplingSettings(temperature=temperature, top_k=top_k or None, top_p=top_p)
     settings.check()
     dev = select_device(device)
+    if mesh:
+        from .mesh import default_resolution
+
+        mesh_resolution = int(mesh_resolution or default_resolution(dev)) if mesh == "udf" else None
     vqudf_path, comp_path = str(resolve_checkpoint(vqudf_run)), str(resolve_checkpoint(completion_run))
     vqudf, vqudf_cfg, vqudf_sha = load_vqudf(vqudf_run, dev)
     model, cfg, comp_sha, task_state = load_completion(completion_run, dev)
@@ -172,17 +186,32 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
                                                  hull_tokens=hull_codes[0].cpu().numpy().astype(np.int32),
                                                  index=np.int64(i), seed=np.int64(seed)))
         write_ply_points(stem.with_suffix(".ply"), points)
-        render_side_by_side({"input hull": hull_points, completion_name(i): points}, stem.with_suffix(".png"),
-                            title=f"{Path(hull_path).name} -> {completion_name(i)} "
-                                  f"(interior {scores['interior_fraction'] or 0:.2f})")
+        for stale in (".png", ".hull.png", ".mesh.ply", ".mesh.png"):  # a redone completion's old files
+            Path(f"{stem}{stale}").unlink(missing_ok=True)
+        if preview_engine != "none":
+            render_side_by_side({"input hull": hull_points, completion_name(i): points}, Path(f"{stem}.hull.png"),
+                                title=f"{Path(hull_path).name} -> {completion_name(i)} "
+                                      f"(interior {scores['interior_fraction'] or 0:.2f})")
         rec = {"index": i, "name": completion_name(i), **scores, "end_prob": float(stats["end_prob"][i]),
                "codes_kept_from_hull": float((tokens == hull_codes[0].cpu().numpy()).mean()),
                "seconds_extract": round(time.time() - t1, 3)}
-        write_json_atomic(stem.with_suffix(".json"), rec)
+        if mesh:
+            rec.update(mesh_shape(out_dir, completion_name(i), mesh, vqudf_udf_fn(vqudf, z_q), points,
+                                  mesh_resolution, dev))
+        write_json_atomic(stem.with_suffix(".json"), rec)  # rewritten below with its previews
         records.append(rec)
+    previews = None
+    if preview_engine != "none":  # after all shapes, in one Blender process
+        per_record = {r["index"]: r for r in records}
+        previews = make_previews(out_dir, range(n), per_record, preview_engine, preview_resolution,
+                                 name_of=completion_name)
+        for rec in records:
+            write_json_atomic(out_dir / f"{rec['name']}.json", rec)
     summary = provenance(None, hull=str(hull_path), n=n, seed=int(seed), n_points=int(n_points),
                          settings={"temperature": temperature, "top_k": settings.top_k, "top_p": top_p,
-                                   "extract_options": extract_options or {}},
+                                   "extract_options": extract_options or {},
+                                   "mesh": {"method": mesh, "resolution": mesh_resolution} if mesh else None},
+                         previews=previews,
                          vqudf_checkpoint=vqudf_path, vqudf_sha256=vqudf_sha, completion_checkpoint=comp_path,
                          completion_sha256=comp_sha, device=str(dev), seconds_tokens=round(t_tokens, 3),
                          frame="toolkit frame: bbox-centred, longest side 1, [-0.5, 0.5]^3",

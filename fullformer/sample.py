@@ -209,53 +209,57 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
                              "end_prob": float(stats["end_prob"][j]), "distinct_codes": int(len(np.unique(tokens))),
                              "seconds_tokens": round(t_tokens, 3), "seconds_extract": round(t_extract, 3)}
             if mesh:
-                per_sample[i].update(_mesh_sample(out_dir, i, mesh, vqudf_udf_fn(vqudf, z_q[j:j + 1]), points,
-                                                  mesh_resolution, dev))
+                per_sample[i].update(mesh_shape(out_dir, sample_name(i), mesh, vqudf_udf_fn(vqudf, z_q[j:j + 1]),
+                                                points, mesh_resolution, dev))
             if len(points) == 0:
                 logger.warning("%s: extraction found no surface points", sample_name(i))
             bar.update(1)
         record(False)
     bar.close()
     if preview_engine != "none":
-        previews = _previews(out_dir, range(n), per_sample, preview_engine, preview_resolution) or previews
+        previews = make_previews(out_dir, range(n), per_sample, preview_engine, preview_resolution) or previews
     rec = record(True)
     logger.info("wrote %d samples to %s", n, out_dir)
     return rec
 
 
-def _mesh_sample(out_dir: Path, i: int, method: str, udf_fn, points: np.ndarray, resolution, device) -> dict:
-    """Write ``sample_i.mesh.ply`` (+ ``.mesh.png``); -> per-sample record fields (mesh_faces or mesh_error)."""
+def mesh_shape(out_dir: Path, name: str, method: str, udf_fn, points: np.ndarray, resolution, device) -> dict:
+    """Write ``OUT/<name>.mesh.ply`` of one decoded shape (its preview is made with the others, see
+    :func:`make_previews`) -> record fields: mesh_faces + seconds_mesh, or mesh_error (no surface to mesh)."""
     from .mesh import NoSurfaceError, estimate_udf_offset, mesh_to_file
 
     # a trained decoder stays a little above 0 on its surface: the cloud tells how much
     kw = {"udf_offset": estimate_udf_offset(udf_fn, points, device)} if method == "udf" else {}
     try:
-        rec = mesh_to_file(out_dir / f"{sample_name(i)}.mesh.ply", method, udf_fn=udf_fn, points=points,
+        rec = mesh_to_file(out_dir / f"{name}.mesh.ply", method, udf_fn=udf_fn, points=points,
                            resolution=resolution, device=device, preview=False, **kw)
     except NoSurfaceError as exc:
-        logger.warning("%s: no mesh: %s", sample_name(i), exc)
+        logger.warning("%s: no mesh: %s", name, exc)
         return {"mesh_error": str(exc)}
     return {"mesh_faces": rec["faces"], "seconds_mesh": rec["seconds"]}
 
 
-def _previews(out_dir: Path, indices, per_sample: dict, engine: str, resolution) -> dict | None:
-    """Make the missing ``sample_i.png`` (and, where a mesh exists, ``sample_i.mesh.png``) of ``indices``, all in
-    one :func:`fullformer.render_blender.render_previews` call; record each one's renderer in ``per_sample``.
-    -> the ``previews`` summary of samples.json (None when none was missing)."""
+def make_previews(out_dir: Path, indices, per_record: dict, engine: str, resolution,
+                  name_of=None) -> dict | None:
+    """Make the missing ``<name>.png`` (and, where a mesh exists, ``<name>.mesh.png``) of ``indices`` (names:
+    ``name_of(i)``, default :func:`sample_name`; clouds: the ``points`` of ``<name>.npz``), all in one
+    :func:`fullformer.render_blender.render_previews` call; record each one's renderer in ``per_record``.
+    -> the ``previews`` summary of samples.json / completion.json (None when none was missing)."""
     from .render_blender import PREVIEW_VIEWS, load_geometry, render_previews
 
+    name_of = name_of or sample_name
     items, where = [], []
     for i in indices:
-        stem = out_dir / sample_name(i)
+        stem = out_dir / name_of(i)
         if not stem.with_suffix(".png").is_file() and stem.with_suffix(".npz").is_file():
             with np.load(stem.with_suffix(".npz"), allow_pickle=False) as d:
                 points = np.asarray(d["points"], np.float32)
             items.append({"geometry": {"points": points}, "out_png": stem.with_suffix(".png"),
-                          "title": f"{sample_name(i)} ({len(points)} points)"})
+                          "title": f"{name_of(i)} ({len(points)} points)"})
             where.append((i, "preview"))
-        mesh_ply, mesh_png = out_dir / f"{sample_name(i)}.mesh.ply", out_dir / f"{sample_name(i)}.mesh.png"
+        mesh_ply, mesh_png = out_dir / f"{name_of(i)}.mesh.ply", out_dir / f"{name_of(i)}.mesh.png"
         if mesh_ply.is_file() and not mesh_png.is_file():
-            items.append({"geometry": load_geometry(mesh_ply), "out_png": mesh_png, "title": f"{sample_name(i)} mesh"})
+            items.append({"geometry": load_geometry(mesh_ply), "out_png": mesh_png, "title": f"{name_of(i)} mesh"})
             where.append((i, "mesh_preview"))
     if not items:
         return None
@@ -266,7 +270,7 @@ def _previews(out_dir: Path, indices, per_sample: dict, engine: str, resolution)
         entry = {"file": Path(res["out_png"]).name, "renderer": res["renderer"]}
         if res.get("fallback_reason"):
             entry["fallback_reason"] = res["fallback_reason"]
-        per_sample.setdefault(i, {"index": i, "name": sample_name(i)})[key] = entry
+        per_record.setdefault(i, {"index": i, "name": name_of(i)})[key] = entry
     renderers = sorted({r["renderer"] for r in results})
     logger.info("%d previews (%s) in %.1f s", len(results), ", ".join(renderers), seconds)
     return {"engine": engine, "renderers": renderers, "n": len(results), "seconds": round(seconds, 3),

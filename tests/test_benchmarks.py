@@ -57,22 +57,61 @@ def test_benchmark_quick_mode_runs_from_the_repo_root(script, tmp_path):
     assert re.search(r"\d", proc.stdout), f"{script.name} --quick printed no numbers"
 
 
+def _benchmark_module(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_quality_unigram_floor_draws_each_position_from_that_position():
     """The quality benchmark's floor generator: position j of every sequence is some training shape's code at
     position j, and the shapes differ between positions (no copy of one training shape)."""
-    import importlib.util
-
     import numpy as np
 
-    spec = importlib.util.spec_from_file_location("quality_benchmark", REPO / "benchmarks" / "quality.py")
-    quality = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(quality)
+    quality = _benchmark_module("quality")
     train = np.stack([np.arange(512) * 5 + k for k in range(5)])  # 5 shapes x 512 tokens, distinct everywhere
     out = quality.unigram_sequences(train, 3, np.random.default_rng(0))
     assert out.shape == (3, 512)
     shape_of = (out - np.arange(512) * 5)  # which training shape each token came from
     assert np.all((shape_of >= 0) & (shape_of < 5))
     assert all(len(set(row.tolist())) > 1 for row in shape_of)
+
+
+def test_quality_until_stops_after_the_named_stage(tmp_path):
+    """``--until synth`` writes the synthetic set and nothing after it; a resumed run goes on from there; a
+    name that is not a stage is refused before anything runs."""
+    quality = _benchmark_module("quality")
+    with pytest.raises(ValueError, match="not a stage.*synth, filter"):
+        quality.run_quality(tmp_path / "bad", cars=4, quick=True, until="filtre", progress=False)
+    assert not (tmp_path / "bad" / "stages").exists()
+    out = tmp_path / "q"
+    assert quality.run_quality(out, cars=4, quick=True, until="synth", progress=False) is None
+    assert sorted(p.name for p in (out / "stages").iterdir()) == ["synth.json"]
+    assert (out / "shapenet" / "synth_labels.csv").is_file()
+
+
+def test_completion_benchmark_links_a_cache_without_touching_it(tmp_path):
+    """``--vqudf RUN --cache CACHE`` works on hard links of the cache: an entry rewritten by temp file + rename
+    in the work copy (as adding a hull input does) leaves the original file as it was."""
+    from fullformer.fileio import atomic_path
+
+    completion = _benchmark_module("completion")
+    src = tmp_path / "cache"
+    src.mkdir()
+    for name in ("a.npz", "b.npz", "splits.json", ".a.npz.tmp123"):
+        (src / name).write_bytes(name.encode())
+    ids = completion.link_cache(src, tmp_path / "work" / "cache")
+    assert ids == ["a", "b"]  # the temp file of an interrupted write is not an entry and is not linked
+    assert not (tmp_path / "work" / "cache" / ".a.npz.tmp123").exists()
+    with atomic_path(tmp_path / "work" / "cache" / "a.npz", suffix=".npz") as tmp:
+        Path(tmp).write_bytes(b"rewritten")
+    assert (src / "a.npz").read_bytes() == b"a.npz"
+    assert (tmp_path / "work" / "cache" / "a.npz").read_bytes() == b"rewritten"
+    with pytest.raises(SystemExit):  # one without the other is refused by the argument parser
+        completion.main(["--vqudf", str(tmp_path / "run")])
 
 
 def test_every_project_name_a_benchmark_imports_exists():

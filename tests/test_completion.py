@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,7 +222,8 @@ def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
     out = tmp_path / "done"
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull",
                                     str(hull_mesh), "--n", "2", "--out", str(out), "--points", "500",
-                                    "--seed", "5", "--max-rounds", "3", "--device", "cpu"])
+                                    "--seed", "5", "--max-rounds", "3", "--device", "cpu", "--mesh", "bpa",
+                                    "--preview-engine", "matplotlib"])
     assert res.exit_code == 0, res.output
     summary = json.loads((out / "completion.json").read_text())
     assert len(summary["completions"]) == 2 and len(summary["vqudf_sha256"]) == 64
@@ -235,6 +237,10 @@ def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
         rec = json.loads(stem.with_suffix(".json").read_text())
         assert 0.0 <= rec["interior_fraction"] <= 1.0 and rec["hull_chamfer"] > 0 and rec["hull_to_completion"] > 0
         assert stem.with_suffix(".png").stat().st_size > 1000 and stem.with_suffix(".ply").stat().st_size > len(pts) * 12
+        assert Path(f"{stem}.hull.png").stat().st_size > 1000  # the input hull next to the completion
+        assert rec["preview"]["renderer"] == "matplotlib"
+        assert rec["mesh_faces"] > 0 and Path(f"{stem}.mesh.ply").is_file() and Path(f"{stem}.mesh.png").is_file()
+    assert summary["previews"]["n"] >= 2 and summary["settings"]["mesh"]["method"] == "bpa"
     # a cache entry works as the hull too (its stored hull input)
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull",
                                     str(root / "cache" / f"{pairs['ids'][5]}.npz"), "--n", "1", "--out",

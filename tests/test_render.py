@@ -108,20 +108,20 @@ def _assert_real_image(png, size):
 
 @pytest.mark.slow
 def test_sample_previews_render_with_blender_in_one_batch(tmp_path):
-    """The preview pass `fullformer sample` runs (sample._previews): one Blender process for every preview,
+    """The preview pass `fullformer sample` runs (sample.make_previews): one Blender process for every preview,
     each of the requested size and not blank, the renderer recorded per sample; an empty cloud -> matplotlib."""
     import importlib.util
     import time
 
     from fullformer.render_blender import PREVIEW_VIEWS
-    from fullformer.sample import _previews
+    from fullformer.sample import make_previews
 
     if importlib.util.find_spec("bpy") is None:
         pytest.skip("bpy is not installed")
     out = _preview_folder(tmp_path)
     per_sample = {}
     t0 = time.perf_counter()
-    summary = _previews(out, range(2), per_sample, "blender", (160, 120))
+    summary = make_previews(out, range(2), per_sample, "blender", (160, 120))
     seconds = time.perf_counter() - t0
     print(f"blender preview batch (2 shapes x {len(PREVIEW_VIEWS)} views, 160x120): {seconds:.1f} s")
     for name in ("sample_000.png", "sample_000.mesh.png"):
@@ -132,19 +132,19 @@ def test_sample_previews_render_with_blender_in_one_batch(tmp_path):
     assert per_sample[1]["preview"]["renderer"] == "matplotlib"  # nothing to frame: a blank matplotlib panel
     assert (out / "sample_001.png").stat().st_size > 1000
     assert summary["engine"] == "blender" and summary["n"] == 3 and summary["renderers"] == ["blender", "matplotlib"]
-    assert _previews(out, range(2), {}, "blender", (160, 120)) is None  # resume: nothing missing, nothing made
+    assert make_previews(out, range(2), {}, "blender", (160, 120)) is None  # resume: nothing missing, nothing made
 
 
 def test_previews_fall_back_to_matplotlib_when_blender_is_switched_off(tmp_path, monkeypatch):
     from fullformer.render_blender import (BLENDER_ENV, BlenderNotFound, blender_available, find_blender,
                                            render_previews)
-    from fullformer.sample import _previews
+    from fullformer.sample import make_previews
 
     monkeypatch.setenv(BLENDER_ENV, "none")
     assert not blender_available()
     out = _preview_folder(tmp_path)
     per_sample = {}
-    summary = _previews(out, range(2), per_sample, "auto", (160, 120))
+    summary = make_previews(out, range(2), per_sample, "auto", (160, 120))
     assert summary["renderers"] == ["matplotlib"]
     for key in ("preview", "mesh_preview"):
         assert per_sample[0][key]["renderer"] == "matplotlib" and BLENDER_ENV in per_sample[0][key]["fallback_reason"]

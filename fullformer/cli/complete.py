@@ -1,8 +1,9 @@
 """`fullformer complete`: fill a hull-only shape with interiors that fit it."""
 import click
 
+from ..render_blender import PREVIEW_ENGINES
 from ..sample import SampleConfig
-from .run_options import sampling_options
+from .run_options import output_options, sampling_options
 
 
 @click.command(name="complete")
@@ -17,9 +18,14 @@ from .run_options import sampling_options
 @click.option("--max-rounds", default=None, type=int,
               help="cap on extraction rounds per cloud (default: fullformer.extract's)")
 @click.option("--device", default=SampleConfig.device, show_default=True)
-def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, temperature, top_k, top_p, max_rounds, device):
-    """Complete HULL N times: clouds (.ply/.npz), PNG previews with a cut-away, a JSON per shape with how well
-    the hull was kept."""
+@output_options
+@click.option("--preview-engine", type=click.Choice(PREVIEW_ENGINES), default=SampleConfig.preview_engine,
+              show_default=True, help="PNG previews: auto = Blender when present (one child process for all), else "
+                                      "matplotlib; none = no previews.")
+def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, temperature, top_k, top_p, max_rounds,
+             device, extraction, mesh, mesh_resolution, preview_engine):
+    """Complete HULL N times: clouds (.ply/.npz), PNG previews with a cut-away, optional meshes, a JSON per
+    shape with how well the hull was kept."""
     import logging
 
     from ..complete import CompletionError, complete_hull
@@ -27,13 +33,21 @@ def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, t
     from ..train.checkpoint import CheckpointError
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    extract_options = dict({"method": "ndf"} if extraction == "ndf" else {},
+                           **({"max_rounds": max_rounds} if max_rounds else {})) or None
     try:
         rec = complete_hull(vqudf_run, completion_run, hull_path, n, out_dir, seed=seed, n_points=n_points,
                             temperature=temperature, top_k=top_k or None,
                             top_p=top_p if top_p is not None and top_p < 1.0 else None,
-                            device=device, extract_options={"max_rounds": max_rounds} if max_rounds else None)
+                            device=device, mesh=mesh, mesh_resolution=mesh_resolution,
+                            preview_engine=preview_engine, extract_options=extract_options)
     except (CompletionError, SampleError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     for c in rec["completions"]:
         click.echo(f"{out_dir}/{c['name']}: {c['n_points']} points, interior fraction {c['interior_fraction']}, "
-                   f"hull Chamfer {c.get('hull_chamfer')}")
+                   f"hull Chamfer {c.get('hull_chamfer')}"
+                   + (f", mesh {c['mesh_faces']} faces" if "mesh_faces" in c else "")
+                   + (f", no mesh: {c['mesh_error']}" if "mesh_error" in c else ""))
+    made = rec.get("previews") or {}
+    if made:
+        click.echo(f"previews: {made['n']} by {', '.join(made['renderers'])} in {made['seconds']:.1f} s")
