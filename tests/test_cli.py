@@ -77,7 +77,8 @@ def test_options_read_their_defaults_and_choices_from_the_library():
     for key in ("seed", "n_points", "temperature", "top_k", "top_p", "batch_size", "device", "extraction", "mesh",
                 "mesh_resolution", "preview_engine"):
         assert sample[key].default == getattr(SampleConfig, key), key
-    for key in ("seed", "n_points", "temperature", "top_k", "top_p", "device"):
+    for key in ("seed", "n_points", "temperature", "top_k", "top_p", "device", "extraction", "mesh", "mesh_resolution",
+                "preview_engine"):
         assert params("complete")[key].default == getattr(SampleConfig, key), key
     for key in ("n_points", "seeds", "split", "device", "seed"):
         assert evaluate[key].default == getattr(EvaluateConfig, key), key
@@ -85,6 +86,8 @@ def test_options_read_their_defaults_and_choices_from_the_library():
     from fullformer.render_blender import DEFAULT_ENGINE, PREVIEW_ENGINES, RENDER_ENGINES
 
     assert tuple(sample["preview_engine"].type.choices) == PREVIEW_ENGINES
+    assert tuple(params("complete")["preview_engine"].type.choices) == PREVIEW_ENGINES
+    assert tuple(params("complete")["mesh"].type.choices) == MESH_METHODS
     render = params("render")
     assert tuple(render["engine"].type.choices) == RENDER_ENGINES and render["engine"].default == DEFAULT_ENGINE
     # the two lists that live in torch modules (the CLI must not import torch to start) are checked here
