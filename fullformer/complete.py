@@ -7,8 +7,9 @@ Per hull (a mesh file, or a cache ``.npz``: its ``hull_voxels_packed`` when stor
    the frozen VQUDF's codes (the hull tokens);
 2. the completion transformer (:mod:`fullformer.models.completion`) draws ``n`` full-shape code sequences
    given the whole hull (completion ``i`` uses the random stream ``(seed, i)``, :mod:`fullformer.generate`);
-3. each -> VQUDF decoder -> dense point cloud (as ``fullformer sample``), split into exterior / interior
-   points by visibility (:mod:`fullformer.metrics.interior`), and scored against the input hull.
+3. each -> VQUDF decoder -> dense point cloud (as ``fullformer sample``) kept inside the hull's box
+   (:func:`hull_box_test`; dropped points are topped up), split into exterior / interior points by visibility
+   (:mod:`fullformer.metrics.interior`), and scored against the input hull.
 
 Outputs in ``OUT``::
 
@@ -84,10 +85,31 @@ def hull_input(hull_path, resolution: int, n_input_points: int, seed: int = 0):
     return unpack_voxels(packed, resolution), surface
 
 
+def hull_box_test(voxels: np.ndarray, margin_cells: float = 2.0):
+    """The hull's voxel input (R, R, R) bool -> a test (P, 3) frame points -> (P,) bool: inside the box of the
+    occupied nodes, grown by ``margin_cells`` grid cells (frame units: margin_cells / (R - 1)).
+
+    Why: a hull bounds its car, so a completion has no surface outside the hull's box; points there come from a
+    false far field of the decoded codes (issue 19), and dropping them lets extraction top up inside instead.
+    The reconstruction's occupancy guard would drop the cabin (it lies away from every hull voxel), the box
+    does not."""
+    from .frame import FRAME_HALF_EXTENT, grid_node_coords, inside_frame
+
+    occupied = np.argwhere(np.asarray(voxels, bool))
+    res = voxels.shape[0]
+    if len(occupied) == 0:  # no hull voxel: only the frame bounds the shape
+        return inside_frame
+    nodes = grid_node_coords(res)
+    pad = margin_cells / (res - 1)
+    lo = np.maximum(nodes[occupied.min(axis=0)] - pad, -FRAME_HALF_EXTENT)
+    hi = np.minimum(nodes[occupied.max(axis=0)] + pad, FRAME_HALF_EXTENT)
+    return lambda p: np.all((np.asarray(p) >= lo) & (np.asarray(p) <= hi), axis=-1)
+
+
 def hull_scores(points: np.ndarray, hull_points: np.ndarray | None, interior: np.ndarray | None = None) -> dict:
     """How well a completion (N, 3) kept the hull (M, 3) and how much interior it made.
 
-    interior_fraction: share of the completion's points that are interior (visibility, metrics/interior.py).
+    n_points_scored: N; interior_fraction: share of the points that are interior (visibility, metrics/interior.py).
     hull_chamfer: Chamfer (squared, sum of means; frame units^2) between the completion's exterior points
     and the hull; hull_to_completion: mean distance from a hull point to the completion (frame units).
     interior: the (N,) interior mask of ``points`` when already computed."""
@@ -96,7 +118,7 @@ def hull_scores(points: np.ndarray, hull_points: np.ndarray | None, interior: np
     from .metrics.chamfer import chamfer_distance
     from .metrics.interior import interior_mask
 
-    out = {"n_points": int(len(points))}
+    out = {"n_points_scored": int(len(points))}
     if len(points) == 0:
         return {**out, "interior_fraction": None, "hull_chamfer": None, "hull_to_completion": None}
     interior = interior_mask(points) if interior is None else np.asarray(interior, bool)
@@ -160,6 +182,7 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         x = torch.from_numpy(voxels.astype(np.float32))[None].to(dev)
         z_q_hull, hull_idx, _, _ = vqudf.quantize(vqudf.encode(x))
     hull_codes = grid_to_sequence(hull_idx)  # (1, K^3)
+    in_hull_box = hull_box_test(voxels)
     if hull_points is None:  # a stored hull input only: its own decoding stands in for the hull surface
         hull_points = fps_subset(dense_point_cloud(vqudf_udf_fn(vqudf, z_q_hull), n_points=4 * N_EVAL, seed=seed,
                                                     device=dev, **(extract_options or {})), N_FPS).astype(np.float32)
@@ -175,8 +198,8 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         t1 = time.time()
         with torch.no_grad():
             z_q = vqudf.decode_indices(sequence_to_grid(codes[i:i + 1], vqudf.grid_size).to(dev))
-        points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev,
-                                          extract_options or {})
+        points, n_outside = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i,
+                                                  dev, extract_options or {}, inside=in_hull_box)
         fps = fps_subset(points, N_FPS).astype(np.float32)
         interior = interior_mask(fps) if len(fps) else np.zeros(0, bool)
         scores = hull_scores(fps, hull_points, interior)
@@ -192,8 +215,10 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
             render_side_by_side({"input hull": hull_points, completion_name(i): points}, Path(f"{stem}.hull.png"),
                                 title=f"{Path(hull_path).name} -> {completion_name(i)} "
                                       f"(interior {scores['interior_fraction'] or 0:.2f})")
-        rec = {"index": i, "name": completion_name(i), **scores, "end_prob": float(stats["end_prob"][i]),
+        rec = {"index": i, "name": completion_name(i), "n_points": int(len(points)), **scores,
+               "end_prob": float(stats["end_prob"][i]),
                "codes_kept_from_hull": float((tokens == hull_codes[0].cpu().numpy()).mean()),
+               "dropped_outside_hull_box": int(n_outside),
                "seconds_extract": round(time.time() - t1, 3)}
         if mesh:
             rec.update(mesh_shape(out_dir, completion_name(i), mesh, vqudf_udf_fn(vqudf, z_q), points,

@@ -282,14 +282,17 @@ def _extract_seed(seed: int, i: int, attempt: int = 0) -> int:
 
 
 def _extract_inside_frame(extract, udf_fn, n_points: int, seed: int, i: int, device, options: dict,
-                          attempts: int = 4):
+                          attempts: int = 4, inside=None):
     """Dense cloud of ``n_points`` inside the frame box: -> (points (P, 3) float32, points dropped).
 
     Why: gradient steps and resampling noise can carry points past [-0.5, 0.5]^3, where the decoder only
     extrapolates (border padding); the shape lives inside the frame by definition, so those are dropped and
     topped up by further extraction rounds (new seeds). P < n_points only if the field has too little surface.
+    inside: (P, 3) -> (P,) bool, a tighter box than the frame where the caller knows one (e.g. a given hull's).
     """
     from .frame import inside_frame
+
+    inside_frame = inside or inside_frame
 
     kept, have, dropped = [], 0, 0
     for attempt in range(attempts):

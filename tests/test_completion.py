@@ -240,6 +240,7 @@ def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
         assert Path(f"{stem}.hull.png").stat().st_size > 1000  # the input hull next to the completion
         assert rec["preview"]["renderer"] == "matplotlib"
         assert rec["mesh_faces"] > 0 and Path(f"{stem}.mesh.ply").is_file() and Path(f"{stem}.mesh.png").is_file()
+        assert rec["n_points"] == len(pts) and rec["n_points_scored"] == 2048 and rec["dropped_outside_hull_box"] >= 0
     assert summary["previews"]["n"] >= 2 and summary["settings"]["mesh"]["method"] == "bpa"
     # a cache entry works as the hull too (its stored hull input)
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull",
@@ -273,3 +274,22 @@ def test_bad_inputs_are_clear_errors(pairs, tmp_path):
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(root / "vqudf"),
                                     "--hull", str(bad), "--n", "1", "--out", str(tmp_path / "o")])
     assert res.exit_code != 0 and "checkpoint" in res.output  # a VQUDF run is not a completion run
+
+
+def test_hull_box_keeps_the_cabin_and_drops_surface_outside_the_hull():
+    """A completion lies inside its hull's box (a hull bounds its car): a point of a floating fragment under
+    the car is dropped, a cabin point far from every hull voxel is kept. Hull made with trimesh here."""
+    import trimesh
+
+    from fullformer.complete import hull_box_test
+    from fullformer.geometry.voxel import voxelize_points
+
+    hull = trimesh.creation.box(extents=[0.9, 0.3, 0.4])  # a low, long body: y from -0.15 to 0.15
+    surface = np.asarray(trimesh.sample.sample_surface(hull, 4000, seed=0)[0], np.float32)
+    inside = hull_box_test(voxelize_points(surface, 32))
+    cabin = np.array([[0.0, 0.0, 0.0], [0.3, -0.1, 0.1]])       # inside, >= 0.05 from every hull face
+    fragment = np.array([[0.1, -0.4, 0.0], [0.0, 0.0, 0.49]])    # under the car; beyond its side
+    assert inside(cabin).all() and not inside(fragment).any()
+    edge = np.array([[0.45 + 0.5 / 31, 0.0, 0.0]])                # half a cell past the hull: voxel rounding
+    assert inside(edge).all()
+    assert hull_box_test(np.zeros((8, 8, 8), bool))(np.array([[0.5, 0.5, 0.5], [0.6, 0, 0]])).tolist() == [True, False]
