@@ -105,8 +105,9 @@ def link_cache(src: Path, dst: Path) -> list[str]:
     return [p.stem for p in list_entries(dst)]
 
 
-def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None):
-    """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud."""
+def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None, inside=None):
+    """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud (``inside``: the hull-box test of
+    :func:`fullformer.complete.hull_box_test`, as `fullformer complete` applies it; None: the frame)."""
     import torch
 
     from fullformer.data.tokens import sequence_to_grid
@@ -119,7 +120,7 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
     extract = dict(extract or {})
     attempts = extract.pop("attempts", 4)
     points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, extract,
-                                      attempts=attempts)
+                                      attempts=attempts, inside=inside)
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
         EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)
@@ -158,6 +159,9 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     from fullformer.runs import load_gpt, load_vqudf
     from fullformer.train.completion_task import load_completion
 
+    from fullformer.complete import hull_box_test, hull_input
+    from fullformer.data.cache import entry_path
+
     vqudf, _, _ = load_vqudf(vqudf_run or work / "vqudf", dev)
     comp, _, _, _ = load_completion(work / "completion", dev)
     gpt, _, _ = load_gpt(work / "gpt", dev)
@@ -172,9 +176,12 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
         truth.append(car)
         hulls.append(h)
         hcodes = torch.as_tensor(hull.sequences[hull.ids.index(mid)]).reshape(1, -1)
-        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev, extract))
+        # what knows the hull is kept inside its box, as `fullformer complete` does; unconditional samples are not
+        in_box = hull_box_test(hull_input(entry_path(work / "cache", mid), int(vqudf.input_resolution), 0)[0])
+        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev, extract, inside=in_box))
         codes = generate(comp.bind(hcodes.to(dev)), n_completions, seed=seed + t)
-        comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev, extract) for j in range(n_completions)])
+        comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev, extract, inside=in_box)
+                      for j in range(n_completions)])
         _log(f"  hull {t + 1}/{T} done")
     ucodes = generate(gpt, T, seed=seed + 999)
     unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev, extract) for j in range(T)]
