@@ -292,16 +292,16 @@ def _extract_inside_frame(extract, udf_fn, n_points: int, seed: int, i: int, dev
     """
     from .frame import inside_frame
 
-    inside_frame = inside or inside_frame
+    keep = inside or inside_frame
 
     kept, have, dropped = [], 0, 0
     for attempt in range(attempts):
         want = n_points - have
         pts = np.asarray(extract(udf_fn, n_points=want if attempt == 0 else max(want, 1024),
                                  seed=_extract_seed(seed, i, attempt), device=device, **options), dtype=np.float32)
-        inside = inside_frame(pts)
-        dropped += int((~inside).sum())
-        kept.append(pts[inside][:want])
+        ok = keep(pts)
+        dropped += int((~ok).sum())
+        kept.append(pts[ok][:want])
         have += len(kept[-1])
         if have >= n_points or len(pts) == 0:
             break
