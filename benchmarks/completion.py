@@ -22,7 +22,8 @@ like. Chamfer: squared, sum of means, frame units^2, shown x 10^3.
   the completions' interiors (first completion per hull) against the true interiors, next to the interiors
   of unconditional samples and of the other test cars (leave-one-out) -- goal: MMD below both lines; and
   the paired CD (completion of hull t vs car t's interior) next to the same for a random other car and an
-  unconditional sample.
+  unconditional sample. The **decoder limit** (each true car's own tokens decoded, with the same guard) is
+  what a perfect completion transformer would reach through this frozen VQUDF.
 * **diversity**: mean pairwise CD between the completions of one hull (whole clouds and interiors).
 
 ``--vqudf RUN --cache CACHE`` judges a VQUDF trained elsewhere (frozen; e.g. the far-field acceptance run of
@@ -33,7 +34,8 @@ hulls are cars the VQUDF never saw), and only the two transformers are trained.
     python benchmarks/completion.py --vqudf runs/farfield/accept/runs/uniform10 \
         --cache runs/farfield/accept/cache --gpt-minutes 20 --work runs/bench_completion_accept
 
-Writes ``WORK/results.json`` and prints a markdown table. Stages resume when re-run with the same ``--work``.
+Writes ``WORK/results.json`` and prints a markdown table. Stages resume when re-run with the same ``--work``;
+``--only-decoder-limit`` adds just the decoder-limit line to an earlier evaluation (no transformer is loaded).
 """
 from __future__ import annotations
 
@@ -150,7 +152,10 @@ def _fixed(points, n, seed):
 
 
 def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, interior_params, n_interior: int = 512,
-             extract: dict | None = None, max_hulls: int = 0, vqudf_run: Path | None = None) -> dict:
+             extract: dict | None = None, max_hulls: int = 0, vqudf_run: Path | None = None,
+             only_decoder_limit: bool = False) -> dict:
+    """Decode, split and score everything on the test hulls (see :func:`score`); ``only_decoder_limit``: only
+    the true cars' own tokens decoded -> :func:`decoder_limit_scores` (no transformer is loaded)."""
     import torch
 
     from fullformer.data.hulls import hull_tokens_dir
@@ -163,14 +168,15 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     from fullformer.data.cache import entry_path
 
     vqudf, _, _ = load_vqudf(vqudf_run or work / "vqudf", dev)
-    comp, _, _, _ = load_completion(work / "completion", dev)
-    gpt, _, _ = load_gpt(work / "gpt", dev)
+    if not only_decoder_limit:
+        comp, _, _, _ = load_completion(work / "completion", dev)
+        gpt, _, _ = load_gpt(work / "gpt", dev)
     full = load_tokens(work / "tokens", splits=("test",))["test"]
     hull = load_tokens(hull_tokens_dir(work / "tokens"), splits=("test",))["test"]
     ids = [m for m in hull.ids if m in full.ids][:max_hulls or None]
     T = len(ids)
     _log(f"evaluating {T} test hulls x {n_completions} completions, {T} unconditional samples")
-    truth, hulls, recon, comps, unc = [], [], [], [], []
+    truth, hulls, recon, comps, unc, full_recon = [], [], [], [], [], []
     for t, mid in enumerate(ids):
         car, h = _true_clouds(work / "cache", mid, seed, interior_params)
         truth.append(car)
@@ -178,28 +184,64 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
         hcodes = torch.as_tensor(hull.sequences[hull.ids.index(mid)]).reshape(1, -1)
         # what knows the hull is kept inside its box, as `fullformer complete` does; unconditional samples are not
         in_box = hull_box_test(hull_input(entry_path(work / "cache", mid), int(vqudf.input_resolution), 0)[0])
+        # the decoder's limit: the true car's own tokens decoded (what a perfect completion would give)
+        fcodes = torch.as_tensor(full.sequences[full.ids.index(mid)])
+        full_recon.append(_cloud(vqudf, fcodes, n_points, seed, 30_000 + t, dev, extract, inside=in_box))
+        if only_decoder_limit:
+            continue
         recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev, extract, inside=in_box))
         codes = generate(comp.bind(hcodes.to(dev)), n_completions, seed=seed + t)
         comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev, extract, inside=in_box)
                       for j in range(n_completions)])
         _log(f"  hull {t + 1}/{T} done")
+    if only_decoder_limit:
+        np.savez_compressed(work / "decoder_limit_clouds.npz", ids=np.array(ids), truth=np.stack(truth),
+                            decoded=np.stack(full_recon))  # 2048-point clouds, to re-score without decoding
+        return {"n_test_hulls": T, **decoder_limit_scores(truth, full_recon, n_interior)}
     ucodes = generate(gpt, T, seed=seed + 999)
     unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev, extract) for j in range(T)]
-    return score(truth, hulls, recon, comps, unc, n_interior)
+    return score(truth, hulls, recon, comps, unc, n_interior, full_recon=full_recon)
 
 
-def score(truth, hulls, recon, comps, unc, n_interior: int = 512) -> dict:
-    """The metrics from clouds: truth / hulls / recon / unc: T clouds (P, 3) each; comps: T lists of clouds."""
-    from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
-    from fullformer.metrics.generation import coverage, mmd
+def _split_parts(cloud):
+    """-> (exterior points, interior points, interior fraction) of one cloud by the visibility rule."""
     from fullformer.metrics.interior import interior_mask
 
+    m = interior_mask(cloud)
+    return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
+
+
+def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
+    """What the frozen decoder allows (no completion can beat its own reconstruction of the true car): the
+    interior MMD / COV / paired CD / fraction of ``full_recon`` (T clouds decoded from the true cars' tokens)
+    against the true interiors, resampled exactly as :func:`score` resamples them."""
+    from fullformer.metrics.chamfer import pairwise_chamfer
+    from fullformer.metrics.generation import coverage, mmd
+
+    true_int = np.stack([_fixed(_split_parts(c)[1], n_interior, t) for t, c in enumerate(truth)])
+    fr_split = [_split_parts(c) for c in full_recon]
+    fr_int = np.stack([_fixed(s[1], n_interior, t) for t, s in enumerate(fr_split)])
+    d_fr = pairwise_chamfer(fr_int, true_int)
+    r = {"interior_mmd_vqudf_recon_full": mmd(d_fr), "interior_cov_vqudf_recon_full": coverage(d_fr),
+         "interior_paired_cd_vqudf_recon_full": float(np.mean(np.diag(d_fr))),
+         "interior_fraction_vqudf_recon_full": float(np.mean([s[2] for s in fr_split]))}
+    # the "other test cars" line through the same decoder (like for like with completions): every true
+    # interior against the nearest OTHER car's decoded interior
+    if len(truth) > 1:
+        loo = d_fr.copy()
+        np.fill_diagonal(loo, np.inf)
+        r["interior_mmd_other_cars_decoded"] = float(loo.min(axis=0).mean())
+    return r
+
+
+def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=None) -> dict:
+    """The metrics from clouds: truth / hulls / recon / unc: T clouds (P, 3) each; comps: T lists of clouds;
+    full_recon (optional): T clouds decoded from the true cars' own tokens (the decoder's limit line)."""
+    from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
+    from fullformer.metrics.generation import coverage, mmd
+
     T, n_completions = len(truth), len(comps[0])
-
-    def split(cloud):
-        m = interior_mask(cloud)
-        return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
-
+    split = _split_parts
     tr_split = [split(c) for c in truth]
     co_split = [[split(c) for c in cs] for cs in comps]
     un_split = [split(c) for c in unc]
@@ -230,6 +272,8 @@ def score(truth, hulls, recon, comps, unc, n_interior: int = 512) -> dict:
     r["interior_paired_cd_completion"] = float(np.mean(np.diag(d_cr)))
     r["interior_paired_cd_other_car"] = float(np.mean([d_rr[other[t], t] for t in range(T)])) if T > 1 else float("nan")
     r["interior_paired_cd_unconditional"] = float(np.mean(np.diag(d_ur)))
+    if full_recon is not None:
+        r.update(decoder_limit_scores(truth, full_recon, n_interior))
     # diversity
     if n_completions > 1:
         r["diversity_cd_whole"] = float(np.mean([self_pairwise_chamfer(np.stack(cs))[np.triu_indices(len(cs), 1)].mean()
@@ -258,13 +302,18 @@ def format_table(r: dict) -> str:
         f"{f('hull_cd_unconditional')}; true car {f('hull_cd_true_car_exterior')} |",
         f"| interior fraction | {f('interior_fraction_completion', 1, 3)} (abs err per hull "
         f"{f('interior_fraction_abs_error', 1, 3)}) | true cars {f('interior_fraction_true', 1, 3)}; "
-        f"unconditional {f('interior_fraction_unconditional', 1, 3)} |",
+        f"unconditional {f('interior_fraction_unconditional', 1, 3)}; decoder limit "
+        f"{f('interior_fraction_vqudf_recon_full', 1, 3)} |",
         f"| interior MMD-CD x1e3 | {f('interior_mmd_completion')} | unconditional "
-        f"{f('interior_mmd_unconditional')}; other test cars {f('interior_mmd_other_cars')} |",
+        f"{f('interior_mmd_unconditional')}; other test cars {f('interior_mmd_other_cars')} (decoded: "
+        f"{f('interior_mmd_other_cars_decoded')}); decoder limit (true car's tokens decoded) "
+        f"{f('interior_mmd_vqudf_recon_full')} |",
         f"| interior COV-CD | {f('interior_cov_completion', 1, 2)} | unconditional "
-        f"{f('interior_cov_unconditional', 1, 2)}; other test cars {f('interior_cov_other_cars', 1, 2)} |",
+        f"{f('interior_cov_unconditional', 1, 2)}; other test cars {f('interior_cov_other_cars', 1, 2)}; "
+        f"decoder limit {f('interior_cov_vqudf_recon_full', 1, 2)} |",
         f"| paired interior CD x1e3 (hull t -> car t) | {f('interior_paired_cd_completion')} | other car "
-        f"{f('interior_paired_cd_other_car')}; unconditional {f('interior_paired_cd_unconditional')} |",
+        f"{f('interior_paired_cd_other_car')}; unconditional {f('interior_paired_cd_unconditional')}; decoder "
+        f"limit {f('interior_paired_cd_vqudf_recon_full')} |",
         f"| diversity CD x1e3 (pairs of completions of one hull) | whole {f('diversity_cd_whole')}, interior "
         f"{f('diversity_cd_interior')} | |",
     ]
@@ -291,9 +340,13 @@ def main(argv=None) -> int:
     ap.add_argument("--vqudf", type=Path, default=None, metavar="RUN",
                     help="a trained VQUDF run (or .pt) to use frozen instead of synthetic cars + a new VQUDF; needs --cache")
     ap.add_argument("--cache", type=Path, default=None, help="with --vqudf: the cache that VQUDF was trained on")
+    ap.add_argument("--only-decoder-limit", action="store_true",
+                    help="add only the decoder-limit line (true cars' tokens decoded) to WORK/results.json")
     a = ap.parse_args(argv)
     if (a.vqudf is None) != (a.cache is None):
         ap.error("--vqudf and --cache go together (the VQUDF run and the cache it was trained on)")
+    if a.only_decoder_limit and not (a.work and (a.work / "results.json").is_file()):
+        ap.error("--only-decoder-limit adds to an earlier evaluation: give its --work (WORK/results.json)")
 
     import logging
 
@@ -367,6 +420,15 @@ def main(argv=None) -> int:
           lambda: train_completion("cpu-small", work / "tokens", work / "completion", vqudf_run=vq_run, **cp))
     stage("train gpt", (work / "gpt" / "checkpoints" / "last.pt").is_file(),
           lambda: train_transformer("cpu-small", work / "tokens", work / "gpt", **gp))
+    if a.only_decoder_limit:  # add the decoder-limit line to an evaluation made before it existed
+        res = json.loads((work / "results.json").read_text())
+        stage("decoder limit", False, lambda: res.update(evaluate(
+            work, n_comp, n_points, a.seed, dev, iparams, extract=extract, max_hulls=a.test_hulls, vqudf_run=vq_run,
+            only_decoder_limit=True)))
+        res.setdefault("seconds", {})["decoder limit"] = timings["decoder limit"]
+        write_json_atomic(work / "results.json", res)
+        print(format_table(res))
+        return 0
     res = {}
     stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract,
                                                              max_hulls=a.test_hulls, vqudf_run=vq_run)))

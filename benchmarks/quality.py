@@ -19,7 +19,8 @@ What it does (every stage resumes like the demo: re-run the same command after a
    - ``reconstructions``: VQUDF reconstructions of training shapes (what the decoder allows),
    - ``unigram``: a floor -- every token drawn independently from its position's code frequencies in the
      training tokens (the average shape, no correlations), decoded like a sample;
-6. ``OUT/quality/REPORT.md`` + ``quality.json`` + pictures (learning curve, sample grid).
+6. ``OUT/quality/REPORT.md`` + ``quality.json`` + pictures (learning curve, ``samples.png``: samples next to
+   training shapes). Samples get no per-shape previews (hundreds of them); `fullformer sample` makes those.
 
 The data is fixed by ``--cars``/``--seed``; it is not tuned to the model. Numbers on synthetic data with CPU-sized
 models show whether the pipeline learns a distribution, not the paper's quality.
@@ -43,6 +44,9 @@ logger = logging.getLogger("quality")
 
 F_SCORE_FRACTION = 0.01  # F-score threshold as a fraction of the shape's bbox diagonal
 SAMPLING_SEEDS = (0, 1, 2)
+# EMD on a subset: the exact assignment costs ~4-8 s per pair of 2048-point clouds on CPU, so the full
+# 64 x 64 blocks would take hours; 16 shapes per side at 512 points is ~500 pairs of ~0.1 s
+EMD_SHAPES, EMD_POINTS = 16, 512
 
 
 def quality_config(minutes: float, cars: int, seed: int, quick: bool):
@@ -51,8 +55,10 @@ def quality_config(minutes: float, cars: int, seed: int, quick: bool):
     from fullformer.demo import DemoConfig
 
     cfg = load_config(DemoConfig, "default")
+    # clouds of 2x the 2048-point evaluation subset: extraction costs ~9 s per 10k-point cloud on 2 cores and
+    # the report decodes ~450 of them (3 curve points + 2 more seeds + 64 reconstructions + 2 decoded lines)
     cfg = replace(cfg, seed=seed, n_cars=cars, vqudf_minutes=minutes * 2 / 3, gpt_minutes=minutes / 3,
-                  n_reconstructions=0, n_samples=0, sample_points=10_000, extract_max_rounds=20)
+                  n_reconstructions=0, n_samples=0, sample_points=4096, extract_max_rounds=20)
     if quick:
         cfg = replace(cfg, filter_points=3000, vqudf_max_steps=60, gpt_max_steps=60, sample_points=3000,
                       extract_max_rounds=6)
@@ -77,11 +83,31 @@ def _write_clouds(folder: Path, clouds: list[np.ndarray], n_fps: int) -> None:
                 np.savez(fh, points=pts, **{f"points_{n_fps}": sub})
 
 
-def _score(generated: Path, cache: Path, out: Path, n_points: int, emd: bool = False) -> dict:
+def _score(generated: Path, cache: Path, out: Path, n_points: int) -> dict:
     from fullformer.metrics.evaluate import evaluate
 
-    res = evaluate(generated, cache, out, frame="none", n_points=n_points, split="test", emd=emd, progress=False)
+    res = evaluate(generated, cache, out, frame="none", n_points=n_points, split="test", progress=False)
     return {k: float(v) for k, v in res["metrics"].items() if isinstance(v, (int, float))}
+
+
+def score_emd_subset(generated: Path, reference: Path, out: Path, split: str | None = "test",
+                     n_shapes: int = EMD_SHAPES, n_points: int = EMD_POINTS) -> dict:
+    """MMD / COV / 1-NNA with the exact EMD on the first ``n_shapes`` generated clouds against the first
+    ``n_shapes`` reference shapes (of ``split`` when ``reference`` is a cache), each resampled to ``n_points``
+    -> {"MMD-EMD", ...} + the sizes."""
+    from fullformer.metrics.cloudsets import load_cloud_set
+    from fullformer.metrics.evaluate import evaluate
+
+    out.mkdir(parents=True, exist_ok=True)
+    sets = {}
+    for name, src, src_split in (("generated", generated, None), ("reference", reference, split)):
+        clouds = load_cloud_set(src, n_points=n_points, seed=0, split=src_split)["clouds"][:n_shapes]
+        sets[name] = out / f"{name}_subset.npy"
+        np.save(sets[name], np.asarray(clouds, np.float32))
+    res = evaluate(sets["generated"], sets["reference"], out, frame="none", n_points=n_points, emd=True,
+                   emd_method="exact", interior=False, cache_dir=False, progress=False)
+    scores = {k: float(v) for k, v in res["metrics"].items() if "EMD" in k and isinstance(v, (int, float))}
+    return {**scores, "emd_shapes": int(min(n_shapes, len(np.load(sets["generated"])))), "emd_points": n_points}
 
 
 def _f_score(pred: np.ndarray, gt: np.ndarray, tau: float) -> tuple[float, float, float]:
@@ -138,43 +164,54 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
     n_test = len(_test_ids(paths.cache))
     rows = []
     steps_cap = cfg.gpt_max_steps
+    from fullformer.fileio import write_json_atomic
+
     for k in range(1, segments + 1):
         seg = q / "curve" / f"segment_{k}"
-        marker = seg / "scores.json"
+        marker, trained = seg / "scores.json", seg / "trained.json"
         if marker.exists():
             rows.append(json.loads(marker.read_text()))
             continue
-        summary = train_transformer(cfg.gpt_preset, paths.tokens, paths.gpt, resume=True,
-                                    max_minutes=cfg.gpt_minutes / segments, overrides=cfg.gpt_overrides,
-                                    max_steps=min(steps_cap, (steps_cap // segments) * k)
-                                    if steps_cap < 100_000 else None)
+        if trained.exists():  # interrupted while sampling: this segment's minutes were spent, do not train again
+            summary = json.loads(trained.read_text())
+        else:
+            summary = train_transformer(cfg.gpt_preset, paths.tokens, paths.gpt, resume=True,
+                                        max_minutes=cfg.gpt_minutes / segments, overrides=cfg.gpt_overrides,
+                                        max_steps=min(steps_cap, (steps_cap // segments) * k)
+                                        if steps_cap < 100_000 else None)
+            write_json_atomic(trained, summary)
         sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=cfg.sample_points,
-                      progress=False, extract_options={"max_rounds": cfg.extract_max_rounds})
+                      progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
+                     preview_engine="none")  # hundreds of samples: one grid picture in the report instead
         scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval)
         row = {"segment": k, "step": int(summary.get("steps", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
                "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD")}
-        from fullformer.fileio import write_json_atomic
-
         write_json_atomic(marker, row)
         rows.append(row)
     return {"curve": rows}
 
 
-def stage_generation(cfg, paths, q: Path, n_points_eval: int) -> dict:
-    """Samples for 3 seeds (seed 0 is the last curve segment's), each scored against the test split."""
+def stage_generation(cfg, paths, q: Path, n_points_eval: int, seed0_samples: Path | None = None) -> dict:
+    """Samples for 3 seeds, each scored against the test split. ``seed0_samples``: the last curve segment's
+    samples (the final checkpoint, seed 0: the same shapes this stage would draw), reused instead of redrawn."""
     from fullformer.sample import sample_shapes
 
     n_test = len(_test_ids(paths.cache))
-    per_seed = {}
+    per_seed, folders = {}, {}
     for s in SAMPLING_SEEDS:
         folder = q / "generation" / f"seed_{s}"
-        sample_shapes(paths.vqudf, paths.gpt, n_test, folder / "samples", seed=s, n_points=cfg.sample_points,
-                      progress=False, extract_options={"max_rounds": cfg.extract_max_rounds})
-        per_seed[s] = _score(folder / "samples", paths.cache, folder / "report", n_points_eval, emd=(s == 0))
+        samples = seed0_samples if (s == 0 and seed0_samples is not None) else folder / "samples"
+        sample_shapes(paths.vqudf, paths.gpt, n_test, samples, seed=s, n_points=cfg.sample_points,
+                      progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
+                      preview_engine="none")  # hundreds of samples: one grid picture in the report instead
+        folders[str(s)] = str(samples)
+        per_seed[s] = _score(samples, paths.cache, folder / "report", n_points_eval)
+        if s == SAMPLING_SEEDS[0]:
+            per_seed[s].update(score_emd_subset(samples, paths.cache, folder / "emd_subset"))
     keys = sorted(set.intersection(*(set(v) for v in per_seed.values())))
     mean = {k: float(np.mean([per_seed[s][k] for s in per_seed])) for k in keys}
     std = {k: float(np.std([per_seed[s][k] for s in per_seed])) for k in keys}
-    return {"per_seed": {str(k): v for k, v in per_seed.items()}, "mean": mean, "std": std}
+    return {"per_seed": {str(k): v for k, v in per_seed.items()}, "mean": mean, "std": std, "folders": folders}
 
 
 def stage_reconstruction(cfg, paths, q: Path) -> dict:
@@ -287,6 +324,14 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
                         f"{fmt(d, '1-NNA-CD', 100, 1)} | {fmt(d, 'JSD', 100, 2)} | "
                         f"{fmt(d, 'interior_fraction_generated', 1, 3)} |")
     ref_frac = m.get("interior_fraction_reference") if m else None
+    goals = quality_goals(m, lines.get("data", {}))
+    e = gen.get("per_seed", {}).get(str(SAMPLING_SEEDS[0]), {})
+    emd_line = (f"EMD on a subset (seed {SAMPLING_SEEDS[0]}, the first {e.get('emd_shapes')} samples vs the first "
+                f"{e.get('emd_shapes')} test shapes, {e.get('emd_points')} points, exact assignment): MMD-EMD "
+                f"{fmt(e, 'MMD-EMD', 1e2, 3)} x10^-2, COV-EMD {fmt(e, 'COV-EMD', 100, 1)} %, 1-NNA-EMD "
+                f"{fmt(e, '1-NNA-EMD', 100, 1)} %." if "MMD-EMD" in e else "EMD: not measured.")
+    seed0 = gen.get("folders", {}).get(str(SAMPLING_SEEDS[0]))
+    grid = write_sample_grid(q, Path(seed0) if seed0 else q / "generation" / "seed_0" / "samples")
     png = None
     if curve:
         png = q / "learning_curve.png"
@@ -304,9 +349,12 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
             f"test shapes; total wall time {seconds / 60:.1f} min.", "",
             "## Generation against the test split (reference lines measured in the same run)", "", *rows, "",
             f"Interior fraction of the test data: {fmt({'x': ref_frac}, 'x', 1, 3) if ref_frac is not None else '-'}.",
+            "", emd_line, "", *goals,
             "", "## VQUDF reconstruction of the test split", "",
             f"Chamfer (squared, frame units) {fmt(rec, 'chamfer', 1e3, 3)} x10^-3; F-score at 1% of the diagonal "
             f"{fmt(rec, 'f_score', 1, 3)}; recall of interior parts {fmt(rec, 'interior_recall', 1, 3)}.", ""]
+    if grid is not None:
+        text += ["## Samples next to training shapes", "", f"![samples]({grid.name})", ""]
     if curve:
         text += ["## Learning curve", "", "| segment | step | 1-NNA-CD (%) | COV-CD (%) |", "|---|---|---|---|"]
         text += [f"| {r['segment']} | {r['step']} | {fmt(r, '1-NNA-CD', 100, 1)} | {fmt(r, 'COV-CD', 100, 1)} |"
@@ -315,6 +363,39 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
     path = q / "REPORT.md"
     write_text_atomic(path, "\n".join(text) + "\n")
     return path
+
+
+def quality_goals(generated: dict, data_line: dict) -> list[str]:
+    """The issue's goals as report lines: 1-NNA-CD within 10 points of the data line, and the samples'
+    interior fraction within 10% (relative) of the test data's. Inputs: metric dicts (fractions, not %)."""
+    out = []
+    nna, nna_data = generated.get("1-NNA-CD"), data_line.get("1-NNA-CD")
+    if nna is not None and nna_data is not None:
+        gap = 100 * (nna - nna_data)
+        out.append(f"Goal, 1-NNA-CD within 10 points of the data line: {100 * nna:.1f}% vs {100 * nna_data:.1f}% "
+                   f"({gap:+.1f} points): **{'met' if abs(gap) <= 10 else 'not met'}**.")
+    frac, frac_ref = generated.get("interior_fraction_generated"), generated.get("interior_fraction_reference")
+    if frac is not None and frac_ref:
+        rel = (frac - frac_ref) / frac_ref
+        out.append(f"Goal, interior fraction within 10% of the data's: {frac:.3f} vs {frac_ref:.3f} "
+                   f"({100 * rel:+.1f}%): **{'met' if abs(rel) <= 0.10 else 'not met'}**.")
+    return out
+
+
+def write_sample_grid(q: Path, samples_dir: Path, n_samples: int = 4, n_data: int = 2) -> Path | None:
+    """``q/samples.png``: the first samples of ``samples_dir`` and training shapes (the data line's clouds), one
+    row each, iso / side / cut-away (the interior) -> the path, or None before any sample exists."""
+    from fullformer.meshio import read_points
+    from fullformer.render import render_side_by_side
+
+    samples = sorted(Path(samples_dir).glob("sample_[0-9][0-9][0-9].ply"))[:n_samples]
+    data = sorted((q / "lines" / "data" / "clouds").glob("shape_*.npz"))[:n_data]
+    rows = {f"sample {i}": read_points(p) for i, p in enumerate(samples)}
+    rows.update({f"training shape {i}": np.load(p)["points"] for i, p in enumerate(data)})
+    if not rows:
+        return None
+    return render_side_by_side(rows, q / "samples.png", views=("iso", "side", "cutaway"), max_points=30_000,
+                               title="FullFormer samples (seed 0) and training shapes")
 
 
 def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, segments: int = 3,
@@ -336,7 +417,8 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
             ("synth", "filter", "split", "publish", "prep", "train_vqudf", "encode")]
     stages = base + [
         ("curve", lambda: stage_curve(cfg, paths, q, segments, n_eval)),
-        ("generation", lambda: stage_generation(cfg, paths, q, n_eval)),
+        ("generation", lambda: stage_generation(cfg, paths, q, n_eval,
+                                                seed0_samples=q / "curve" / f"segment_{segments}" / "samples")),
         ("reconstruction", lambda: stage_reconstruction(cfg, paths, q)),
         ("reference_lines", lambda: stage_reference_lines(cfg, paths, q, n_eval)),
     ]

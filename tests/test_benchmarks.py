@@ -112,6 +112,8 @@ def test_completion_benchmark_links_a_cache_without_touching_it(tmp_path):
     assert (tmp_path / "work" / "cache" / "a.npz").read_bytes() == b"rewritten"
     with pytest.raises(SystemExit):  # one without the other is refused by the argument parser
         completion.main(["--vqudf", str(tmp_path / "run")])
+    with pytest.raises(SystemExit):  # the decoder-limit line adds to an earlier evaluation, which is not there
+        completion.main(["--only-decoder-limit", "--work", str(tmp_path / "work")])
 
 
 def test_every_project_name_a_benchmark_imports_exists():
@@ -132,3 +134,87 @@ def test_every_project_name_a_benchmark_imports_exists():
                         except ImportError:
                             missing.append(f"{script.name}: {node.module}.{alias.name}")
     assert not missing, missing
+
+
+def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself():
+    """The decoder-limit line scores decoded true cars like completions: handed the true clouds themselves it
+    is 0 (MMD and paired CD), and a shifted copy scores above 0. Clouds: a box shell with a small box inside
+    (made here with trimesh), so every car has interior points."""
+    import numpy as np
+    import trimesh
+
+    completion = _benchmark_module("completion")
+    rng = np.random.default_rng(0)
+    cars = []
+    for k in range(3):
+        shell = trimesh.creation.box(extents=(0.9, 0.5, 0.4))
+        seat = trimesh.creation.box(extents=(0.15, 0.15, 0.1))
+        seat.apply_translation((-0.2 + 0.2 * k, 0.0, -0.05))
+        pts = np.concatenate([shell.sample(1600, seed=k), seat.sample(448, seed=10 + k)]).astype(np.float32)
+        cars.append(pts)
+    hulls = [c[:1600] for c in cars]
+    comps = [[c + rng.normal(0, 0.01, c.shape).astype(np.float32)] for c in cars]
+    recon = [h + np.float32([0.01, 0.0, 0.0]) for h in hulls]
+    r = completion.score(cars, hulls, recon, comps, cars, n_interior=128, full_recon=cars)
+    assert r["interior_fraction_true"] > 0.05
+    assert r["interior_mmd_vqudf_recon_full"] == 0.0 and r["interior_paired_cd_vqudf_recon_full"] == 0.0
+    # leave-one-out through the decoder: each car's nearest OTHER decoded car, here the other true cars
+    assert r["interior_mmd_other_cars_decoded"] == pytest.approx(r["interior_mmd_other_cars"])
+    assert r["interior_mmd_other_cars_decoded"] > 0.0
+    shifted = [c + np.float32([0.0, 0.0, 0.05]) for c in cars]
+    r2 = completion.score(cars, hulls, recon, comps, cars, n_interior=128, full_recon=shifted)
+    assert r2["interior_paired_cd_vqudf_recon_full"] > 0.0
+    assert "decoder limit" in completion.format_table(r2)
+
+
+def test_quality_emd_subset_scores_the_first_shapes_exactly(tmp_path):
+    """EMD on a subset: the first n shapes of each set, exact assignment; a set against itself has MMD-EMD 0
+    and a shifted copy does not."""
+    import numpy as np
+
+    quality = _benchmark_module("quality")
+    rng = np.random.default_rng(0)
+    clouds = rng.normal(size=(5, 200, 3)).astype(np.float32)
+    np.save(tmp_path / "ref.npy", clouds)
+    np.save(tmp_path / "shifted.npy", clouds + np.float32(0.5))
+    same = quality.score_emd_subset(tmp_path / "ref.npy", tmp_path / "ref.npy", tmp_path / "same", split=None,
+                                    n_shapes=3, n_points=64)
+    assert same["emd_shapes"] == 3 and same["emd_points"] == 64
+    assert same["MMD-EMD"] == 0.0
+    moved = quality.score_emd_subset(tmp_path / "shifted.npy", tmp_path / "ref.npy", tmp_path / "moved",
+                                     split=None, n_shapes=3, n_points=64)
+    assert moved["MMD-EMD"] > 0.1
+
+
+def test_quality_report_writes_tables_and_pictures(tmp_path):
+    """REPORT.md from stage summaries: the generation table with the reference lines, the EMD subset line, the
+    learning curve and the samples-next-to-training-shapes grid (both PNGs written)."""
+    import numpy as np
+
+    from fullformer.meshio import write_ply_points
+
+    quality = _benchmark_module("quality")
+    q = tmp_path / "quality"
+    rng = np.random.default_rng(0)
+    write_ply_points(q / "generation" / "seed_0" / "samples" / "sample_000.ply", rng.normal(size=(300, 3)))
+    quality._write_clouds(q / "lines" / "data" / "clouds", [rng.normal(size=(300, 3))], 64)
+    metrics = {"MMD-CD": 2e-3, "COV-CD": 0.5, "1-NNA-CD": 0.6, "JSD": 0.05, "interior_fraction_generated": 0.2,
+               "interior_fraction_reference": 0.22}
+    summaries = {
+        "generation": {"mean": metrics, "std": {k: 0.0 for k in metrics},
+                       "per_seed": {"0": {**metrics, "MMD-EMD": 0.03, "COV-EMD": 0.4, "1-NNA-EMD": 0.7,
+                                          "emd_shapes": 16, "emd_points": 512}}},
+        "reference_lines": {"lines": {"data": {**metrics, "1-NNA-CD": 0.5}}, "n_shapes": 64},
+        "reconstruction": {"mean": {"chamfer": 5e-4, "f_score": 0.9, "interior_recall": 0.8}},
+        "curve": {"curve": [{"segment": 1, "step": 100, "1-NNA-CD": 0.8, "COV-CD": 0.3, "MMD-CD": 3e-3}]},
+    }
+    report = quality.write_quality_report(q, summaries, quality.quality_config(60, 1280, 0, False), 120.0)
+    text = report.read_text()
+    assert "| data line: training shapes |" in text and "| 2.000 ± 0.000 |" in text
+    assert "MMD-EMD 3.000 x10^-2" in text and "first 16 samples" in text
+    assert (q / "learning_curve.png").stat().st_size > 0 and (q / "samples.png").stat().st_size > 0
+    assert "![samples](samples.png)" in text
+    # 1-NNA 60% vs the data line's 50%: +10.0 points is within 10; interior 0.20 vs 0.22 is -9.1%: met
+    assert "(+10.0 points): **met**" in text and "(-9.1%): **met**" in text
+    assert "not met" in quality.quality_goals({"1-NNA-CD": 0.75, "interior_fraction_generated": 0.1,
+                                               "interior_fraction_reference": 0.2}, {"1-NNA-CD": 0.5})[0]
