@@ -137,7 +137,10 @@ def _render_grid(rows, path, views, max_points, pixels, dpi, title, row_height) 
             axes[r, 0].set_ylabel(f"{label}\n({len(np.asarray(cloud).reshape(-1, 3))} pts)", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.85 if title else 0.9, wspace=0.05, hspace=0.15)
+    # the title and view labels take a fixed height (inches), not a fixed share of a tall many-row figure
+    height = row_height * len(rows)
+    top = 1 - min(0.15 if title else 0.1, (0.9 if title else 0.45) / height)
+    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.02, top=top, wspace=0.05, hspace=0.15)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi)
