@@ -175,7 +175,8 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     hull = load_tokens(hull_tokens_dir(work / "tokens"), splits=("test",))["test"]
     ids = [m for m in hull.ids if m in full.ids][:max_hulls or None]
     T = len(ids)
-    _log(f"evaluating {T} test hulls x {n_completions} completions, {T} unconditional samples")
+    _log(f"decoding the true tokens of {T} test cars (the decoder limit)" if only_decoder_limit else
+         f"evaluating {T} test hulls x {n_completions} completions, {T} unconditional samples")
     truth, hulls, recon, comps, unc, full_recon = [], [], [], [], [], []
     for t, mid in enumerate(ids):
         car, h = _true_clouds(work / "cache", mid, seed, interior_params)
