@@ -99,15 +99,15 @@ def score_emd_subset(generated: Path, reference: Path, out: Path, split: str | N
     from fullformer.metrics.evaluate import evaluate
 
     out.mkdir(parents=True, exist_ok=True)
-    sets = {}
+    sets, sizes = {}, {}
     for name, src, src_split in (("generated", generated, None), ("reference", reference, split)):
         clouds = load_cloud_set(src, n_points=n_points, seed=0, split=src_split)["clouds"][:n_shapes]
-        sets[name] = out / f"{name}_subset.npy"
+        sets[name], sizes[name] = out / f"{name}_subset.npy", len(clouds)
         np.save(sets[name], np.asarray(clouds, np.float32))
     res = evaluate(sets["generated"], sets["reference"], out, frame="none", n_points=n_points, emd=True,
                    emd_method="exact", interior=False, cache_dir=False, progress=False)
     scores = {k: float(v) for k, v in res["metrics"].items() if "EMD" in k and isinstance(v, (int, float))}
-    return {**scores, "emd_shapes": int(min(n_shapes, len(np.load(sets["generated"])))), "emd_points": n_points}
+    return {**scores, "emd_shapes": sizes["generated"], "emd_points": n_points}
 
 
 def _f_score(pred: np.ndarray, gt: np.ndarray, tau: float) -> tuple[float, float, float]:
@@ -158,14 +158,13 @@ def _train_ids(cache: Path, n: int, seed: int) -> list[str]:
 
 def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
     """Transformer training in segments, sampling + scoring after each (the learning curve)."""
+    from fullformer.fileio import write_json_atomic
     from fullformer.sample import sample_shapes
     from fullformer.train.transformer_task import train_transformer
 
     n_test = len(_test_ids(paths.cache))
     rows = []
     steps_cap = cfg.gpt_max_steps
-    from fullformer.fileio import write_json_atomic
-
     for k in range(1, segments + 1):
         seg = q / "curve" / f"segment_{k}"
         marker, trained = seg / "scores.json", seg / "trained.json"
@@ -182,7 +181,7 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
             write_json_atomic(trained, summary)
         sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=cfg.sample_points,
                       progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
-                     preview_engine="none")  # hundreds of samples: one grid picture in the report instead
+                      preview_engine="none")  # hundreds of samples: one grid picture in the report instead
         scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval)
         row = {"segment": k, "step": int(summary.get("steps", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
                "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD")}
