@@ -435,7 +435,7 @@ def main(argv=None) -> int:
                                                              max_hulls=a.test_hulls, vqudf_run=vq_run)))
     res.update(empty_clouds=len(EMPTY_CLOUDS), cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
                work=str(work), device=str(dev))
-    from fullformer.train.checkpoint import load_checkpoint
+    from fullformer.checkpoint import load_checkpoint
 
     res["vqudf_run"], res["vqudf_step"] = str(vq_run), int(load_checkpoint(vq_run, kind="vqudf")["step"])
     for run, folder in (("vqudf", Path(vq_run)), ("completion", work / "completion"), ("gpt", work / "gpt")):

@@ -106,7 +106,7 @@ def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int,
     checkpoints of the same run: the learning rate is constant, so the first half of a 2x run *is* the 1x
     run) -> one row per judged step."""
     from fullformer.reconstruct import reconstruct
-    from fullformer.train.checkpoint import step_checkpoint_path
+    from fullformer.checkpoint import step_checkpoint_path
     from fullformer.train.vqudf_task import train_vqudf
 
     run_dir = out / "runs" / name
@@ -119,7 +119,7 @@ def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int,
     t0 = time.time()
     resume = (run_dir / "checkpoints" / "last.pt").exists()
     if no_train:  # evaluate the run as it stands (e.g. stopped early by the time budget)
-        from fullformer.train.checkpoint import load_checkpoint
+        from fullformer.checkpoint import load_checkpoint
 
         done = int(load_checkpoint(run_dir, kind="vqudf")["step"])
         judge = [s for s in judge if s < done] + [done]

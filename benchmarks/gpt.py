@@ -125,7 +125,7 @@ def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
     from fullformer.config import config_to_dict, load_config
     from fullformer.models.gpt import GPT
     from fullformer.runs import GPTConfig, fill_from_tokens, load_vqudf
-    from fullformer.train.checkpoint import last_checkpoint_path, save_checkpoint
+    from fullformer.checkpoint import last_checkpoint_path, save_checkpoint
     from fullformer.train.vqudf_task import train_vqudf
 
     _write_box_cache(root / "cache")

@@ -108,7 +108,7 @@ def main(argv=None):
             rows.setdefault(label, []).append(cd)
     seconds = time.perf_counter() - t0
     if args.vqudf:  # the given run's own step count; its training cars are not these
-        from fullformer.train.checkpoint import load_checkpoint
+        from fullformer.checkpoint import load_checkpoint
 
         what = f"given run {args.vqudf} at step {int(load_checkpoint(args.vqudf, kind='vqudf')['step'])}"
     else:

@@ -188,7 +188,7 @@ def bench_pipeline(args, cars, work: Path):
     from fullformer.extract import dense_point_cloud, vqudf_udf_fn
     from fullformer.mesh import estimate_udf_offset
     from fullformer.runs import load_vqudf
-    from fullformer.train.checkpoint import load_checkpoint
+    from fullformer.checkpoint import load_checkpoint
 
     run = args.vqudf
     prep = None

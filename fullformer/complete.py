@@ -154,7 +154,7 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
     from .geometry.sampling import fps_subset
     from .render_blender import PREVIEW_ENGINES, check_engine
     from .sample import N_FPS, _extract_inside_frame, check_compatible, make_previews, mesh_shape
-    from .train.checkpoint import load_checkpoint, resolve_checkpoint
+    from .checkpoint import load_checkpoint, resolve_checkpoint
     from .train.completion_task import load_completion
 
     if n < 1:

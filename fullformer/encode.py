@@ -161,7 +161,7 @@ def encode_hulls(model, vqudf_sha256: str, vqudf_checkpoint: str, cache_dir, tok
 
 def _vqudf_checkpoint_path(vqudf_run, sha: str) -> str:
     """The checkpoint file of ``vqudf_run`` (absolute path), recorded so a later check can re-hash it."""
-    from .train.checkpoint import checkpoint_sha256, resolve_checkpoint
+    from .checkpoint import checkpoint_sha256, resolve_checkpoint
 
     path = resolve_checkpoint(vqudf_run).resolve()
     if checkpoint_sha256(path) != sha:  # the run moved on while we were loading it

@@ -407,7 +407,7 @@ def reconstruct_mesh(run_dir, input_path, out_mesh, method: str = "udf", resolut
     from .meshio import read_points
     from .reconstruct import load_input
     from .runs import load_vqudf
-    from .train.checkpoint import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     dev = select_device(device)
     model, _, _ = load_vqudf(run_dir, device=dev)

@@ -79,7 +79,7 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
     from .metrics.chamfer import CD_VARIANT, chamfer_distance
     from .runs import load_vqudf
     from .provenance import provenance
-    from .train.checkpoint import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     t0 = time.time()
     dev = select_device(device)

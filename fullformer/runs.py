@@ -2,7 +2,7 @@
 
 This module sits above ``models/`` (which imports only torch, :mod:`fullformer.frame` and itself) and beside
 ``train/``: it joins a model's architecture config with the shared :class:`fullformer.config.TrainConfig`
-and turns a run folder (``RUN/checkpoints/last.pt``, layout in :mod:`fullformer.train.checkpoint`) back into
+and turns a run folder (``RUN/checkpoints/last.pt``, layout in :mod:`fullformer.checkpoint`) back into
 a model.
 
 Values declared once: a VQUDF's ``model.input_resolution`` may be null (then it comes from the cache's voxel
@@ -78,7 +78,7 @@ def fill_from_tokens(cfg: GPTConfig, codebook_size: int, grid_size: int, source:
 def _model_of(ckpt: dict, config_cls, model_cls, path):
     """(untrained model, config) from a checkpoint's stored config; a config that no longer validates
     (edited file, older version) is a CheckpointError naming the file."""
-    from .train.checkpoint import CheckpointError
+    from .checkpoint import CheckpointError
 
     try:
         cfg = load_config(config_cls, ckpt["config"])
@@ -89,7 +89,7 @@ def _model_of(ckpt: dict, config_cls, model_cls, path):
 
 def load_vqudf(run_dir_or_ckpt, device="cpu"):
     """A VQUDF run folder (its ``checkpoints/last.pt``) or a checkpoint path -> (model.eval(), cfg, sha256)."""
-    from .train.checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint, resolve_checkpoint
+    from .checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint, resolve_checkpoint
 
     path = resolve_checkpoint(run_dir_or_ckpt)
     ckpt = load_checkpoint(path, map_location="cpu", kind=VQUDF_CHECKPOINT_KIND)
@@ -106,7 +106,7 @@ def load_gpt(run_dir, device="cpu"):
 
     ``run_dir``: a run folder written by ``train_transformer`` (its ``checkpoints/last.pt``) or a ``.pt`` file.
     """
-    from .train.checkpoint import checkpoint_sha256, load_checkpoint
+    from .checkpoint import checkpoint_sha256, load_checkpoint
 
     ckpt = load_checkpoint(run_dir, map_location="cpu", kind=GPT_CHECKPOINT_KIND)
     model, cfg = _model_of(ckpt, GPTConfig, GPT, ckpt["path"])

@@ -129,7 +129,7 @@ def sample_shapes(vqudf_run, transformer_run, n: int, out_dir, seed: int = _D.se
     from .runs import load_gpt, load_vqudf
     from .provenance import provenance
     from .render_blender import PREVIEW_ENGINES, check_engine
-    from .train.checkpoint import load_checkpoint, resolve_checkpoint
+    from .checkpoint import load_checkpoint, resolve_checkpoint
 
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")

@@ -272,7 +272,7 @@ def pipeline(tmp_path_factory):
 
 
 def test_encode_writes_fresh_token_sets(pipeline):
-    from fullformer.train.checkpoint import checkpoint_sha256
+    from fullformer.checkpoint import checkpoint_sha256
 
     sha = checkpoint_sha256(pipeline / "vqudf")
     sizes = {}

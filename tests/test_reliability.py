@@ -164,7 +164,7 @@ class _Payload:
 
 
 def test_malicious_checkpoint_is_refused_and_runs_nothing(tmp_path):
-    from fullformer.train.checkpoint import CheckpointError, load_checkpoint
+    from fullformer.checkpoint import CheckpointError, load_checkpoint
 
     flag = tmp_path / "pwned"
     bad = tmp_path / "run" / "checkpoints" / "last.pt"
@@ -184,7 +184,7 @@ def test_malicious_checkpoint_is_refused_and_runs_nothing(tmp_path):
 def test_checkpoint_restores_every_rng_exactly(tmp_path):
     import random
 
-    from fullformer.train.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
+    from fullformer.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
 
     model = torch.nn.Linear(3, 2)
     opt = torch.optim.Adam(model.parameters())
@@ -421,7 +421,7 @@ def test_checkpoint_written_before_the_change_still_loads(tmp_path):
     """Format-1 files kept numpy's RNG state as a tuple with an array: its few numpy types are allow-listed."""
     import random
 
-    from fullformer.train.checkpoint import load_checkpoint, set_rng_state
+    from fullformer.checkpoint import load_checkpoint, set_rng_state
 
     path = tmp_path / "old.pt"
     torch.save({"format": "fullformer-checkpoint", "format_version": 1, "kind": "t", "model": {},

@@ -30,7 +30,7 @@ def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, t
 
     from ..complete import CompletionError, complete_hull
     from ..sample import SampleError
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     extract_options = dict({"method": "ndf"} if extraction == "ndf" else {},

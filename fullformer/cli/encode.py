@@ -15,7 +15,7 @@ def encode(vqudf_run, cache_dir, out_dir, device, batch_size):
 
     from ..data.tokens import TokenError
     from ..encode import encode_cache
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -23,7 +23,7 @@ def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extra
     from ..data.cache import CacheError
     from ..meshio import MeshError
     from ..reconstruct import reconstruct as run_reconstruct
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
 
     try:
         result = run_reconstruct(run, input_path, out, n_points=n_points, device=device, seed=seed,

@@ -28,7 +28,7 @@ def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, 
 
     from ..data.tokens import TokenError
     from ..sample import SampleError, sample_shapes
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -16,7 +16,7 @@ def completion(vqudf_run, tokens_dir, config, out_dir, max_steps, max_minutes, r
 
     from ..config import ConfigError
     from ..data.tokens import TokenError
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
     from ..train.completion_task import train_completion
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

@@ -14,7 +14,7 @@ def transformer(tokens_dir, config, out_dir, max_steps, max_minutes, resume, ove
 
     from ..config import ConfigError
     from ..data.tokens import TokenError
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
     from ..train.transformer_task import train_transformer
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

@@ -14,7 +14,7 @@ def vqudf(cache, config, out_dir, max_steps, max_minutes, resume, overrides):
 
     from ..config import ConfigError
     from ..data.cache import CacheError
-    from ..train.checkpoint import CheckpointError
+    from ..checkpoint import CheckpointError
     from ..train.vqudf_task import train_vqudf
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

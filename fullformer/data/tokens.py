@@ -181,7 +181,7 @@ def check_fresh(ts: TokenSet, current_vqudf_sha256: str, what: str = "the VQUDF 
 
 def check_recorded_checkpoint(ts: TokenSet) -> None:
     """If the VQUDF checkpoint file recorded in ``ts`` still exists, check it is the one that made ``ts``."""
-    from ..train.checkpoint import checkpoint_sha256
+    from ..checkpoint import checkpoint_sha256
 
     ckpt = Path(ts.vqudf_checkpoint) if ts.vqudf_checkpoint else None
     if ckpt is None or not ckpt.is_file():

@@ -126,7 +126,7 @@ def train_completion(config, tokens_dir, out_dir, max_steps=None, resume=False, 
     vqudf_run: when given, the token sets must have been made by this VQUDF checkpoint (else TokenError).
     """
     from ..data.tokens import check_fresh
-    from ..train.checkpoint import checkpoint_sha256, resolve_checkpoint
+    from ..checkpoint import checkpoint_sha256, resolve_checkpoint
 
     if config is None:
         if not (resume and (Path(out_dir) / "config.yaml").exists()):
@@ -153,7 +153,7 @@ def train_completion(config, tokens_dir, out_dir, max_steps=None, resume=False, 
 
 def load_completion(run_dir, device="cpu"):
     """A trained completion run (folder or .pt) -> (model.eval(), CompletionConfig, sha256, task_state)."""
-    from ..train.checkpoint import checkpoint_sha256, load_checkpoint
+    from ..checkpoint import checkpoint_sha256, load_checkpoint
 
     ckpt = load_checkpoint(run_dir, map_location="cpu", kind=CHECKPOINT_KIND)
     cfg = load_config(CompletionConfig, ckpt["config"])

@@ -2,7 +2,7 @@
 
 A model plugs in through a :class:`TrainTask` (datasets + loss + hooks); the loop owns everything else:
 device and mixed precision (:mod:`fullformer.device`), Adam, gradient clipping, DDP under ``torchrun``,
-checkpoints with exact resume (:mod:`fullformer.train.checkpoint`), validation, the run log (log.csv) and its
+checkpoints with exact resume (:mod:`fullformer.checkpoint`), validation, the run log (log.csv) and its
 curves.png (:mod:`fullformer.train.runlog`), tqdm bar, step and wall-clock budgets. Usage::
 
     class MyTask(TrainTask):
@@ -27,7 +27,7 @@ their randomness from ``(seed, epoch, index)`` (the loop calls ``dataset.set_epo
 and validation / hooks do not consume the global RNG. Under DDP only rank 0 writes (logs, checkpoints);
 rank 0's RNG state is the one saved.
 
-Run folder layout and checkpoint contents: see :mod:`fullformer.train.checkpoint`.
+Run folder layout and checkpoint contents: see :mod:`fullformer.checkpoint`.
 """
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ from .. import device as devmod
 from ..config import TrainConfig, save_config, settings_changes  # the train: section (lives in config.py so models/ need not import train/)
 from ..fileio import write_json_atomic
 from ..provenance import provenance
-from . import checkpoint as ckptmod
+from .. import checkpoint as ckptmod
 from .runlog import RunLog, plot_curves, round_metrics
 
 logger = logging.getLogger(__name__)

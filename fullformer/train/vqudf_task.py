@@ -127,7 +127,7 @@ def resolve_config(config, overrides=None, run_dir=None) -> VQUDFConfig:
 
 def train_vqudf(config, cache_dir, out_dir, max_steps=None, resume=False, max_minutes=None,
                 overrides=None) -> dict:
-    """Train VQUDF on ``cache_dir`` into the run folder ``out_dir`` (layout: fullformer.train.checkpoint).
+    """Train VQUDF on ``cache_dir`` into the run folder ``out_dir`` (layout: fullformer.checkpoint).
 
     config: preset name ('cpu-small', 'paper'), YAML path, dict or VQUDFConfig; overrides: ["a.b=v", ...].
     The config and the cache are validated before anything is written. Returns the loop's summary dict

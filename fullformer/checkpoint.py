@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..fileio import atomic_path
+from .fileio import atomic_path
 
 FORMAT = "fullformer-checkpoint"
 FORMAT_VERSION = 1
