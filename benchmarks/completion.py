@@ -108,25 +108,21 @@ def link_cache(src: Path, dst: Path) -> list[str]:
 
 
 def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None, inside=None):
-    """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud (``inside``: the hull-box test of
-    :func:`fullformer.complete.hull_box_test`, as `fullformer complete` applies it; None: the frame)."""
-    import torch
+    """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud (:mod:`fullformer.decode`, as `sample`
+    and `complete` decode; ``inside``: the hull-box test of :func:`fullformer.complete.hull_box_test`, as
+    `fullformer complete` applies it; None: the frame)."""
+    from fullformer.decode import dense_cloud, udf_of_codes
+    from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
 
-    from fullformer.data.tokens import sequence_to_grid
-    from fullformer.extract import dense_point_cloud, vqudf_udf_fn
-    from fullformer.geometry.sampling import fps_subset
-    from fullformer.sample import N_FPS, _extract_inside_frame
-
-    with torch.no_grad():
-        z_q = vqudf.decode_indices(sequence_to_grid(torch.as_tensor(codes).reshape(1, -1), vqudf.grid_size).to(dev))
     extract = dict(extract or {})
     attempts = extract.pop("attempts", 4)
-    points, _ = _extract_inside_frame(dense_point_cloud, vqudf_udf_fn(vqudf, z_q), n_points, seed, i, dev, extract,
-                                      attempts=attempts, inside=inside)
+    method = extract.pop("method", "even")
+    points = dense_cloud(udf_of_codes(vqudf, np.asarray(codes), dev), n_points, seed, i, dev, method, extract,
+                         inside=inside, attempts=attempts).points
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
         EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)
-    return fps_subset(points, N_FPS).astype(np.float32)
+    return fps_subset(points, EVAL_CLOUD_POINTS).astype(np.float32)
 
 
 def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
@@ -161,16 +157,15 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     from fullformer.data.hulls import hull_tokens_dir
     from fullformer.data.tokens import load_tokens
     from fullformer.generate import generate
-    from fullformer.runs import load_gpt, load_vqudf
-    from fullformer.train.completion_task import load_completion
+    from fullformer.runs import load_run
 
     from fullformer.complete import hull_box_test, hull_input
     from fullformer.data.cache import entry_path
 
-    vqudf, _, _ = load_vqudf(vqudf_run or work / "vqudf", dev)
+    vqudf = load_run(vqudf_run or work / "vqudf", "vqudf", dev).model
     if not only_decoder_limit:
-        comp, _, _, _ = load_completion(work / "completion", dev)
-        gpt, _, _ = load_gpt(work / "gpt", dev)
+        comp = load_run(work / "completion", "completion", dev).model
+        gpt = load_run(work / "gpt", "gpt", dev).model
     full = load_tokens(work / "tokens", splits=("test",))["test"]
     hull = load_tokens(hull_tokens_dir(work / "tokens"), splits=("test",))["test"]
     ids = [m for m in hull.ids if m in full.ids][:max_hulls or None]

@@ -63,9 +63,9 @@ def model_fields(run: str, cache: str, n_shapes: int):
     from fullformer.frame import normalize_mesh
     from fullformer.geometry.udf import MeshDistance
     from fullformer.meshio import load_mesh
-    from fullformer.runs import load_vqudf
+    from fullformer.runs import load_run
 
-    model, _, _ = load_vqudf(run)
+    model = load_run(run, "vqudf").model
     for path in list_entries(cache)[:n_shapes]:
         entry = load_entry(path)
         m, _ = normalize_mesh(load_mesh(entry.meta["source_path"]))

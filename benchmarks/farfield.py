@@ -1,4 +1,4 @@
-"""VQUDF's far field (issue 19): false-surface rate during training and reconstruction Chamfer on test cars.
+"""VQUDF's far field: false-surface rate during training and reconstruction Chamfer on test cars.
 
     python benchmarks/farfield.py --quick                      # < 60 s (idle 2 cores): 20 cars, 30 steps, two candidates
     python benchmarks/farfield.py --cars 480 --steps 21000     # the acceptance run (hours on 2 cores)
@@ -31,7 +31,7 @@ from pathlib import Path
 # Run as a script, this folder is sys.path[0], and benchmarks/curation.py would shadow the curation package.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-# candidate -> VQUDF overrides on top of the preset (the causes issue 19 lists)
+# candidate -> VQUDF overrides on top of the preset (the suspected causes of far-field swings)
 CANDIDATES = {
     "ndf": ["data.uniform_fraction=0.0", "data.sigma_fractions=[0.01,0.49,0.5]"],  # the paper's sampling
     "uniform10": ["data.uniform_fraction=0.1"],                      # 10% of queries uniform in the box

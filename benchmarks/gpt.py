@@ -124,7 +124,7 @@ def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
     initialised GPT of ``preset`` matching its K and codebook (token timing does not depend on training)."""
     from fullformer.config import config_to_dict, load_config
     from fullformer.models.gpt import GPT
-    from fullformer.runs import GPTConfig, fill_from_tokens, load_vqudf
+    from fullformer.runs import GPTConfig, fill_from_tokens, load_run
     from fullformer.checkpoint import last_checkpoint_path, save_checkpoint
     from fullformer.train.vqudf_task import train_vqudf
 
@@ -132,7 +132,7 @@ def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
     train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=vqudf_steps,
                 overrides=["train.progress=false", "train.val_every=0", "train.checkpoint_every=0",
                            "data.n_points=1024", "train.batch_size=2"])
-    vq, _, _ = load_vqudf(root / "vqudf")
+    vq = load_run(root / "vqudf", "vqudf").model
     k, v = vq.grid_size, vq.codebook_size
     gcfg = fill_from_tokens(load_config(GPTConfig, preset), codebook_size=v, grid_size=k)
     torch.manual_seed(0)

@@ -33,7 +33,7 @@ import numpy as np
 
 
 def old_rule_rays6(vertices, faces, points, min_cavity=0.04, eps=1e-4):
-    """The rule this toolkit used before issue 11 (for comparison only): all 6 axis rays from a point hit
+    """The rule this toolkit used before the closing rule (for comparison only): all 6 axis rays from a point hit
     geometry and their mean hit distance is >= min_cavity x bbox diagonal. (N,) bool."""
     import open3d as o3d
 

@@ -187,7 +187,7 @@ def bench_pipeline(args, cars, work: Path):
     from fullformer.data.preprocess import load_prep_config, preprocess_mesh
     from fullformer.extract import dense_point_cloud, vqudf_udf_fn
     from fullformer.mesh import estimate_udf_offset
-    from fullformer.runs import load_vqudf
+    from fullformer.runs import load_run
     from fullformer.checkpoint import load_checkpoint
 
     run = args.vqudf
@@ -211,7 +211,7 @@ def bench_pipeline(args, cars, work: Path):
     from fullformer.device import select_device
 
     dev = select_device(args.device)
-    model, _, _ = load_vqudf(run, device=dev)
+    model = load_run(run, "vqudf", dev).model
     if prep is None:
         from fullformer.config import load_config
         from fullformer.data.preprocess import PrepConfig

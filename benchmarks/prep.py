@@ -15,7 +15,7 @@ process (so peak memory is per method and includes library imports):
   comparison favours the reference.
 
 Reported: wall seconds, CPU seconds (user + sys of the child; the honest per-core figure on a busy machine),
-peak RSS (``ru_maxrss``) and the UDF-query share. Targets (issue #4): <= 2 s per model per core with
+peak RSS (``ru_maxrss``) and the UDF-query share. Targets: <= 2 s per model per core with
 full-cars, >= 20x faster than the reference, < 2 GB peak memory per worker.
 """
 from __future__ import annotations

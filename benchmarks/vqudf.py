@@ -70,11 +70,12 @@ def bench_train(preset: str, device: torch.device, batch: int, steps: int, warmu
 def bench_extract(run: str | None, input_path: str | None, device: torch.device, n_points: int, batch_size: int):
     from fullformer.data.cache import load_entry
     from fullformer.extract import dense_point_cloud, vqudf_udf_fn
-    from fullformer.runs import load_vqudf
+    from fullformer.runs import load_run
 
     if run is None:
         return {"extract": "skipped (pass --run RUN for a trained field)"}
-    model, cfg, _ = load_vqudf(run, device=device)
+    loaded = load_run(run, "vqudf", device)
+    model, cfg = loaded.model, loaded.config
     r = model.input_resolution
     if input_path:
         vox = torch.from_numpy(load_entry(input_path).voxels().astype(np.float32))[None].to(device)

@@ -13,15 +13,20 @@ model the child is working on:
 - a child that dies before starting any model (Blender broken) is retried once, then every remaining
   model of the batch gets the error, so the run still finishes.
 
-Only the culprit ever becomes an error row; results already written are never redone.
+Only the culprit ever becomes an error row; results already written are never redone. The child dies with
+the process that started it (Linux), so a killed batch worker -- a joblib process or a Dask worker, each of
+which starts its own children -- leaves no Blender behind.
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import os
 import shutil
+import signal
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -54,6 +59,14 @@ def blender_version(prefer: str = "auto") -> str | None:
         return out.split()[1] if out.startswith("Blender") else None
     except Exception:
         return None
+
+
+def _exit_with_parent() -> None:
+    """In the Blender child, before exec (Linux): SIGKILL when the process that started it dies, so a batch
+    worker that is killed (a Dask worker, a joblib process) leaves no Blender running on. Elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
 
 
 def _read_events(path: Path, offset: int) -> tuple[list[dict], int]:
@@ -117,7 +130,8 @@ def run_script_batch(models: list[dict], params: dict, timeout_s: float = 120.0,
             offset = results_path.stat().st_size if results_path.exists() else 0
             cmd = blender_command(script, ["--job", str(job_path), "--out", str(results_path)], prefer)
             with open(log_path, "ab") as log:
-                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        preexec_fn=_exit_with_parent)
             current, started_any, timed_out = None, False, False
             last_event = time.monotonic()
             while True:

@@ -6,7 +6,7 @@ import click
 
 from fullformer.geometry.interior import InteriorParams
 
-from .cli_prep import check_workers_option
+from .cli_prep import check_seed_option, check_workers_option, scheduler_option
 from .filter import BACKENDS, FilterConfig
 
 DEFAULTS = FilterConfig()
@@ -33,18 +33,21 @@ def interior_options(command):
 @click.option("--points", "n_points", default=DEFAULTS.n_points, show_default=True, help="Surface samples per model.")
 @click.option("--workers", default=DEFAULTS.workers, show_default=True, type=int, callback=check_workers_option,
               help="Parallel worker processes (-1: one per CPU core).")
+@scheduler_option
 @click.option("--min-interior-ratio", type=float, default=None,
               help=f"Keep models with interior_ratio >= R (default {DEFAULTS.min_interior_ratio} when no --target-count).")
 @click.option("--target-count", type=int, default=None, help="Keep the N highest ratios (ties by id).")
 @interior_options
-@click.option("--seed", default=DEFAULTS.seed, show_default=True, help="Sampling seed.")
+@click.option("--seed", default=DEFAULTS.seed, show_default=True, type=int, callback=check_seed_option,
+              help="Sampling seed.")
 @click.option("--timeout", "timeout_s", default=DEFAULTS.timeout_s, show_default=True, help="Per-model timeout (s), Blender.")
 @click.option("--rescore-errors", is_flag=True, help="Score models with error rows again.")
-def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, workers, min_interior_ratio, target_count,
-               seed, timeout_s, rescore_errors, **interior):
+def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, workers, scheduler, min_interior_ratio,
+               target_count, seed, timeout_s, rescore_errors, **interior):
     """Score every model's interior_ratio (Blender or open3d) and select cars with interiors."""
     import logging
 
+    from .cluster import ClusterError
     from .filter import run_filter
 
     if min_interior_ratio is not None and target_count is not None:
@@ -56,23 +59,29 @@ def filter_cmd(shapenet_dir, input_dir, out_dir, synset, backend, n_points, work
         summary = run_filter(shapenet_dir, out_dir, synset=synset, backend=backend, n_points=n_points,
                              workers=workers, min_interior_ratio=min_interior_ratio, target_count=target_count,
                              interior=InteriorParams(**interior), seed=seed,
-                             timeout_s=timeout_s, rescore_errors=rescore_errors, input_dir=input_dir)
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+                             timeout_s=timeout_s, rescore_errors=rescore_errors, input_dir=input_dir,
+                             scheduler=scheduler)
+    except (ValueError, FileNotFoundError, RuntimeError, ClusterError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(json.dumps(summary, indent=2))
+    if summary["n_lost"]:
+        click.echo(f"{summary['n_lost']} models were lost with their workers (no score row): re-run the same "
+                   "command to score them", err=True)
 
 
 @click.command("split")
 @click.option("--selected", "selected_txt", required=True, type=click.Path(exists=True, dir_okay=False),
               help="selected.txt from `filter`.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Where train/val/test.txt go.")
-@click.option("--seed", default=0, show_default=True, help="Shuffle seed.")
+@click.option("--seed", default=0, show_default=True, type=int, callback=check_seed_option, help="Shuffle seed.")
 def split_cmd(selected_txt, out_dir, seed):
     """Seeded 70/20/10 train/val/test split of the selected ids."""
     from .split import run_split
 
     summary = run_split(selected_txt, out_dir, seed)
     click.echo(f"train {summary['train']} / val {summary['val']} / test {summary['test']} (seed {seed}) -> {out_dir}")
+    for warning in summary["warnings"]:  # an empty split: evaluate / validation will miss it later
+        click.echo(f"WARNING {warning}", err=True)
 
 
 @click.command("publish")

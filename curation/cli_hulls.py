@@ -2,6 +2,7 @@
 import click
 
 from .cli_curate import interior_options
+from .cli_prep import check_workers_option, scheduler_option
 
 
 @click.command("hulls")
@@ -9,17 +10,25 @@ from .cli_curate import interior_options
               help="cache written by `fullformer-prep sample-udf` (entries keep their source mesh path)")
 @interior_options
 @click.option("--overwrite", is_flag=True, help="recompute hulls already stored")
-def hulls_cmd(cache_dir, overwrite, **interior):
+@click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,
+              help="Parallel joblib worker processes (-1: one per CPU core).")
+@scheduler_option
+def hulls_cmd(cache_dir, overwrite, workers, scheduler, **interior):
     """Add the optional `hull_voxels_packed` key (the hull = exterior faces, same frame and sampling) to every
     entry whose shape has interior faces; `fullformer encode` then writes hull tokens to TOKENS/hull/."""
     import logging
 
-    from fullformer.data.hulls import add_hull_inputs, interior_faces_fn
     from fullformer.geometry.interior import InteriorParams
 
+    from .cluster import ClusterError
+    from .prep import run_hulls
+
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    out = add_hull_inputs(cache_dir, mask_fn=interior_faces_fn(InteriorParams(**interior)),
-                          overwrite=overwrite)
+    try:
+        out = run_hulls(cache_dir, InteriorParams(**interior), overwrite=overwrite, workers=workers,
+                        scheduler=scheduler)
+    except ClusterError as exc:
+        raise click.ClickException(str(exc)) from exc
     click.echo(f"{cache_dir}: {len(out['added'])} hulls added, {len(out['kept'])} kept, "
                f"{len(out['no_interior'])} shapes without interior (no pair), {len(out['failures'])} failures")
     for f in out["failures"]:

@@ -2,19 +2,45 @@
 import click
 
 from fullformer.config import list_presets
+from fullformer.limits import check_seed, check_workers
+
+from .cluster import SCHEDULER_HELP, parse_scheduler
 
 PRESETS = tuple(list_presets("prep"))
 DEFAULT_PRESET = "full-cars"  # the paper's Full Cars preprocessing
 
 
-def check_workers_option(ctx, param, value):
-    """click callback for every ``--workers``: >= 1, or -1 for one per core (a usage error otherwise)."""
-    from .prep import check_workers
+def limit_callback(check):
+    """A click callback running ``check(value, option)`` (a :mod:`fullformer.limits` check): a bad value is a
+    usage error naming the option, the value and the limit, before any work."""
+    def callback(ctx, param, value):
+        if value is None:
+            return None
+        try:
+            return check(value, param.opts[0])
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return callback
 
+
+# --workers: 1 .. 4 x the cores, or -1 for one per core; --seed: [0, 2^32)
+check_workers_option = limit_callback(check_workers)
+check_seed_option = limit_callback(check_seed)
+
+
+def check_scheduler_option(ctx, param, value):
+    """click callback for every ``--scheduler``: local:N or a Dask address (a usage error otherwise)."""
     try:
-        return check_workers(value)
+        parse_scheduler(value)
     except ValueError as exc:
         raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+    return value
+
+
+def scheduler_option(command):
+    """``--scheduler`` (keyword arg ``scheduler``), the same on every batch command."""
+    return click.option("--scheduler", default=None, metavar="local:N|tcp://HOST:PORT",
+                        callback=check_scheduler_option, help=SCHEDULER_HELP)(command)
 
 
 @click.command("sample-udf")
@@ -32,7 +58,8 @@ def check_workers_option(ctx, param, value):
 @click.option("--synset", default=None, help="ShapeNet synset to process (default: the preset's / manifest's).")
 @click.option("--workers", default=1, show_default=True, type=int, callback=check_workers_option,
               help="Parallel joblib worker processes (-1: one per CPU core).")
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
+@scheduler_option
+@click.option("--seed", default=0, show_default=True, type=int, callback=check_seed_option,
               help="Sampling seed (same seed, same entries).")
 @click.option("--allow-changed", is_flag=True,
               help="With --manifest: process models whose file no longer matches the manifest's sha256 "
@@ -42,8 +69,8 @@ def check_workers_option(ctx, param, value):
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override any preset field, e.g. --set n_surface_points=50000 (repeatable).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, synset, workers, seed, allow_changed,
-                   points_per_sigma, overrides, no_progress):
+def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, synset, workers, scheduler, seed,
+                   allow_changed, points_per_sigma, overrides, no_progress):
     """Sample surface points, voxel input and exact UDF queries per model into CACHE/<id>.npz.
 
     Valid entries are skipped, stale ones redone; failures go to CACHE/errors.jsonl and the batch goes on.
@@ -52,6 +79,7 @@ def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, sy
 
     from fullformer.config import ConfigError
 
+    from .cluster import ClusterError
     from .prep import format_summary, run_sample_udf
 
     if (shapenet_dir is None) == (input_dir is None):
@@ -63,8 +91,9 @@ def sample_udf_cmd(shapenet_dir, input_dir, out_dir, manifest, split, preset, sy
     try:
         summary = run_sample_udf(shapenet_dir, out_dir, preset=preset, manifest=manifest, split=split,
                                  workers=workers, seed=seed, progress=not no_progress, overrides=overrides,
-                                 synset=synset, input_dir=input_dir, allow_changed=allow_changed)
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
+                                 synset=synset, input_dir=input_dir, allow_changed=allow_changed,
+                                 scheduler=scheduler)
+    except (ConfigError, FileNotFoundError, ValueError, ClusterError) as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(format_summary(summary))
 

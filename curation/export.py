@@ -1,6 +1,6 @@
 """Export a preprocessing cache in the layouts the point-cloud baselines' ShapeNet loaders read.
 
-``fullformer-prep export --cache CACHE --format pointflow|dpm --out DIR`` (REFERENCE.md section 8):
+``fullformer-prep export --cache CACHE --format pointflow|dpm --out DIR`` (docs/reference.md, "Baseline data layouts"):
 
 ==========  =======================================================================================================
 format      what is written (coordinates in the toolkit frame: mesh bbox centred, longest side 1, [-0.5, 0.5]^3)

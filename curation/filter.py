@@ -27,11 +27,15 @@ import math
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
+from fullformer import limits
 from fullformer.config import settings_changes
-from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
+from fullformer.fileio import append_jsonl, check_writable_space, read_jsonl, write_json_atomic, write_text_atomic
 from fullformer.geometry.interior import InteriorParams
 from fullformer.provenance import provenance
 
+from .cluster import TaskLost, open_runner, parse_scheduler
 from .shapenet import CAR_SYNSET, model_source, write_id_map
 
 logger = logging.getLogger(__name__)
@@ -89,6 +93,9 @@ def _score_batch(batch: list[dict], cfg: dict) -> list[dict]:
                     validate_mesh_file(m["path"])  # the one verdict filter and prep share
                 except MeshError as exc:
                     rows[m["id"]] = error_row(m, str(exc))
+                    continue
+                except Exception as exc:  # noqa: BLE001 -- a loader bug must cost one row, not the batch
+                    rows[m["id"]] = error_row(m, f"{m['path']}: {type(exc).__name__}: {exc}")
                     continue
                 finally:
                     precheck_cpu[m["id"]] = round(time.process_time() - c0, 4)
@@ -168,7 +175,7 @@ def run_filter(shapenet_dir, out_dir, synset: str = FilterConfig.synset, backend
                timeout_s: float = FilterConfig.timeout_s,
                batch_size: int | None = None, precheck: bool = True,
                rescore_errors: bool = False, progress: bool = True, points_dir=None,
-               fault_injection: dict | None = None, input_dir=None) -> dict:
+               fault_injection: dict | None = None, input_dir=None, scheduler: str | None = None) -> dict:
     """Score ``shapenet_dir/<synset>/*`` into ``out_dir/scores.jsonl`` (resumable) and select ids.
 
     backend: "blender" (blender_scripts/score_interior.py in child processes) or "open3d" (in-process).
@@ -181,16 +188,30 @@ def run_filter(shapenet_dir, out_dir, synset: str = FilterConfig.synset, backend
     input_dir: any tree of mesh files instead of ``shapenet_dir`` (pass ``shapenet_dir=None``; ids from relative
     paths, map in ``out_dir/input_ids.json``; see :mod:`curation.shapenet`).
 
+    scheduler: None (joblib, ``workers``), ``"local:N"`` or a Dask scheduler address (:mod:`curation.cluster`).
+    On Dask the workers read the meshes at the client's absolute paths and each Blender child works in a
+    temporary folder of its worker (not ``OUT/.work``); a batch lost with its workers leaves its models
+    without a row (``n_lost``, ``lost_ids``), so a re-run scores them; a lost scheduler raises ClusterError
+    after the rows that arrived are appended.
+
     Returns a summary dict (counts, selection rule, paths, seconds, models_per_s, source).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     interior = interior or InteriorParams()
-    if n_points < 1:
-        raise ValueError(f"n_points must be >= 1, got {n_points}")
+    # Bounds before any work: seeds, workers, and sizes that fit in memory (else every model fails alike).
+    limits.check_seed(seed, "seed")
+    limits.check_workers(workers, "workers")
+    limits.check_count(n_points, "n_points", limits.BYTES_PER_PREP_SAMPLE, "points")
+    limits.check_grid_resolution(interior.resolution, "resolution", limits.BYTES_PER_INTERIOR_VOXEL, minimum=32)
+    spec = parse_scheduler(scheduler)
+    if spec.kind != "joblib":  # workers elsewhere open the meshes by the client's absolute paths
+        shapenet_dir = str(Path(shapenet_dir).resolve()) if shapenet_dir is not None else None
+        input_dir = str(Path(input_dir).resolve()) if input_dir is not None else None
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable_space(out_dir)  # a full disk fails now, not at the first row
     scores_path, selected_path = out_dir / "scores.jsonl", out_dir / "selected.txt"
     meta_path = out_dir / "curation.json"
     work_dir = out_dir / ".work"
@@ -230,27 +251,34 @@ def run_filter(shapenet_dir, out_dir, synset: str = FilterConfig.synset, backend
     logger.info("%d models in %s/%s, %d already scored, %d to score with %s", len(models), shapenet_dir, synset,
                 len(models) - len(todo), len(todo), backend)
 
-    cfg = dict(scoring, timeout_s=float(timeout_s), work_dir=str(work_dir),
+    cfg = dict(scoring, timeout_s=float(timeout_s), work_dir=str(work_dir) if spec.kind == "joblib" else None,
                points_dir=str(points_dir) if points_dir else None, fault_injection=fault_injection)
-    if batch_size is None:
-        batch_size = max(1, min(32, math.ceil(len(todo) / (4 * max(1, workers))))) if todo else 1
-    batches = [todo[i:i + batch_size] for i in range(0, len(todo), batch_size)]
     new_rows: list[dict] = []
-    if batches:
-        from joblib import Parallel, delayed
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(todo), desc=f"interior ({backend})", unit="model", disable=not progress)
-        jobs = Parallel(n_jobs=workers, return_as="generator_unordered")(
-            delayed(_score_batch)(batch, cfg) for batch in batches)
-        for batch_rows in jobs:
-            for row in batch_rows:
-                append_jsonl(scores_path, row)  # fsynced: a killed run keeps every finished batch
-                if row.get("error"):
-                    logger.warning("%s: %s", row["id"], row["error"])
-            new_rows.extend(batch_rows)
-            bar.update(len(batch_rows))
-        bar.close()
+    lost: list[str] = []
+    if todo:
+        root = shapenet_dir if shapenet_dir is not None else input_dir
+        inputs = [str(root), str(todo[0]["path"])]  # the folder, and a file in it (not an empty mount)
+        with open_runner(scheduler, workers, inputs=inputs, blender=backend == "blender") as runner:
+            if batch_size is None:
+                batch_size = max(1, min(32, math.ceil(len(todo) / (4 * runner.n_workers))))
+            batches = [todo[i:i + batch_size] for i in range(0, len(todo), batch_size)]
+            bar = tqdm(total=len(todo), desc=f"interior ({backend})", unit="model", disable=not progress)
+            try:
+                for batch, batch_rows in runner.map_unordered(_score_batch, batches, cfg):
+                    if isinstance(batch_rows, TaskLost):  # no row: a re-run scores these models
+                        lost.extend(m["id"] for m in batch)
+                        logger.warning("%d models lost (%s): %s", len(batch), batch_rows.reason,
+                                       ", ".join(m["id"] for m in batch))
+                        bar.update(len(batch))
+                        continue
+                    for row in batch_rows:
+                        append_jsonl(scores_path, row)  # fsynced: a killed run keeps every finished batch
+                        if row.get("error"):
+                            logger.warning("%s: %s", row["id"], row["error"])
+                    new_rows.extend(batch_rows)
+                    bar.update(len(batch_rows))
+            finally:
+                bar.close()
     scoring_seconds = time.perf_counter() - t0
 
     # Latest row per id wins (a rescored error row replaces the old one); only models present now count.
@@ -269,11 +297,12 @@ def run_filter(shapenet_dir, out_dir, synset: str = FilterConfig.synset, backend
         "scores": str(scores_path), "selected": str(selected_path),
         "seconds": round(time.perf_counter() - t0, 3),
         "models_per_s": round(len(new_rows) / scoring_seconds, 3) if new_rows else None,
-        "workers": int(workers),
+        "workers": int(workers), "scheduler": spec.describe(),
+        "n_lost": len(lost), "lost_ids": sorted(lost),
     }
     write_json_atomic(meta_path, provenance(None, scoring=scoring, source=source.record(),
                                             blender_version=scoring_version,
                                             selection=rule, counts={k: summary[k] for k in (
                                                 "n_models", "n_errors", "n_selected")}))
-    logger.info("filter summary: %s", summary)
+    logger.debug("filter summary: %s", summary)  # the CLI prints it; at INFO it would show twice
     return summary

@@ -10,56 +10,47 @@ near-surface UDF, evaluation points) and writes the entry atomically (:func:`ful
   and the batch goes on. The file holds one row per failed model: a re-run replaces a model's row, and a
   model that succeeds later loses it. With a manifest, a file whose sha256 differs from the manifest's fails
   (``allow_changed`` processes it with a warning).
-- **Kill safety**: local worker processes end when the batch process dies (even by SIGKILL) and write
-  nothing after its death (:func:`fullformer.fileio.stop_with_parent`); a re-run finishes the rest.
+- **Kill safety**: workers compute, only the batch process (the client) writes entries, each once, as its
+  result arrives. Local worker processes end when the batch process dies (even by SIGKILL,
+  :func:`fullformer.fileio.stop_with_parent`); a re-run finishes the rest.
 - **Splits**: with a manifest, ``OUT/splits.json`` records each processed model's split, merged with the
   file already there (running ``--split train`` then ``--split val`` keeps both). Without a manifest, new
   models go to ``train`` unless splits.json already places them.
-- **Parallel**: joblib processes (``workers``); each worker gives open3d ``cores / workers`` threads.
+- **Where it runs** (:mod:`curation.cluster`): joblib processes on this machine (``workers``; each gives
+  open3d ``cores / workers`` threads), or a Dask cluster (``scheduler="local:N"`` or ``"tcp://host:8786"``,
+  one thread per task). On a cluster the workers read the meshes at the same absolute path as the client
+  (a shared file system) and never touch ``OUT``; a model whose task was lost with its workers gets an
+  ``errors.jsonl`` row and a re-run does it; a lost scheduler raises ClusterError after saving what
+  arrived. Resume is decided by the client before any task is sent (it reads each existing entry's head
+  and its source file's sha256). Recipes (SLURM through dask-jobqueue): docs/cluster.md.
 
-Running on a cluster (Dask or Ray)
-----------------------------------
-The per-model tasks go through ``joblib.Parallel``, so any joblib backend can run them; the function itself
-does not change. Every worker needs this package installed and must see the same paths (shared file
-system) for the ShapeNet folder and ``OUT``::
-
-    # Dask: pip install "dask[distributed]"; start a scheduler + workers (dask-scheduler / dask-worker,
-    # dask-jobqueue for SLURM/PBS, dask-kubernetes, ...)
-    import joblib
-    from dask.distributed import Client
-    client = Client("tcp://scheduler:8786")
-    with joblib.parallel_config(backend="dask"):
-        run_sample_udf(shapenet_dir, out_dir, preset="full-cars", workers=-1)
-
-    # Ray: pip install "ray[default]"; `ray start --head` on one node, `ray start --address=...` on others
-    import joblib, ray
-    from ray.util.joblib import register_ray
-    ray.init(address="auto")
-    register_ray()
-    with joblib.parallel_config(backend="ray"):
-        run_sample_udf(shapenet_dir, out_dir, preset="full-cars", workers=-1)
-
-``workers=-1`` lets the backend use every worker of the cluster. Only the main process writes
-``errors.jsonl`` and ``splits.json``; workers write their own ``.npz`` entries atomically, so a crashed
-cluster job resumes like a local one.
+``fullformer-prep hulls`` (:func:`run_hulls`) runs :func:`fullformer.data.hulls.add_hull_inputs` the same
+way: the interior definition per entry on the workers (they read the cache and the source meshes), the
+client stores each hull input.
 """
 from __future__ import annotations
 
 import datetime as _dt
 import json
 import logging
-import os
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
+from fullformer import limits
 from fullformer.config import config_to_dict
 from fullformer.data.cache import (SPLITS_FILE, SPLIT_NAMES, entry_path, entry_status, remove_stale_temp_files,
                                    save_entry, write_splits)
+from fullformer.data.hulls import add_hull_inputs, interior_faces_fn
 from fullformer.data.preprocess import (PrepConfig, load_prep_config, preprocess_mesh, preset_tag,
                                         shapenet_ids_from_path)
-from fullformer.fileio import append_jsonl, read_jsonl, stop_with_parent, write_json_atomic, write_text_atomic
+from fullformer.fileio import (append_jsonl, check_writable_space, read_jsonl, stop_with_parent, write_json_atomic,
+                              write_text_atomic)
 from fullformer.meshio import file_sha256, load_mesh
 from fullformer.provenance import provenance
+
+from .cluster import TaskLost, open_runner, parse_scheduler
 
 logger = logging.getLogger(__name__)
 
@@ -69,7 +60,8 @@ SUMMARY_FILE = "prep_summary.json"
 
 def run_sample_udf(shapenet_dir, out_dir, preset="full-cars", manifest=None, split: str = "all",
                    workers: int = 1, seed: int = 0, progress: bool = True, model_paths=None,
-                   overrides=None, synset: str | None = None, input_dir=None, allow_changed: bool = False) -> dict:
+                   overrides=None, synset: str | None = None, input_dir=None, allow_changed: bool = False,
+                   scheduler: str | None = None) -> dict:
     """Preprocess a dataset into ``out_dir`` (one ``.npz`` per model). Returns the run summary.
 
     shapenet_dir: ShapeNetCore v2 layout ``DIR/<synset>/<id>/models/model_normalized.obj``.
@@ -84,6 +76,8 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full-cars", manifest=None, spl
     allow_changed: with a manifest, a model whose file no longer matches the manifest's sha256 fails (its
         errors.jsonl row says so); ``allow_changed=True`` processes it with a warning (counted as ``changed``).
     workers: >= 1 processes, or -1 for one per core; seed: >= 0. Bad values raise ValueError before any work.
+    scheduler: None (joblib, ``workers``), ``"local:N"`` or a Dask scheduler address (:mod:`curation.cluster`;
+    raises ClusterError when it cannot be reached, a worker cannot run the job, or it goes away mid-batch).
     Returns {"done", "skipped", "failed", "total", "seconds", "seconds_per_model", "preset", "out_dir", ...};
     ``seconds_per_model`` is the mean wall time of the models actually processed.
     """
@@ -91,46 +85,62 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full-cars", manifest=None, spl
     check_workers(workers)
     check_seed(seed)
     cfg = preset if isinstance(preset, PrepConfig) else load_prep_config(preset, overrides=overrides)
+    check_prep_sizes(cfg)
+    spec = parse_scheduler(scheduler)
+    if spec.kind != "joblib":  # workers elsewhere open the meshes by the client's absolute paths
+        shapenet_dir, input_dir = _absolute(shapenet_dir), _absolute(input_dir)
+        model_paths = [_absolute(p) for p in model_paths] if model_paths is not None else None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable_space(out_dir)  # a full disk fails now, not as a row per model
     if remove_stale_temp_files(out_dir):  # left by a killed run: never read as entries, cleaned up here
         logger.info("%s: removed temp files of an interrupted run", out_dir)
     jobs, source = _collect_jobs(shapenet_dir, cfg, manifest, split, model_paths, synset, input_dir, out_dir)
     tag = preset_tag(cfg)
-    # open3d threads per worker: all cores for one worker, else an equal share (no oversubscription).
-    cores = os.cpu_count() or 1
-    n_workers = workers if workers > 0 else max(1, cores + 1 + workers)  # joblib: -1 = all cores
-    n_threads = 0 if n_workers == 1 else max(1, cores // n_workers)
-    logger.info("sample-udf: %d models, preset %s, seed %d, %d worker(s) -> %s", len(jobs), tag, seed, workers,
-                out_dir)
-
-    from joblib import Parallel, delayed
-    from tqdm import tqdm
+    logger.info("sample-udf: %d models, preset %s, seed %d, %s -> %s", len(jobs), tag, seed,
+                spec.describe() if spec.kind != "joblib" else f"{workers} worker(s)", out_dir)
 
     counts = {"done": 0, "skipped": 0, "failed": 0, "changed": 0}
     processed_seconds = []
     in_cache: dict[str, str | None] = {}  # model id -> split, for the models whose entry now exists
     run_id = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    owner = os.getpid()  # local workers stop when this process dies (fileio.stop_with_parent)
-    tasks = (delayed(_prep_one)(job, cfg, str(out_dir), seed, n_threads, owner, allow_changed) for job in jobs)
-    results = Parallel(n_jobs=workers, return_as="generator_unordered")(tasks)
     bar = tqdm(total=len(jobs), desc=f"sample-udf {cfg.name}", unit="model", disable=not progress)
+
+    def record(result: dict) -> None:
+        counts[result["status"]] += 1
+        counts["changed"] += bool(result.get("changed"))
+        if result["status"] == "failed":
+            # appended (fsynced) as it happens; compacted to one row per model when the batch ends
+            append_jsonl(out_dir / ERRORS_FILE, {
+                "model_id": result["id"], "path": result["path"], "error": result["error"],
+                "preset": tag, "seed": seed, "run_utc": run_id})
+            logger.warning("failed %s (%s): %s", result["id"], result["path"], result["error"])
+        else:
+            in_cache[result["id"]] = result["split"]
+            if result["status"] == "done":
+                processed_seconds.append(result["seconds"])
+        bar.update(1)
+        bar.set_postfix(done=counts["done"], skipped=counts["skipped"], failed=counts["failed"])
+
     try:
-        for result in results:
-            counts[result["status"]] += 1
-            counts["changed"] += bool(result.get("changed"))
-            if result["status"] == "failed":
-                # appended (fsynced) as it happens; compacted to one row per model when the batch ends
-                append_jsonl(out_dir / ERRORS_FILE, {
-                    "model_id": result["id"], "path": result["path"], "error": result["error"],
-                    "preset": tag, "seed": seed, "run_utc": run_id})
-                logger.warning("failed %s (%s): %s", result["id"], result["path"], result["error"])
+        todo = []
+        for job in jobs:  # resume is decided here, by the only writer, before any task is sent
+            skipped = _skip_result(job, out_dir, tag, seed, allow_changed)
+            if skipped is None:
+                todo.append(job)
             else:
-                in_cache[result["id"]] = result["split"]
-                if result["status"] == "done":
-                    processed_seconds.append(result["seconds"])
-            bar.update(1)
-            bar.set_postfix(done=counts["done"], skipped=counts["skipped"], failed=counts["failed"])
+                record(skipped)
+        if todo:
+            with open_runner(scheduler, workers, inputs=_input_roots(shapenet_dir, input_dir, todo)) as runner:
+                tasks = runner.map_unordered(_prep_one, todo, cfg, seed, runner.threads_per_task, runner.owner_pid,
+                                             allow_changed)
+                for job, result in tasks:
+                    if isinstance(result, TaskLost):
+                        result = {"id": job["id"], "path": job["path"], "split": job["split"], "status": "failed",
+                                  "error": f"TaskLost: {job['path']}: {result.reason}"}  # no entry: a re-run does it
+                    elif result["status"] == "done":
+                        save_entry(entry_path(out_dir, job["id"]), result.pop("entry"))
+                    record(result)
     finally:
         bar.close()
         # Also after an interrupt: the entries written so far get their splits.
@@ -142,6 +152,7 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full-cars", manifest=None, spl
         **counts, "total": len(jobs), "seconds": round(seconds, 3),
         "seconds_per_model": round(sum(processed_seconds) / len(processed_seconds), 4) if processed_seconds else None,
         "preset": cfg.name, "preset_tag": tag, "seed": seed, "workers": workers, "split": split,
+        "scheduler": spec.describe(),
         "manifest": str(manifest) if manifest else None, "out_dir": str(out_dir), "source": source,
         "errors_file": str(out_dir / ERRORS_FILE) if counts["failed"] else None,
     }
@@ -149,6 +160,28 @@ def run_sample_udf(shapenet_dir, out_dir, preset="full-cars", manifest=None, spl
                                                "provenance": provenance(config_to_dict(cfg), seed=seed)})
     logger.info("sample-udf: %(done)d done, %(skipped)d skipped, %(failed)d failed in %(seconds).1f s", summary)
     return summary
+
+
+def run_hulls(cache_dir, interior=None, overwrite: bool = False, workers: int = 1, scheduler: str | None = None,
+              progress: bool = True) -> dict:
+    """``fullformer-prep hulls``: :func:`fullformer.data.hulls.add_hull_inputs` over ``cache_dir`` with THE
+    interior definition (``interior``: InteriorParams, defaults when None), the per-entry work on joblib
+    processes (``workers``) or a Dask cluster (``scheduler``, as in :func:`run_sample_udf`); only this process
+    writes. A lost task becomes a failure (a re-run does it). Returns add_hull_inputs' dict."""
+    check_workers(workers)
+    spec = parse_scheduler(scheduler)
+    cache_dir = Path(_absolute(cache_dir)) if spec.kind != "joblib" else Path(cache_dir)
+    mask_fn = interior_faces_fn(interior)
+    with open_runner(scheduler, workers, inputs=[str(cache_dir)]) as runner:
+        def on_runner(fn, paths, *args):
+            for path, result in runner.map_unordered(fn, paths, *args):
+                if isinstance(result, TaskLost):
+                    yield path, None, result.reason
+                else:
+                    yield path, result, None
+
+        return add_hull_inputs(cache_dir, mask_fn=mask_fn, overwrite=overwrite, progress=progress,
+                               map_unordered=on_runner)
 
 
 def format_summary(summary: dict) -> str:
@@ -204,11 +237,46 @@ def _collect_jobs(shapenet_dir, cfg: PrepConfig, manifest, split: str, model_pat
     return sorted(jobs, key=lambda j: j["id"]), source.record()
 
 
-def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: int, owner_pid: int | None = None,
-              allow_changed: bool = False) -> dict:
-    """Worker task: skip a valid entry, else preprocess and save. Never raises for a bad model.
+def _absolute(path):
+    return None if path is None else str(Path(path).resolve())
 
-    owner_pid: the batch process; a worker process it started stops when it dies (and writes nothing after).
+
+def _input_roots(shapenet_dir, input_dir, jobs) -> list[str]:
+    """What every worker must see: the dataset folder (or the folders of explicit model paths) and the first
+    model file (an empty mount at the folder's path is not the data)."""
+    root = shapenet_dir if shapenet_dir is not None else input_dir
+    roots = [str(root)] if root is not None else sorted({str(Path(job["path"]).parent) for job in jobs})
+    return roots + [str(jobs[0]["path"])] if jobs else roots
+
+
+def _skip_result(job: dict, out_dir: Path, tag: str, seed: int, allow_changed: bool) -> dict | None:
+    """The client's resume check: a "skipped" result when ``job``'s entry is valid for its source file as it is
+    now (and, with a manifest, that file matches it or ``allow_changed``), else None (the job goes to a
+    worker, which reports any problem with the file)."""
+    target = entry_path(out_dir, job["id"])
+    path = Path(job["path"])
+    if not target.exists() or not path.is_file():
+        return None
+    sha = file_sha256(path)
+    expected = job.get("sha256")
+    changed = bool(expected and sha != expected)
+    if changed and not allow_changed:
+        return None
+    status = entry_status(target, sha, tag, seed)
+    if status != "valid":
+        if status != "missing":
+            logger.info("redoing %s: %s", job["id"], status)
+        return None
+    return {"id": job["id"], "path": job["path"], "split": job["split"], "status": "skipped", "changed": changed}
+
+
+def _prep_one(job: dict, cfg: PrepConfig, seed: int, n_threads: int, owner_pid: int | None = None,
+              allow_changed: bool = False) -> dict:
+    """Worker task: preprocess one model -> {"id", "path", "split", "status": "done", "entry": CacheEntry,
+    "seconds"} or {..., "status": "failed", "error"}. Writes nothing (the client saves the entry). Never
+    raises for a bad model.
+
+    owner_pid: the batch process; a local worker process it started stops when it dies.
     """
     if owner_pid is not None:
         stop_with_parent(owner_pid)
@@ -227,19 +295,12 @@ def _prep_one(job: dict, cfg: PrepConfig, out_dir: str, seed: int, n_threads: in
                 raise ManifestMismatch(problem + "; refused (pass --allow-changed to process it anyway)")
             logging.getLogger(__name__).warning("%s; processing it anyway (--allow-changed)", problem)
             result["changed"] = True
-        target = entry_path(out_dir, job["id"])
-        status = entry_status(target, sha, preset_tag(cfg), seed)
-        if status == "valid":
-            return {**result, "status": "skipped"}
-        if status != "missing":
-            logging.getLogger(__name__).info("redoing %s: %s", job["id"], status)
         entry = preprocess_mesh(path, cfg, seed=seed, model_id=job["id"], synset=job["synset"],
                                 n_threads=n_threads, source_sha256=sha)
-        save_entry(target, entry)
     except Exception as exc:  # noqa: BLE001 -- any per-model failure is recorded, the batch goes on
         message = str(exc) if str(path) in str(exc) else f"{path}: {exc}"  # every row names its file
         return {**result, "status": "failed", "error": f"{type(exc).__name__}: {message}"}
-    return {**result, "status": "done", "seconds": time.perf_counter() - t}
+    return {**result, "status": "done", "entry": entry, "seconds": time.perf_counter() - t}
 
 
 class ManifestMismatch(ValueError):
@@ -247,17 +308,24 @@ class ManifestMismatch(ValueError):
 
 
 def check_workers(workers) -> int:
-    """``workers`` as joblib gets it: >= 1 processes, or -1 for one per core. Raises ValueError otherwise."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or not (workers >= 1 or workers == -1):
-        raise ValueError(f"workers must be >= 1, or -1 for one per CPU core, got {workers!r}")
-    return workers
+    """``workers`` as joblib gets it: 1 .. 4 x the cores, or -1 for one per core (:mod:`fullformer.limits`)."""
+    return limits.check_workers(workers, "workers")
 
 
 def check_seed(seed) -> int:
-    """Sampling seeds are >= 0 (numpy's SeedSequence refuses negative ones). Raises ValueError otherwise."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    return seed
+    """Sampling seeds are in [0, 2^32) (:mod:`fullformer.limits`). Raises ValueError otherwise."""
+    return limits.check_seed(seed, "seed")
+
+
+def check_prep_sizes(cfg: PrepConfig) -> None:
+    """Refuse a preprocessing config whose per-model arrays cannot fit in memory, before any model is read
+    (otherwise every model fails with its own MemoryError row). ValueError names the key and the limit."""
+    per = limits.BYTES_PER_PREP_SAMPLE
+    for key in ("n_input_points", "n_surface_points", "n_fps", "n_uniform", "n_boundary_per_sigma"):
+        n, copies = getattr(cfg, key), len(cfg.sigmas) if key == "n_boundary_per_sigma" else 1
+        limits.check_memory(key, n, n * copies * per, f"{per} B per sample" + (f", x {copies} sigmas" if copies > 1
+                                                                               else ""))
+    limits.check_grid_resolution(cfg.voxel_resolution, "voxel_resolution")
 
 
 def _compact_errors(path: Path, succeeded: set) -> None:

@@ -32,7 +32,6 @@ Saving is atomic (temp file + rename), so a killed run leaves the previous ``las
 """
 from __future__ import annotations
 
-import hashlib
 import pickle
 import random
 import re
@@ -41,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .fileio import atomic_path
+from .fileio import atomic_path, file_sha256
 
 FORMAT = "fullformer-checkpoint"
 FORMAT_VERSION = 1
@@ -171,9 +170,4 @@ def load_checkpoint(path, map_location="cpu", kind: str | None = None) -> dict:
 
 def checkpoint_sha256(path) -> str:
     """sha256 of the checkpoint file's bytes (a run folder means its ``last.pt``)."""
-    path = resolve_checkpoint(path)
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return file_sha256(resolve_checkpoint(path))

@@ -7,7 +7,8 @@ suffix          content
 ==============  =================================================================================================
 ``.ply``        vertices of a PLY *without faces* (a PLY with faces is a mesh: :func:`is_cloud_file` says no)
 ``.xyz/.txt``   one point per line, >= 3 numbers separated by spaces, tabs or commas (extra columns such as
-                normals or colours are ignored); blank lines and lines starting with ``#`` / ``//`` skipped
+                normals or colours are ignored); blank lines and lines starting with ``#`` / ``//`` skipped;
+                UTF-8 with or without a byte-order mark, any line ending; NUL bytes refused before reading
 ``.npy``        an array (N, 3)
 ``.npz``        key ``points`` (else ``points_2048``, else the only array), shape (N, 3)
 ==============  =================================================================================================
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .meshio import MeshError
+from .meshio import MeshError, check_text_file, read_text_checked
 
 CLOUD_SUFFIXES = (".ply", ".xyz", ".txt", ".npy", ".npz")
 ARRAY_SUFFIXES = (".npy", ".npz", ".h5", ".hdf5")
@@ -84,19 +85,22 @@ def _check_cloud(path: Path, pts: np.ndarray) -> np.ndarray:
 
 
 def _read_text(path: Path) -> np.ndarray:
+    # Checked by content first (NUL bytes, UTF-16, size against memory) and read in bounded blocks, so a
+    # padded or binary file is refused before a multi-gigabyte "line" is read.
+    size = check_text_file(path, path.suffix[1:].upper())
+    text = read_text_checked(path, size, path.suffix[1:].upper())
     rows = []
-    with open(path, "r", encoding="utf-8", errors="strict") as fh:
-        for lineno, line in enumerate(fh, 1):
-            s = line.strip()
-            if not s or s.startswith("#") or s.startswith("//"):
-                continue
-            fields = s.replace(",", " ").split()
-            if len(fields) < 3:
-                raise MeshError(path, f"line {lineno}: expected at least 3 numbers, got {len(fields)}: {s[:60]!r}")
-            try:
-                rows.append((float(fields[0]), float(fields[1]), float(fields[2])))
-            except ValueError:
-                raise MeshError(path, f"line {lineno}: not a number in {s[:60]!r}") from None
+    for lineno, line in enumerate(text.split("\n"), 1):
+        s = line.strip()
+        if not s or s.startswith("#") or s.startswith("//"):
+            continue
+        fields = s.replace(",", " ").split()
+        if len(fields) < 3:
+            raise MeshError(path, f"line {lineno}: expected at least 3 numbers, got {len(fields)}: {s[:60]!r}")
+        try:
+            rows.append((float(fields[0]), float(fields[1]), float(fields[2])))
+        except ValueError:
+            raise MeshError(path, f"line {lineno}: not a number in {s[:60]!r}") from None
     return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
 
 

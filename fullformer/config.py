@@ -9,6 +9,7 @@ checkpoints and outputs.
 Range checks live in each dataclass's ``__post_init__`` (helpers: :mod:`fullformer.models.ranges`), so a
 bad value from a YAML file, a dict or a ``--set`` override is refused here, before any work starts or any
 folder is made; the :class:`ConfigError` names the origin, the dotted key, the value and the allowed range.
+A float key never takes NaN or infinity (``train.lr=inf`` would pass ``> 0`` and turn the weights to NaN).
 
 A preset may start from another one with ``extends: <preset name>`` (same folder): the named preset is
 loaded first and this file's keys are merged over it, so a variant states only what differs.
@@ -20,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import logging
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,7 +64,11 @@ class TrainConfig:
     progress: bool = True             # tqdm progress bar
 
     def __post_init__(self):
-        check("lr", self.lr, gt=0.0)
+        for key in ("lr", "weight_decay", "grad_clip", "max_minutes"):  # NaN / inf pass the bounds below
+            value = getattr(self, key)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise RangeError(key, value, "a finite number")
+        check("lr", self.lr, gt=0.0, allowed="a finite number > 0")
         if len(self.betas) != 2:
             raise RangeError("betas", self.betas, "two numbers in [0, 1)")
         for i, b in enumerate(self.betas):
@@ -103,6 +109,8 @@ def check_run_budget(max_steps=None, max_minutes=None) -> None:
     try:
         check("--max-steps", max_steps, ge=1, allowed="an integer >= 1")
         check("--max-minutes", max_minutes, gt=0.0, allowed="> 0 minutes")
+        if isinstance(max_minutes, float) and not math.isfinite(max_minutes):
+            raise RangeError("--max-minutes", max_minutes, "a finite number of minutes > 0 (omit it for no limit)")
     except RangeError as exc:
         raise ConfigError(str(exc)) from None
 
@@ -228,6 +236,14 @@ def _build(cls, data: dict, origin: str, prefix: str):
 
 def _coerce(value, hint, origin, key):
     origin_type = typing.get_origin(hint)
+    takes_float = hint is float or (origin_type is typing.Union and float in typing.get_args(hint))
+    if takes_float and isinstance(value, (float, str)) and not isinstance(value, bool):
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if number is not None and not math.isfinite(number):  # inf / nan pass "> 0" checks, then wreck step 1
+            raise ConfigError(f"{origin}: config key {key!r} must be a finite number, got {value!r}")
     try:
         if hint is float and isinstance(value, (int, float, str)) and not isinstance(value, bool):
             return float(value)

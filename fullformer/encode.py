@@ -10,11 +10,17 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from .config import config_to_dict
+from .data.cache import (CacheError, entry_path, load_entry, packed_length, read_splits, remove_stale_temp_files,
+                         unpack_voxels)
+from .data.hulls import HULL_KEY, entries_with_hull, hull_tokens_dir
 from .data.tokens import (SPLIT_NAMES, SUMMARY_FILE, TokenError, TokenSet, grid_to_sequence, load_token_set,
                           save_token_set, split_path)
 from .fileio import write_json_atomic
+from .provenance import provenance
+from .runlock import run_lock
 
 logger = logging.getLogger(__name__)
 
@@ -24,23 +30,38 @@ def encode_cache(vqudf_run, cache_dir, out_dir, device: str = "auto", batch_size
     """Encode every cached shape of every split with the frozen VQUDF of ``vqudf_run`` into ``out_dir``.
 
     A split already encoded by the same checkpoint from the same ids is kept (resume). Entries that fail to
-    load are recorded in the summary and ``meta_json`` and skipped. Returns the summary (also written to
+    load (missing, torn by a killed writer, another voxel resolution) are recorded in the summary and
+    ``meta_json`` and skipped. ``out_dir`` has one writer: it is locked while encoding (a second encode into
+    it raises :class:`fullformer.runlock.RunLockedError`). Kill-safe: each split's token set is written
+    atomically when it is complete and ``tokens.json`` last, so a re-run after a kill keeps the finished
+    splits and ends with the same files as an uninterrupted run. Returns the summary (also written to
     ``out_dir/tokens.json``).
     """
-    from tqdm import tqdm
-
-    from .data.cache import CacheError, entry_path, load_entry, read_splits, unpack_voxels
     from .device import select_device
-    from .provenance import provenance
-    from .runs import load_vqudf
+    from .runs import load_run
 
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"--batch-size={batch_size!r} is out of range (allowed: an integer >= 1)")
     dev = select_device(device)
-    model, cfg, sha = load_vqudf(vqudf_run, dev)
-    model.eval()
+    run = load_run(vqudf_run, "vqudf", dev)
+    model, cfg, sha = run.model, run.config, run.sha256
     ckpt_path = _vqudf_checkpoint_path(vqudf_run, sha)
-    v, k, r = int(model.codebook_size), int(model.grid_size), int(model.input_resolution)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with run_lock(out_dir, "fullformer encode"):
+        removed = remove_stale_temp_files(out_dir) + remove_stale_temp_files(hull_tokens_dir(out_dir))
+        if removed:
+            logger.info("%s: removed %d temp files of an interrupted run", out_dir, removed)
+        summary = _encode_splits(model, cfg, sha, ckpt_path, vqudf_run, cache_dir, out_dir, dev, batch_size, progress)
+        # completion pairs: hull tokens by the same frozen VQUDF (TOKENS/hull/)
+        summary["hull"] = encode_hulls(model, sha, ckpt_path, cache_dir, out_dir, batch_size=batch_size,
+                                       progress=progress)
+        write_json_atomic(out_dir / SUMMARY_FILE, summary)
+    return summary
+
+
+def _encode_splits(model, cfg, sha: str, ckpt_path: str, vqudf_run, cache_dir, out_dir: Path, dev, batch_size: int,
+                   progress: bool) -> dict:
+    v, k = int(model.codebook_size), int(model.grid_size)
     splits = read_splits(cache_dir)
     summary = {"vqudf_run": str(vqudf_run), "vqudf_sha256": sha, "vqudf_checkpoint": ckpt_path,
                "cache_dir": str(cache_dir), "codebook_size": v, "grid_size": k, "splits": {}, "failures": []}
@@ -63,11 +84,7 @@ def encode_cache(vqudf_run, cache_dir, out_dir, device: str = "auto", batch_size
             batch_ids, vox = [], []
             for mid in ids[start:start + batch_size]:
                 try:
-                    raw = load_entry(entry_path(cache_dir, mid), keys=("voxels_packed", "voxel_resolution"))
-                    res = int(raw["voxel_resolution"])
-                    if res != r:
-                        raise CacheError(f"{entry_path(cache_dir, mid)}: voxel resolution {res}, VQUDF expects {r}")
-                    vox.append(unpack_voxels(raw["voxels_packed"], res))
+                    vox.append(_load_voxels(cache_dir, mid, "voxels_packed", int(model.input_resolution)))
                     batch_ids.append(mid)
                 except CacheError as exc:
                     logger.error("skipping %s: %s", mid, exc)
@@ -85,10 +102,22 @@ def encode_cache(vqudf_run, cache_dir, out_dir, device: str = "auto", batch_size
         summary["splits"][split] = {"n": len(done_ids), "skipped": False}
         summary["failures"] += failures
         logger.info("%s: %d sequences of %d tokens (%d failures)", path, len(done_ids), k ** 3, len(failures))
-    # completion pairs: hull tokens by the same frozen VQUDF (TOKENS/hull/)
-    summary["hull"] = encode_hulls(model, sha, ckpt_path, cache_dir, out_dir, batch_size=batch_size, progress=progress)
-    write_json_atomic(out_dir / SUMMARY_FILE, summary)
     return summary
+
+
+def _load_voxels(cache_dir, model_id: str, key: str, resolution: int) -> np.ndarray:
+    """One entry's packed grid ``key`` -> (R, R, R) bool; CacheError when the entry is missing, torn, of
+    another resolution than the VQUDF's, or its grid has the wrong number of bytes."""
+    path = entry_path(cache_dir, model_id)
+    raw = load_entry(path, keys=(key, "voxel_resolution"))
+    res = int(raw["voxel_resolution"])
+    if res != resolution:
+        raise CacheError(f"{path}: voxel resolution {res}, VQUDF expects {resolution}")
+    packed = np.asarray(raw[key])
+    if packed.shape != (packed_length(res),):
+        raise CacheError(f"{path}: {key} has shape {packed.shape}, expected ({packed_length(res)},) for R={res} "
+                         "(a damaged entry; re-run prep)")
+    return unpack_voxels(packed, res)
 
 
 def encode_voxels(model, voxels, device):
@@ -111,10 +140,6 @@ def encode_hulls(model, vqudf_sha256: str, vqudf_checkpoint: str, cache_dir, tok
     recorded as in the full shapes' token set. Nothing is written when no entry has a hull. A split already
     encoded by the same checkpoint from the same ids is kept. Returns {"n": {split: count}, "failures": [...]}.
     """
-    from .data.cache import CacheError, entry_path, load_entry, read_splits, unpack_voxels
-    from .data.hulls import HULL_KEY, entries_with_hull, hull_tokens_dir
-    from .provenance import provenance
-
     splits = read_splits(cache_dir)
     ids = {s: entries_with_hull(cache_dir, splits.get(s, [])) for s in SPLIT_NAMES}
     summary = {"n": {s: 0 for s in SPLIT_NAMES}, "failures": [], "dir": str(hull_tokens_dir(tokens_dir))}
@@ -137,11 +162,7 @@ def encode_hulls(model, vqudf_sha256: str, vqudf_checkpoint: str, cache_dir, tok
             batch, vox = [], []
             for mid in ids[split][start:start + batch_size]:
                 try:
-                    raw = load_entry(entry_path(cache_dir, mid), keys=(HULL_KEY, "voxel_resolution"))
-                    if int(raw["voxel_resolution"]) != r:
-                        raise CacheError(f"{entry_path(cache_dir, mid)}: voxel resolution {int(raw['voxel_resolution'])}"
-                                         f", VQUDF expects {r}")
-                    vox.append(unpack_voxels(raw[HULL_KEY], r))
+                    vox.append(_load_voxels(cache_dir, mid, HULL_KEY, r))
                     batch.append(mid)
                 except CacheError as exc:
                     failures.append({"id": mid, "split": split, "error": str(exc)})

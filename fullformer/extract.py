@@ -1,43 +1,60 @@
-"""Dense point clouds from any unsigned distance field, with NDF's gradient algorithm (REFERENCE.md section 3).
+"""Dense point clouds from any unsigned distance field (UDF): three procedures, one entry point.
 
-Algorithm (one round): draw ``n_seeds`` points -- uniform in the frame box in the first round, afterwards
-resampled from the previous round's points with f < ``resample_below`` plus Gaussian noise -- then move every
-point ``steps`` times by ``x <- x - normalize(grad f(x)) * min(f(x), clamp)``; keep the points with
-f < ``keep_below``. Rounds repeat until ``n_points`` are collected (then a random subset of exactly that size
-is returned).
+:func:`dense_point_cloud` ``(udf_fn, n_points, method=...)`` -> (P, 3) float32 points (frame units, see
+:mod:`fullformer.frame`) on the zero level set of ``udf_fn``. The procedures (``method``, :data:`METHODS`):
 
-Units -- the one place where NDF's numbers are converted into the toolkit frame (:mod:`fullformer.frame`):
-NDF's distance values f are in mesh units, which *are* frame units, so its thresholds on f carry over
-unchanged (clamp 0.1, keep 0.009, resample 0.03). NDF's *coordinates* are grid units (2x frame units), so its
-resampling noise N(0, (0.1/3)^2) becomes ``grid_to_frame_units(0.1/3)`` = 0.0167 frame units here, and
-because our points live in the same units as f, one descent step moves the full predicted distance
-(``step_scale=1``); NDF's own code effectively moved half of it (set ``step_scale=0.5`` to mimic that).
+``"even"`` (the default, :func:`even_point_cloud`) samples the surface *evenly*: every part gets its area's
+share of the points. Gradient descent from uniform seeds does not: a seed lands on the surface nearest to it,
+so a part gets the share of the *space* nearest to it (the outer body drowns the cabin), points pile up on
+convex edges (every seed outside an edge lands on it), and resampling around kept points inherits the bias.
+Instead:
 
-Two procedures (``method``): ``"default"`` is the toolkit's version above; ``"ndf"`` is NDF's
-``generation.py`` procedure as released, its parameters converted to frame units (:func:`ndf_point_cloud`):
-200000 seeds uniform in NDF's box [-1.5, 1.5] grid units (= [-0.75, 0.75] frame units, larger than the
-shape box), 7 steps of half the predicted distance (NDF moves grid coordinates by mesh-unit distances), the
-first round's points discarded, a point kept when the distance evaluated *before* its last move is < 0.009,
-every later round resampled from the previous round's f < 0.03 points + N(0, 0.0167^2) noise, rounds until
-``n_points`` are collected (then a random subset of that size, as the default does).
+1. candidate cells: the frame box is cut into ``levels[0]^3`` cells, refined (each candidate into 8) to
+   ``levels[-1]^3``; a cell stays a candidate while f at its centre is below ``band`` + ``slack`` times its
+   half-diagonal (a distance field changes by at most the distance moved: no cell that holds band points is
+   dropped; ``slack`` > 1 covers trained fields that are steeper than a true UDF);
+2. band seeds: points uniform in the candidate cells (all cells of the last level have the same volume, so
+   this is uniform in their union) are kept where f < ``band``: uniform in a band of half-width ``band``
+   around the surface, so each part's share is its area's share (up to the band's ends at open edges);
+3. projection: ``project_steps`` steps of ``x <- x - normalize(grad f) * (f - level)``, ``level`` the field's
+   value on its surface (0 for a true UDF; measured on a trained decoder, whose minima sit a little above 0,
+   by a line search along the descent direction of a few thousand seeds); points with f < ``keep_below`` are
+   kept (NDF's 0.009), and the band of step 2 is f < level + ``band``;
+4. thinning: ``oversample`` times the wanted points are made, then thinned to ``n_points`` with keep weights
+   proportional to each point's area share (squared distance to its ``thin_k``-th neighbour), which removes
+   what is left of the piles on convex edges.
 
-Extraction guard (default procedure only; :class:`ExtractionGuard`): a decoder trained only near the
-surface can predict small distances far from the shape (a *false far field*, issue 19) and extraction keeps
-them. Each round's kept points pass two checks, and the drops are counted per reason (``stats``):
+``"resample"`` (:func:`resample_point_cloud`) is the toolkit's earlier procedure (NDF's algorithm, one step
+= the full predicted distance, rounds resampled around kept points): kept for comparison, it has the spread
+problems above. ``"ndf"`` (:func:`ndf_point_cloud`) is NDF's ``generation.py`` procedure exactly, its
+parameters converted to frame units.
+
+Units -- the one place where NDF's numbers are converted into the toolkit frame: NDF's distance values f
+are in mesh units, which *are* frame units, so its thresholds on f carry over unchanged (clamp 0.1, keep
+0.009, resample 0.03). NDF's *coordinates* are grid units (2x frame units), so its resampling noise
+N(0, (0.1/3)^2) becomes ``grid_to_frame_units(0.1/3)`` = 0.0167 frame units here, and because our points
+live in the same units as f, one descent step moves the full predicted distance (``step_scale=1``); NDF's
+own code effectively moved half of it (``step_scale=0.5`` mimics that). NDF's procedure: 200000 seeds
+uniform in NDF's box [-1.5, 1.5] grid units (= [-0.75, 0.75] frame units), 7 steps of half the predicted
+distance, the first round's points discarded, a point kept when the distance evaluated *before* its last
+move is < 0.009, every later round resampled from the previous round's f < 0.03 points + N(0, 0.0167^2)
+noise, rounds until ``n_points`` are collected (then a random subset of that size).
+
+Extraction guard (``even`` and ``resample``; :class:`ExtractionGuard`): a decoder trained only near the
+surface can predict small distances far from the shape (a *false far field*) and extraction keeps them.
+Kept points pass two optional checks, and the drops are counted per reason (``stats``):
 
 - ``outside_occupancy``: with an input occupancy grid (reconstruction), a point whose nearest grid node is
   more than ``margin`` frame units (Chebyshev, rounded up to whole nodes) from every occupied node is
   dropped -- the input has no surface there (the margin covers the gaps between sparse input points);
 - ``flat``: the true UDF rises with slope 1 away from a surface, so along one of the 6 axis directions the
   rise over ``probe`` frame units is >= probe / sqrt(3); a point where the largest of the 6 rises is below
-  ``min_slope * probe`` sits on a flat low plateau, not a surface, and is dropped. Opt-in
-  (``ExtractionGuard(min_slope=0.3)``): on a trained cpu-small VQUDF it also dropped true surface (27k points
-  of one 20k-point reconstruction, whose Chamfer rose from under 3.5e-3 to 6.4e-3), because a decoder's
-  minima are soft.
+  ``min_slope * probe`` sits on a flat low plateau, not a surface, and is dropped. Off unless asked
+  (``ExtractionGuard(min_slope=0.3)``): on a trained cpu-small VQUDF it also dropped true surface, because
+  a decoder's minima are soft.
 
-"No point below threshold": when a round has no point with f < ``resample_below``, the next round re-seeds
-uniformly; after ``max_empty_rounds`` such rounds in a row the function returns what it has (possibly an
-empty (0, 3) array) with a warning.
+A field with no surface (no point below the thresholds) gives what it has, possibly an empty (0, 3) array,
+with a warning; no procedure loops forever (``max_rounds``).
 """
 from __future__ import annotations
 
@@ -61,7 +78,14 @@ NDF_STEPS = 7
 NDF_SEEDS = 200_000                              # NDF generation.py sample_num
 NDF_SEED_HALF_EXTENT = frame.grid_to_frame_units(1.5)  # NDF seeds in [-1.5, 1.5] grid units -> 0.75 frame
 NDF_STEP_SCALE = 0.5                             # NDF moves grid coordinates (2x frame) by mesh-unit distances
-METHODS = ("default", "ndf")
+METHODS = ("even", "resample", "ndf")
+DEFAULT_METHOD = "even"
+EVEN_BAND = 0.003                # f units: seeds are kept in the band f < surface level + 0.003
+EVEN_LEVELS = (16, 32, 64)       # candidate cells per axis, coarse to fine (64: cells of 0.0156 frame units)
+EVEN_SLACK = 1.5                 # candidate test: f(centre) < band + 1.5 x half-diagonal (trained fields)
+EVEN_PROJECT_STEPS = 2           # descent steps from the band onto the surface
+EVEN_OVERSAMPLE = 1.0            # points made per point returned; the excess is thinned to even density
+EVEN_THIN_K = 8                  # neighbour whose distance measures a point's share of the surface
 
 
 @dataclass
@@ -122,9 +146,10 @@ class ExtractionGuard:
 
 
 def _descend(udf_fn, x: torch.Tensor, steps: int, clamp: float, step_scale: float,
-             f_before_last_move: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+             f_before_last_move: bool = False, level: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Move (M, 3) points down the UDF gradient -> (x moved, f (M,) clamped): f at the final points, or with
-    ``f_before_last_move`` the f computed before the last move (NDF's filter; saves one evaluation)."""
+    ``f_before_last_move`` the f computed before the last move (NDF's filter; saves one evaluation). Each
+    step moves by f - ``level`` (the field's value on its surface; 0 for a true UDF)."""
     f = None
     for _ in range(steps):
         x.requires_grad_(True)
@@ -132,40 +157,211 @@ def _descend(udf_fn, x: torch.Tensor, steps: int, clamp: float, step_scale: floa
             f = udf_fn(x).float().clamp(max=clamp)
             (grad,) = torch.autograd.grad(f.sum(), x)
         with torch.no_grad():
-            x = x.detach() - torch.nn.functional.normalize(grad, dim=-1) * f.detach()[:, None] * step_scale
+            move = (f.detach() - level).clamp(min=0.0)[:, None] * step_scale
+            x = x.detach() - torch.nn.functional.normalize(grad, dim=-1) * move
     if not f_before_last_move or f is None:
         with torch.no_grad():
             f = udf_fn(x).float().clamp(max=clamp)
     return x.detach(), f.detach()
 
 
-_DEFAULT_GUARD = object()  # sentinel: "the slope check only" (no occupancy grid known)
+def _evaluate(udf_fn, x: torch.Tensor, batch_size: int) -> torch.Tensor:
+    """f at (M, 3) points, without gradients, in chunks -> (M,) float32."""
+    with torch.no_grad():
+        return torch.cat([udf_fn(x[i:i + batch_size]).float() for i in range(0, len(x), batch_size)]) \
+            if len(x) else torch.zeros(0, device=x.device)
+
+
+def candidate_cells(udf_fn, levels=EVEN_LEVELS, band: float = EVEN_BAND, slack: float = EVEN_SLACK,
+                    box_half_extent: float = frame.FRAME_HALF_EXTENT, batch_size: int = 50_000,
+                    device="cpu", start: torch.Tensor | None = None) -> torch.Tensor:
+    """The cells of ``levels[-1]^3`` that may hold points with f < ``band`` -> (C, 3) long cell indices:
+    coarse-to-fine over ``levels`` (cells per axis, each twice the last) from ``start`` (cell indices at
+    ``levels[0]``; default all), a cell kept while f at its centre < band + slack * half-diagonal (module
+    docstring, step 1). Cell (i, j, k) of a level with g cells spans ``cell_corner(idx, g)`` + [0, 2h/g]^3."""
+    device = torch.device(device)
+    for a, b in zip(levels, levels[1:]):
+        if b != 2 * a:
+            raise ValueError(f"extraction levels must double, got {list(levels)}")
+    if start is None:
+        axis = torch.arange(int(levels[0]), device=device)
+        start = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    idx = start
+    children = torch.stack(torch.meshgrid(*([torch.arange(2, device=device)] * 3), indexing="ij"), -1).reshape(-1, 3)
+    for level, g in enumerate(levels):
+        if level:
+            idx = (idx[:, None, :] * 2 + children[None]).reshape(-1, 3)
+        edge = 2 * box_half_extent / g
+        f = _evaluate(udf_fn, cell_corner(idx, g, box_half_extent) + 0.5 * edge, batch_size)
+        idx = idx[f < band + slack * edge * 0.5 * np.sqrt(3.0)]
+    return idx
+
+
+def cell_corner(idx: torch.Tensor, cells_per_axis: int, box_half_extent: float = frame.FRAME_HALF_EXTENT):
+    """(C, 3) cell indices of a grid of ``cells_per_axis``^3 cells over the box -> (C, 3) lower corners."""
+    return idx.float() * (2 * box_half_extent / cells_per_axis) - box_half_extent
+
+
+def _uniform_in_cells(idx, cells_per_axis, n, gen, box_half_extent):
+    """n points uniform in the union of the cells ``idx`` (all of one size)."""
+    edge = 2 * box_half_extent / cells_per_axis
+    pick = torch.randint(len(idx), (n,), generator=gen, device=idx.device)
+    return cell_corner(idx[pick], cells_per_axis, box_half_extent) + \
+        torch.rand(n, 3, generator=gen, device=idx.device) * edge
+
+
+def _surface_level(udf_fn, seeds, f_seeds, band, keep_below, clamp, batch_size, n_pilot: int = 4096) -> float:
+    """The field's value on its surface (frame units): the median, over up to ``n_pilot`` of the lowest
+    seeds, of the smallest f along each one's descent line (f at x - t f(x) grad, t in 0..1.5), over those
+    whose minimum is < keep_below (0 when none is). Why: a trained decoder's minima sit a little above 0, so
+    a fixed band f < band would hold fewer seeds (or none) around its surface, and full steps would
+    overshoot its surface by that much."""
+    low = torch.argsort(f_seeds)[:n_pilot]
+    low = low[f_seeds[low] < keep_below + band]
+    if len(low) == 0:
+        return 0.0
+    x = seeds[low].clone().requires_grad_(True)
+    with torch.enable_grad():
+        f = udf_fn(x).float().clamp(max=clamp)
+        (grad,) = torch.autograd.grad(f.sum(), x)
+    step = torch.nn.functional.normalize(grad, dim=-1) * f.detach()[:, None]
+    ts = torch.linspace(0.0, 1.5, 13, device=x.device)
+    line = (x.detach()[:, None, :] - ts[None, :, None] * step[:, None, :]).reshape(-1, 3)
+    f_min = _evaluate(udf_fn, line, batch_size).reshape(len(low), len(ts)).min(dim=1).values
+    f_min = f_min[f_min < keep_below]
+    return float(f_min.median()) if len(f_min) else 0.0
+
+
+def thin_evenly(points: np.ndarray, n: int, rng: np.random.Generator, k: int = EVEN_THIN_K) -> np.ndarray:
+    """Indices of ``n`` of ``points`` (M, 3), drawn without replacement with weights proportional to each
+    point's share of the surface (squared distance to its k-th neighbour; a pile of points on an edge or in a
+    clump shares little area), capped at 10x the median so a stray point cannot dominate -> (n,) int64,
+    sorted. Weighted draw by exponential keys (Efraimidis-Spirakis)."""
+    from scipy.spatial import cKDTree
+
+    m = len(points)
+    if n >= m:
+        return np.arange(m)
+    kk = min(k, m - 1)
+    dist, _ = cKDTree(points).query(points, k=kk + 1)
+    w = np.square(dist[:, kk]).astype(np.float64)
+    med = float(np.median(w))
+    w = np.clip(w, med * 1e-3 + 1e-30, med * 10 + 1e-30)
+    keys = np.log(rng.random(m)) / w                  # the n largest keys are a weighted draw
+    return np.sort(np.argpartition(-keys, n - 1)[:n])
+
+
+def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: int = 100_000,
+                     batch_size: int = 50_000, seed: int = 0, device="cpu", band: float = EVEN_BAND,
+                     levels=EVEN_LEVELS, slack: float = EVEN_SLACK, project_steps: int = EVEN_PROJECT_STEPS,
+                     keep_below: float = NDF_KEEP_BELOW, clamp: float = NDF_CLAMP,
+                     oversample: float = EVEN_OVERSAMPLE, thin_k: int = EVEN_THIN_K, max_rounds: int = 50,
+                     box_half_extent: float = frame.FRAME_HALF_EXTENT, guard: "ExtractionGuard | None" = None,
+                     floor: float | None = None, stats: dict | None = None) -> np.ndarray:
+    """Points spread evenly over the zero level set of ``udf_fn`` (module docstring) -> (P, 3) float32,
+    P == n_points unless the field has too little surface within ``max_rounds`` rounds (then a warning).
+
+    udf_fn: (M, 3) float tensor on ``device`` (frame units) -> (M,) distances (frame units), differentiable.
+    band: width of the seed band above the field's surface level (frame units); floor: that level (None: measured,
+    :func:`_surface_level`; a true UDF has 0, a trained decoder stays a little above 0 on its surface); levels: candidate-cell refinement (cells per axis);
+    project_steps: descent steps from the band to the surface; oversample: points made per point returned
+    (>= 1; the excess is thinned, :func:`thin_evenly`). Seeded: the same seed gives the same cloud."""
+    if oversample < 1:
+        raise ValueError(f"oversample must be >= 1, got {oversample}")
+    device = torch.device(device)
+    gen = torch.Generator(device=device).manual_seed(int(seed))
+    # the coarse levels with a band wide enough for any surface level, then the level, then the fine levels
+    coarse = candidate_cells(udf_fn, levels[:2], keep_below + band, slack, box_half_extent, batch_size, device)
+    level = floor              # the field's value on its surface: 0 for a true UDF, measured when None
+    if level is None:
+        pilot = _uniform_in_cells(coarse, levels[1], 8192, gen, box_half_extent) if len(coarse) else coarse.float()
+        level = _surface_level(udf_fn, pilot, _evaluate(udf_fn, pilot, batch_size), band, keep_below, clamp,
+                               batch_size)
+    cells = candidate_cells(udf_fn, levels[1:], level + band, slack, box_half_extent, batch_size, device,
+                            start=coarse) if len(coarse) else coarse
+    edge = 2 * box_half_extent / levels[-1]
+    want = int(np.ceil(oversample * n_points))
+    kept: list[torch.Tensor] = []
+    n_kept, n_evaluated, rnd = 0, 0, -1
+    dropped = {"outside_occupancy": 0, "flat": 0}
+    yield_rate = 0.25          # kept points per seed: a first guess, then measured
+    for rnd in range(max_rounds if len(cells) else 0):
+        n_seeds = int(min(max((want - n_kept) / max(yield_rate, 0.01) * 1.1, 4096), 4 * max(want, 4096)))
+        seeds = _uniform_in_cells(cells, levels[-1], n_seeds, gen, box_half_extent)
+        f_seeds = _evaluate(udf_fn, seeds, batch_size)
+        in_band = seeds[f_seeds < level + band]
+        n_evaluated += n_seeds
+        got = 0
+        for i in range(0, len(in_band), batch_size):
+            x, f = _descend(udf_fn, in_band[i:i + batch_size].clone(), project_steps, clamp, 1.0, level=level)
+            good = f < keep_below
+            if guard is not None and bool(good.any()):
+                ok, why = guard.keep_mask(udf_fn, x[good], f[good])
+                for key, v in why.items():
+                    dropped[key] += v
+                sub = good.clone()
+                sub[good] = ok
+                good = sub
+            kept.append(x[good])
+            got += int(good.sum())
+        n_kept += got
+        yield_rate = max(got / n_seeds, 0.5 * yield_rate)
+        logger.debug("even extraction round %d: %d / %d points", rnd, n_kept, want)
+        if n_kept >= want:
+            break
+        if got == 0 and rnd >= 2:
+            break              # three rounds without a point: the field has no surface below keep_below
+    points = torch.cat(kept).cpu().numpy().astype(np.float32) if kept else np.zeros((0, 3), np.float32)
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 17])
+    if len(points) > n_points:   # thin the made excess to even density; a last round's overshoot: at random
+        points = points[thin_evenly(points, n_points, rng, thin_k) if oversample > 1 else
+                        np.sort(rng.choice(len(points), n_points, replace=False))]
+    if stats is not None:
+        stats.update({"method": "even", "rounds": rnd + 1, "kept": int(len(points)), "dropped": dropped,
+                      "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge, "seeds_evaluated": n_evaluated,
+                      "guard": _guard_stats(guard)})
+    if len(points) == 0:
+        warnings.warn(f"dense_point_cloud: no point reached f < {keep_below} (the field may have no surface); "
+                      "returning an empty cloud", RuntimeWarning, stacklevel=3)
+    elif len(points) < n_points:
+        warnings.warn(f"dense_point_cloud: only {len(points)} of {n_points} points after {rnd + 1} rounds",
+                      RuntimeWarning, stacklevel=3)
+    return points
+
+
+def _guard_stats(guard) -> dict | None:
+    return None if guard is None else {"occupancy": guard.occupancy is not None, "margin": guard.margin,
+                                       "probe": guard.probe, "min_slope": guard.min_slope}
 
 
 def dense_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: int = 100_000,
-                      batch_size: int = 50_000, seed: int = 0, device="cpu", n_seeds: int | None = None,
-                      steps: int = NDF_STEPS, clamp: float = NDF_CLAMP, keep_below: float = NDF_KEEP_BELOW,
-                      resample_below: float = NDF_RESAMPLE_BELOW, noise_std: float = NDF_NOISE_STD,
-                      step_scale: float = 1.0, max_rounds: int = 50, max_empty_rounds: int = 3,
-                      box_half_extent: float = frame.FRAME_HALF_EXTENT, method: str = "default",
-                      guard=_DEFAULT_GUARD, stats: dict | None = None) -> np.ndarray:
-    """(P, 3) float32 points (frame units) on the zero level set of ``udf_fn``; P == n_points unless
-    ``max_rounds`` ran out or the field has no points below ``resample_below`` (then a warning, P may be 0).
-
-    udf_fn: (M, 3) float tensor on ``device`` (frame units) -> (M,) distances (frame units), differentiable.
-    n_seeds: points per round (default max(n_points, batch_size)); each round is evaluated in chunks of
-    ``batch_size``. Seeded: the same seed gives the same cloud for the same field.
-    method: "default" (this procedure) or "ndf" (:func:`ndf_point_cloud`: n_seeds defaults to NDF's 200000;
-    the other tuning arguments and the guard are then not used). guard: an :class:`ExtractionGuard`, None (off), or by default the slope
-    check alone. stats: a dict to fill with {method, rounds, kept, dropped: {reason: count}, guard}.
-    """
+                      method: str = DEFAULT_METHOD, **options) -> np.ndarray:
+    """(P, 3) float32 points (frame units) on the zero level set of ``udf_fn`` by ``method`` (one of
+    :data:`METHODS`; module docstring). ``options`` go to :func:`even_point_cloud`,
+    :func:`resample_point_cloud` or :func:`ndf_point_cloud` (seed, device, batch_size, guard, stats, ...;
+    ``ndf`` takes no guard and no tuning). An unknown option is a TypeError naming it."""
     if method not in METHODS:
         raise ValueError(f"extraction method must be one of {METHODS}, got {method!r}")
+    fn = {"even": even_point_cloud, "resample": resample_point_cloud, "ndf": ndf_point_cloud}[method]
     if method == "ndf":
-        return ndf_point_cloud(udf_fn, n_points=n_points, batch_size=batch_size, seed=seed, device=device,
-                               n_seeds=n_seeds or NDF_SEEDS, max_rounds=max_rounds, stats=stats)
-    if guard is _DEFAULT_GUARD:
-        guard = ExtractionGuard()
+        options = {k: v for k, v in options.items() if k not in ("guard",) or v is not None}
+    return fn(udf_fn, n_points=n_points, **options)
+
+
+def resample_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: int = 100_000,
+                         batch_size: int = 50_000, seed: int = 0, device="cpu", n_seeds: int | None = None,
+                         steps: int = NDF_STEPS, clamp: float = NDF_CLAMP, keep_below: float = NDF_KEEP_BELOW,
+                         resample_below: float = NDF_RESAMPLE_BELOW, noise_std: float = NDF_NOISE_STD,
+                         step_scale: float = 1.0, max_rounds: int = 50, max_empty_rounds: int = 3,
+                         box_half_extent: float = frame.FRAME_HALF_EXTENT, guard: "ExtractionGuard | None" = None,
+                         stats: dict | None = None) -> np.ndarray:
+    """The toolkit's earlier procedure (module docstring: NDF's algorithm, full steps, rounds resampled around
+    kept points, the guard) -> (P, 3) float32; kept to compare with :func:`even_point_cloud`.
+
+    n_seeds: points per round (default max(n_points, min(batch_size, 2 n_points))); each round is evaluated in
+    chunks of ``batch_size``. When a round has no point with f < ``resample_below`` the next re-seeds
+    uniformly; after ``max_empty_rounds`` such rounds in a row it returns what it has.
+    """
     device = torch.device(device)
     n_seeds = int(n_seeds or max(n_points, min(batch_size, 2 * n_points)))
     gen = torch.Generator(device=device).manual_seed(int(seed))
@@ -211,10 +407,8 @@ def dense_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: 
         if n_kept >= n_points:
             break
     if stats is not None:
-        stats.update({"method": "default", "rounds": rnd + 1, "kept": min(n_kept, n_points),
-                      "dropped": dropped, "guard": None if guard is None else {
-                          "occupancy": guard.occupancy is not None, "margin": guard.margin,
-                          "probe": guard.probe, "min_slope": guard.min_slope}})
+        stats.update({"method": "resample", "rounds": rnd + 1, "kept": min(n_kept, n_points),
+                      "dropped": dropped, "guard": _guard_stats(guard)})
     return _finish(kept, n_kept, n_points, keep_below, rnd, gen, device)
 
 

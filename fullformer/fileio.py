@@ -6,6 +6,8 @@ one, nothing in between.
 from __future__ import annotations
 
 import contextlib
+import errno
+import hashlib
 import json
 import os
 import sys
@@ -16,6 +18,87 @@ from pathlib import Path
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+class OutputError(OSError, ValueError):
+    """An output cannot be written where it was asked for (read-only folder, full disk, ...). The message
+    names the file, its folder and the cause; ``errno`` is the system's. A ValueError too, so every
+    command that reports bad input cleanly reports this cleanly."""
+
+    def __str__(self):
+        return str(self.strerror)
+
+
+# errno -> what it means for someone writing outputs; these are the user's to fix, not the toolkit's bugs.
+OUTPUT_ERRNOS = {
+    errno.EACCES: "permission denied: this user may not write there",
+    errno.EPERM: "operation not permitted: this user may not write there",
+    errno.EROFS: "the file system is read-only",
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EFBIG: "file too large (a file-size limit of the file system or of this process)",
+    errno.ENAMETOOLONG: "file name too long",
+    errno.ENOTDIR: "a path component is a file, not a folder",
+    errno.EEXIST: "a file is in the way of a folder",
+}
+
+
+def output_error(path, exc: OSError) -> OSError:
+    """``exc`` (raised while writing ``path``) as an :class:`OutputError` naming the file, its folder and
+    the cause, when it is a user-fixable cause (:data:`OUTPUT_ERRNOS`); otherwise ``exc`` unchanged."""
+    if isinstance(exc, OutputError) or getattr(exc, "errno", None) not in OUTPUT_ERRNOS:
+        return exc
+    path = Path(path) if path is not None else Path(exc.filename or "?")
+    cause = OUTPUT_ERRNOS[exc.errno]
+    hint = {errno.ENOSPC: "; free some space or choose an output folder on another disk",
+            errno.EDQUOT: "; free some space or choose an output folder on another disk",
+            errno.EROFS: "; choose an output folder on a writable disk"}.get(exc.errno,
+                                                                               "; choose another output folder")
+    err = OutputError(exc.errno, f"cannot write {path} (folder {path.parent}): {cause}{hint}")
+    err.filename = str(path)
+    return err
+
+
+# Below this many free bytes a file system counts as full: no output of the toolkit fits.
+FULL_DISK_BYTES = 1 << 20
+
+
+def free_bytes(folder) -> int:
+    """Bytes an unprivileged writer may still put on the file system holding ``folder`` (the nearest
+    existing ancestor is asked); a very large number when the system cannot say."""
+    folder = Path(folder)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        st = os.statvfs(folder)
+    except (OSError, AttributeError):
+        return 1 << 62
+    return st.f_bavail * st.f_frsize
+
+
+def check_writable_space(folder) -> None:
+    """Raise :class:`OutputError` when the file system holding ``folder`` is full (before a job starts
+    writing there, so it fails at once with the reason instead of midway)."""
+    free = free_bytes(folder)
+    if free < FULL_DISK_BYTES:
+        err = OutputError(errno.ENOSPC, f"cannot write outputs to {folder}: no space left on the device ({free} "
+                                        "bytes free); free some space or choose an output folder on another disk")
+        err.filename = str(folder)
+        raise err
+
+
+def _reraise(path, exc: OSError):
+    clear = output_error(path, exc)
+    if clear is exc:
+        raise exc
+    raise clear from exc
+
+
+def _make_parent(path: Path) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _reraise(path, exc)
 
 
 # Checks run right before an atomic rename; one that raises cancels the write (the temp file is removed).
@@ -82,8 +165,11 @@ def atomic_path(path, suffix: str | None = None):
     ``suffix`` keeps the extension tools infer formats from (e.g. ``np.savez`` appends ``.npz``).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    _make_parent(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    except OSError as exc:
+        _reraise(path, exc)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -91,6 +177,21 @@ def atomic_path(path, suffix: str | None = None):
         for guard in _COMMIT_GUARDS:
             guard()
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk mid-write, a folder made read-only meanwhile: the old file stays
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        # Only errors of this write are about the output (not, say, an input read inside the block).
+        if exc.filename is None or Path(exc.filename).parent == path.parent:
+            _reraise(path, exc)
+        raise
+    except Exception as exc:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        # Writers that wrap the OS error (torch.save says "file write failed" in a RuntimeError): a full
+        # disk is still a full disk.
+        if free_bytes(path.parent) < FULL_DISK_BYTES:
+            raise output_error(path, OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))) from exc
+        raise
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -106,15 +207,27 @@ def write_json_atomic(path, obj, indent: int = 2) -> None:
     write_text_atomic(path, json.dumps(obj, indent=indent, sort_keys=False, default=_json_default) + "\n")
 
 
+def file_sha256(path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file's bytes (read in chunks: bounded memory for any size)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(chunk_bytes), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def append_jsonl(path, obj) -> None:
     """Append one JSON object as a line and flush it to disk (a crash loses at most the line being written)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(path)
     line = json.dumps(obj, default=_json_default) + "\n"
-    with open(path, "a") as fh:
-        fh.write(line)
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        with open(path, "a") as fh:
+            fh.write(line)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        _reraise(path, exc)
 
 
 def read_jsonl(path) -> list[dict]:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 FRAME_HALF_EXTENT = 0.5  # frame units: shapes lie in [-0.5, 0.5]^3
+FRAME_DESCRIPTION = "toolkit frame: bbox-centred, longest side 1, [-0.5, 0.5]^3"  # what outputs record
 GRID_UNITS_PER_FRAME_UNIT = 2.0  # grid_sample coordinates span [-1, 1]
 
 

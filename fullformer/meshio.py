@@ -6,18 +6,29 @@ problem, so batch jobs can record it and go on.
 
 OBJ is parsed by a strict, vectorised reader of our own (about as fast as trimesh's, but it detects
 truncation, bad indices and non-numeric coordinates instead of silently dropping or mis-reading them, and
-it keeps every group); it ignores materials, so a missing ``.mtl`` never matters. Other formats go through trimesh, with scenes merged into
-one mesh.
+it keeps every group); it ignores materials, so a missing ``.mtl`` never matters. It reads UTF-8 with or
+without a byte-order mark and any line ending (LF, CRLF, old Mac CR-only). Other formats go through
+trimesh, with scenes merged into one mesh.
+
+Before a file is read whole it is checked by what it holds (:func:`check_mesh_content`): a text format
+(OBJ, OFF, ASCII PLY/STL, glTF) with NUL bytes is binary data, refused from its first and last 64 KiB or,
+for NULs in between, while it is read in 1 MiB blocks (so a text file padded with gigabytes of zeros costs
+milliseconds and no memory); a binary PLY/STL/GLB whose header declares more or fewer bytes than the file
+has is truncated or padded; and a file whose parse would need more memory than is available
+(:data:`PARSE_BYTES_PER_FILE_BYTE`) is refused before parsing.
 """
 from __future__ import annotations
 
-import hashlib
 import re
+import struct
 import warnings
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from .fileio import file_sha256  # noqa: F401  (re-exported for meshio.file_sha256 callers)
+from .limits import available_memory_bytes, format_bytes
 
 SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 
@@ -31,15 +42,6 @@ class MeshError(Exception):
         super().__init__(f"{self.path}: {problem}")
 
 
-def file_sha256(path, chunk_bytes: int = 1 << 20) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(chunk_bytes), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def load_mesh(path, merge_vertices: bool = True) -> trimesh.Trimesh:
     """Load and validate a mesh file.
 
@@ -47,10 +49,11 @@ def load_mesh(path, merge_vertices: bool = True) -> trimesh.Trimesh:
     vertices merged when ``merge_vertices``. ``mesh.metadata`` holds ``source_path`` and ``parts`` (number of
     OBJ objects/groups or scene geometries).
 
-    Raises MeshError for: a missing path, a directory or pipe, an empty or unreadable file, a truncated or
-    malformed file, NaN/inf coordinates, coordinates beyond :data:`MAX_ABS_COORD` (float overflow) or an
-    extent below :data:`MIN_EXTENT` (float underflow), face/vt/vn indices out of range, faces before their
-    vertices, no faces, zero total area.
+    Raises MeshError for: a missing path, a directory or pipe, an empty or unreadable file, binary data in a
+    text format, a binary file whose size disagrees with its header, a file too large to parse in the
+    available memory, a truncated or malformed file, NaN/inf coordinates, coordinates beyond
+    :data:`MAX_ABS_COORD` (float overflow) or an extent below :data:`MIN_EXTENT` (float underflow),
+    face/vt/vn indices out of range, faces before their vertices, no faces, zero total area.
     """
     path = Path(path)
     if not path.exists():
@@ -69,9 +72,12 @@ def load_mesh(path, merge_vertices: bool = True) -> trimesh.Trimesh:
     if size == 0:
         raise MeshError(path, "empty file")
 
+    is_text = check_mesh_content(path, suffix, size)
     if suffix == ".obj":
-        vertices, faces, parts = _read_obj(path)
+        vertices, faces, parts = _read_obj(path, size)
     else:
+        if is_text:
+            _scan_text(path, size, suffix[1:].upper())  # NULs between head and tail: refused before trimesh reads
         vertices, faces, parts = _read_with_trimesh(path, suffix)
     _validate_arrays(path, vertices, faces)
 
@@ -93,6 +99,202 @@ def validate_mesh_file(path) -> None:
     checks and the same message as :func:`load_mesh`, without merging vertices (merging changes no verdict).
     """
     load_mesh(path, merge_vertices=False)
+
+
+# --- content checks before a file is read whole --------------------------------------------------------
+
+# Peak memory of a parse per byte of file (measured on a 44 MB OBJ: 14x on the fast path, 36x on the strict
+# general path; trimesh's readers are of the same order). A file needing more than the available memory is
+# refused before parsing instead of dying mid-way.
+PARSE_BYTES_PER_FILE_BYTE = 40
+SNIFF_BYTES = 64 * 1024        # head and tail read before anything else
+SCAN_BLOCK = 1 << 20           # text formats are read (and checked for NUL bytes) in blocks of this size
+_UTF8_BOM = b"\xef\xbb\xbf"
+_UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
+
+
+def check_mesh_content(path, suffix: str, size: int, available: int | None = None) -> bool:
+    """Check a mesh file by what it holds before it is read whole; returns True for a text file.
+
+    Reads at most the first and last :data:`SNIFF_BYTES` (and a PLY header). Raises MeshError for binary
+    data (NUL bytes) or UTF-16 in a text format, a binary PLY/STL/GLB whose size disagrees with its header,
+    and a file whose parse needs more than the ``available`` memory (bytes; default: what the system says).
+    """
+    path = Path(path)
+    head, tail = _head_and_tail(path, size)
+    name = suffix[1:].upper()
+    is_text = _is_text_format(path, suffix, head, size)
+    if is_text:
+        _check_text_ends(path, name, head, tail, size)
+    _check_parse_memory(path, name, size, available)
+    return is_text
+
+
+def check_text_file(path, what: str, available: int | None = None) -> int:
+    """The checks of :func:`check_mesh_content` for any text format (``what`` names it, e.g. "XYZ"):
+    UTF-16, NUL bytes in the first / last 64 KiB, parse memory. Returns the file size."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise MeshError(path, f"cannot stat file ({exc})") from exc
+    head, tail = _head_and_tail(path, size)
+    _check_text_ends(path, what, head, tail, size)
+    _check_parse_memory(path, what, size, available)
+    return size
+
+
+def _head_and_tail(path: Path, size: int) -> tuple[bytes, bytes]:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(SNIFF_BYTES)
+            if size > 2 * SNIFF_BYTES:
+                fh.seek(size - SNIFF_BYTES)
+                tail = fh.read(SNIFF_BYTES)
+            else:
+                tail = b""
+    except OSError as exc:
+        raise MeshError(path, f"cannot read file ({exc})") from exc
+    return head, tail
+
+
+def _check_text_ends(path: Path, name: str, head: bytes, tail: bytes, size: int) -> None:
+    if head.startswith(_UTF16_BOMS):
+        raise MeshError(path, f"UTF-16 text ({name} file): the toolkit reads text files as UTF-8 or ASCII; "
+                              "re-save it as UTF-8")
+    for part, offset in ((head, 0), (tail, size - len(tail))):
+        at = part.find(b"\x00")
+        if at >= 0:
+            raise MeshError(path, _nul_problem(name, offset + at, size))
+
+
+def _check_parse_memory(path: Path, name: str, size: int, available: int | None) -> None:
+    avail = available_memory_bytes() if available is None else available
+    need = size * PARSE_BYTES_PER_FILE_BYTE
+    if avail is not None and need > avail:
+        raise MeshError(path, f"file too large to read here: {format_bytes(size)} of {name} needs about "
+                              f"{format_bytes(need)} of memory to parse ({PARSE_BYTES_PER_FILE_BYTE} B per file "
+                              f"byte), but {format_bytes(avail)} is available; simplify or split the model")
+
+
+def _nul_problem(name: str, offset: int, size: int) -> str:
+    return (f"binary data in a text {name} file: a NUL byte at byte {offset:,} of {size:,} (a padded, "
+            "pre-allocated or corrupted file, not a text mesh)")
+
+
+def _is_text_format(path: Path, suffix: str, head: bytes, size: int) -> bool:
+    """Whether the file is a text format; checks binary headers against the file size on the way."""
+    if suffix in (".obj", ".off", ".gltf"):
+        return True
+    if suffix == ".ply":
+        return _check_ply_header(path, head, size)
+    if suffix == ".stl":
+        if len(head) >= 84:
+            (n_tri,) = struct.unpack("<I", head[80:84])
+            if 84 + 50 * n_tri == size:
+                return False  # binary STL: 80-byte header, triangle count, 50 bytes per triangle
+        if head.lstrip()[:5].lower() == b"solid":
+            return True
+        declared = f"its header declares {struct.unpack('<I', head[80:84])[0]:,} triangles" if len(head) >= 84 \
+            else "it is shorter than a binary STL header"
+        raise MeshError(path, f"neither ASCII STL (no 'solid' line) nor binary STL: {declared}, which needs "
+                              f"{84 + 50 * struct.unpack('<I', head[80:84])[0] if len(head) >= 84 else 84:,} bytes, "
+                              f"but the file has {size:,} (truncated or padded)")
+    if suffix == ".glb":
+        if len(head) < 12 or head[:4] != b"glTF":
+            raise MeshError(path, "not a GLB file (no 'glTF' magic in its first 4 bytes)")
+        (length,) = struct.unpack("<I", head[8:12])
+        if length != size:
+            what = "truncated" if length > size else "followed by data that is not part of it"
+            raise MeshError(path, f"GLB header declares {length:,} bytes but the file has {size:,} ({what})")
+        return False
+    return False
+
+
+_PLY_TYPES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_ply_header(path: Path, head: bytes, size: int) -> bool:
+    """True for ASCII PLY. For binary PLY: the declared elements must fit the file (a list property counts
+    as a triangle), and a file much longer than that must not end in NUL padding."""
+    if not head.startswith(b"ply"):
+        raise MeshError(path, "not a PLY file (no 'ply' magic)")
+    end = head.find(b"end_header")
+    if end < 0:
+        raise MeshError(path, f"PLY header has no end_header in its first {SNIFF_BYTES // 1024} KiB")
+    header_end = head.find(b"\n", end)
+    header_end = len(head) if header_end < 0 else header_end + 1
+    lines = head[:end].decode("ascii", "replace").splitlines()
+    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format") and len(ln.split()) > 1), None)
+    if fmt is None:
+        raise MeshError(path, "PLY header has no 'format' line")
+    if fmt == "ascii":
+        return True
+    if fmt not in ("binary_little_endian", "binary_big_endian"):
+        raise MeshError(path, f"PLY format {fmt!r} unknown (ascii, binary_little_endian, binary_big_endian)")
+    minimum = 0
+    count = 0
+    for ln in lines:
+        parts = ln.split()
+        if len(parts) == 3 and parts[0] == "element":
+            try:
+                count = int(parts[2])
+            except ValueError:
+                raise MeshError(path, f"PLY header: bad element count {parts[2]!r} in {ln.strip()!r}") from None
+            if count < 0:
+                raise MeshError(path, f"PLY header: negative element count in {ln.strip()!r}")
+        elif len(parts) >= 3 and parts[0] == "property":
+            if parts[1] == "list" and len(parts) >= 5:
+                n_size, i_size = _PLY_TYPES.get(parts[2]), _PLY_TYPES.get(parts[3])
+                if n_size is None or i_size is None:
+                    raise MeshError(path, f"PLY header: unknown type in {ln.strip()!r}")
+                minimum += count * (n_size + 3 * i_size)
+            else:
+                t = _PLY_TYPES.get(parts[1])
+                if t is None:
+                    raise MeshError(path, f"PLY header: unknown property type in {ln.strip()!r}")
+                minimum += count * t
+    body = size - header_end
+    if body < minimum:
+        raise MeshError(path, f"truncated binary PLY: its header declares elements needing at least "
+                              f"{minimum:,} bytes, but only {body:,} follow the header")
+    return False
+
+
+def _scan_text(path: Path, size: int, what: str) -> None:
+    """Read a text file in blocks, refusing it at the first NUL byte (bounded memory). what: "OBJ", ..."""
+    with open(path, "rb") as fh:
+        offset = 0
+        while True:
+            block = fh.read(SCAN_BLOCK)
+            if not block:
+                return
+            at = block.find(b"\x00")
+            if at >= 0:
+                raise MeshError(path, _nul_problem(what, offset + at, size))
+            offset += len(block)
+
+
+def read_text_checked(path, size: int | None = None, what: str = "OBJ") -> str:
+    """A text file (a mesh, a point list) -> str. First scanned in 1 MiB blocks for NUL bytes (constant
+    memory: a file of zeros is refused at its first block), then read whole; UTF-8 with or without a
+    byte-order mark, line endings normalised to LF. ``size``: the file's size (for messages; default: stat)."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size if size is None else size
+        _scan_text(path, size, what)
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(path, f"cannot read file ({exc})") from exc
+    start = len(_UTF8_BOM) if raw.startswith(_UTF8_BOM) else 0
+    text = (raw[start:] if start else raw).decode("utf-8", errors="replace")
+    del raw
+    if "\ufeff" in text:  # a byte-order mark inside (files concatenated): not part of any keyword
+        text = text.replace("\ufeff", "")
+    if "\r" in text:  # CRLF (Windows) and CR-only (old Mac) line endings
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text
 
 
 # Coordinate range the toolkit can process. Beyond MAX_ABS_COORD, squared distances and face areas overflow
@@ -130,23 +332,18 @@ def _validate_arrays(path, vertices: np.ndarray, faces: np.ndarray) -> None:
                               "the toolkit can process (face areas underflow float32); rescale the model")
 
 
-def _read_obj(path: Path):
+def _read_obj(path: Path, size: int | None = None):
     r"""Strict OBJ reader: returns vertices (V, 3) float64, triangles (F, 3) int64, number of parts.
 
     Vectorised: lines are classified in one pass, numbers converted in bulk, polygons fan-triangulated per
     polygon size. Legal OBJ syntax is accepted (indentation, ``# comments`` after data, ``\`` line
-    continuations, negative indices, polygons); any malformed line raises MeshError with its line number: a
-    face with fewer than 3 corners (a bare ``f``), a non-numeric value, index 0, a face referring to a vertex
-    defined only after it, ``vt``/``vn`` indices out of range.
+    continuations, negative indices, polygons, a byte-order mark, CRLF or CR-only line ends); any malformed
+    line raises MeshError with its line number: a face with fewer than 3 corners (a bare ``f``), a
+    non-numeric value, index 0, a face referring to a vertex defined only after it, ``vt``/``vn`` indices
+    out of range (also indices too large for 64 bits).
     """
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise MeshError(path, f"cannot read file ({exc})") from exc
-    if b"\x00" in raw[:4096]:
-        raise MeshError(path, "binary data in an OBJ file (not a text mesh)")
-    text = raw.decode("utf-8", errors="replace")
-    if "\\\n" in text or "\\\r\n" in text:
+    text = read_text_checked(path, path.stat().st_size if size is None else size)
+    if "\\\n" in text:
         text = _OBJ_CONTINUATION.sub(" ", text)  # a trailing backslash joins the next line
     fast = _read_obj_fast(text)
     if fast is not None:
@@ -271,12 +468,22 @@ def _parse_obj_faces(path: Path, text: str, rows: list[str]) -> np.ndarray:
     def column(k, name):
         tokens = [p[k] if len(p) > k else "" for p in parts]
         present = np.array([t != "" for t in tokens])
+        joined = "".join(tokens)
+        # int() also takes "1_0" and non-ASCII digits; an OBJ index is ASCII digits with an optional sign.
+        if not joined.isascii() or "_" in joined or " " in joined:
+            bad = next(j for j, t in enumerate(tokens) if not t.isascii() or "_" in t or " " in t)
+            raise MeshError(path, f"line {lineno(int(row_of[bad]))}: malformed face "
+                                  f"'f {rows[int(row_of[bad])]}' (bad {name} index {tokens[bad]!r})")
         try:
             values = np.array([int(t) if t else 0 for t in tokens], dtype=np.int64)
         except ValueError:
             bad = next(j for j, t in enumerate(tokens) if t and not t.lstrip("+-").isdigit())
             raise MeshError(path, f"line {lineno(int(row_of[bad]))}: malformed face "
                                   f"'f {rows[int(row_of[bad])]}' (bad {name} index)") from None
+        except OverflowError:  # beyond 64 bits: out of range of any file, said as such
+            bad = next(j for j, t in enumerate(tokens) if t and abs(int(t)) >= 2 ** 63)
+            raise MeshError(path, f"line {lineno(int(row_of[bad]))}: {name} index {tokens[bad]} out of range "
+                                  f"(beyond 64 bits) in 'f {rows[int(row_of[bad])]}'") from None
         return values, present
 
     if any(len(p) > 3 for p in parts):

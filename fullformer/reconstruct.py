@@ -22,11 +22,38 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .cloudio import cloud_to_entry, is_cloud_file, load_cloud
+from .config import load_config
+from .data.cache import load_entry
+from .data.preprocess import PrepConfig, preprocess_mesh
+from .decode import dense_cloud, udf_of_voxels
+from .device import select_device
+from .extract import DEFAULT_METHOD, NDF_KEEP_BELOW, ExtractionGuard
+from .farfield import evaluate_far_field
+from .fileio import write_json_atomic
 from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
+from .limits import check_point_count, check_seed
+from .mesh import NoSurfaceError, estimate_udf_offset, mesh_to_file
+from .meshio import write_ply_points
+from .metrics.chamfer import CD_VARIANT, chamfer_distance
+from .provenance import provenance
+from .render import render_side_by_side
+from .runs import load_run
 
 logger = logging.getLogger(__name__)
 
 CD_POINTS = EVAL_CLOUD_POINTS
+
+
+def mesh_path_for(cloud_path) -> Path:
+    """The mesh file written next to a cloud: ``<name>.ply`` -> ``<name>.mesh.ply``."""
+    p = Path(cloud_path)
+    return p.with_name(p.stem + ".mesh.ply")
+
+
+def picture_path_for(cloud_path) -> Path:
+    """The picture of a reconstruction next to its input: ``<name>.ply`` -> ``<name>.png``."""
+    return Path(cloud_path).with_suffix(".png")
 
 
 def load_input(input_path, prep_config: dict | None, model_resolution: int, seed: int = 0,
@@ -35,11 +62,6 @@ def load_input(input_path, prep_config: dict | None, model_resolution: int, seed
     cloud (:func:`fullformer.cloudio.is_cloud_file`) is voxelized like the training input
     (:func:`fullformer.cloudio.cloud_to_entry`, ``cloud_frame`` "bbox" or "toolkit") and counts as a mesh
     here (its output goes back to the cloud's units)."""
-    from .cloudio import cloud_to_entry, is_cloud_file, load_cloud
-    from .config import load_config
-    from .data.cache import load_entry
-    from .data.preprocess import PrepConfig, preprocess_mesh
-
     input_path = Path(input_path)
     if is_cloud_file(input_path):
         if prep_config is None:
@@ -62,47 +84,39 @@ def load_input(input_path, prep_config: dict | None, model_resolution: int, seed
 
 def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: str = "auto", seed: int = 0,
                 batch_size: int = 50_000, cd_points: int = CD_POINTS, cloud_frame: str = "bbox",
-                extraction: str = "default", guard: bool = True, **extract_kwargs) -> dict:
-    """Reconstruct ``input_path`` with the VQUDF run ``run_dir``; write ``out_ply`` (+ ``.json``).
+                extraction: str = DEFAULT_METHOD, guard: bool = True, mesh: str | None = None,
+                mesh_resolution: int | None = None, picture: bool = True, **extract_kwargs) -> dict:
+    """Reconstruct ``input_path`` with the VQUDF run ``run_dir``; write ``out_ply`` (+ ``.json``, + with
+    ``picture`` ``<name>.png``: the reconstruction next to its input, + with ``mesh`` ``<name>.mesh.ply`` and
+    its ``.mesh.png``).
 
     Returns dict(chamfer (frame units^2), chamfer_source (source units^2, meshes only), n_points, out_ply,
     far_field (far_false_rate, far_false_share, counts; None without uniform queries), codes_used, frame,
-    extraction (dict: method, rounds, kept, dropped per guard reason, guard settings), checkpoint_sha256,
-    seconds). extraction: "default" (toolkit procedure + the extraction guard: input occupancy and slope
-    checks, ``guard=False`` turns it off) or "ndf" (NDF's exact procedure, no guard). extract_kwargs go to
-    :func:`fullformer.extract.dense_point_cloud` (thresholds, n_seeds, ...).
+    extraction (dict: method, rounds, kept, dropped per guard reason, guard settings), dropped_outside_frame,
+    mesh (the mesh record, or mesh_error), picture, checkpoint_sha256, seconds). extraction: one of
+    :data:`fullformer.extract.METHODS`; ``even`` and ``resample`` run with the extraction guard (the input's
+    occupancy: points far from every input voxel are dropped; ``guard=False`` turns it off), ``ndf`` without.
+    mesh: ``udf`` meshes the decoded field, ``bpa`` / ``poisson`` the dense cloud (:mod:`fullformer.mesh`), in
+    the input's frame like the cloud. extract_kwargs go to :func:`fullformer.extract.dense_point_cloud`.
     """
-    from .device import select_device
-    from .extract import NDF_KEEP_BELOW, ExtractionGuard, dense_point_cloud, vqudf_udf_fn
-    from .fileio import write_json_atomic
-    from .meshio import write_ply_points
-    from .metrics.chamfer import CD_VARIANT, chamfer_distance
-    from .runs import load_vqudf
-    from .provenance import provenance
-    from .checkpoint import load_checkpoint
-
+    n_points, seed = check_point_count(n_points), check_seed(seed)
     t0 = time.time()
     dev = select_device(device)
-    model, cfg, sha = load_vqudf(run_dir, device=dev)
-    task_state = load_checkpoint(run_dir, kind="vqudf").get("task_state", {})
-    entry, is_mesh = load_input(input_path, task_state.get("prep_config"), model.input_resolution, seed,
+    run = load_run(run_dir, "vqudf", dev)
+    model = run.model
+    entry, is_mesh = load_input(input_path, run.task_state.get("prep_config"), model.input_resolution, seed,
                                 cloud_frame=cloud_frame)
-    voxels = torch.from_numpy(entry.voxels().astype(np.float32))[None].to(dev)
-    with torch.no_grad():
-        z_q, indices, _, _ = model.quantize(model.encode(voxels))
+    udf_fn, indices = udf_of_voxels(model, entry.voxels(), dev)
     t_enc = time.time()
-    ext_stats: dict = {}
     # the input's occupancy tells where a surface can be: the guard drops extracted points far from it
-    ext_guard = ExtractionGuard(occupancy=entry.voxels()) if guard and extraction == "default" else None
-    points = dense_point_cloud(vqudf_udf_fn(model, z_q), n_points=n_points, batch_size=batch_size, seed=seed,
-                               device=dev, method=extraction, guard=ext_guard, stats=ext_stats,
-                               **extract_kwargs)
+    ext_guard = ExtractionGuard(occupancy=entry.voxels()) if guard and extraction != "ndf" else None
+    cloud = dense_cloud(udf_fn, n_points, seed, 0, dev, extraction, {"batch_size": batch_size, **extract_kwargs},
+                        guard=ext_guard)
+    points = cloud.points
     t_ext = time.time()
     far_field = None
     if len(entry.uniform_points):
-        from .farfield import evaluate_far_field
-
-        far_field = evaluate_far_field(vqudf_udf_fn(model, z_q), entry.uniform_points, entry.uniform_udf,
+        far_field = evaluate_far_field(udf_fn, entry.uniform_points, entry.uniform_udf,
                                        threshold=extract_kwargs.get("keep_below", NDF_KEEP_BELOW),
                                        batch_size=batch_size, device=dev)
     if len(points):
@@ -112,16 +126,32 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
         logger.warning("%s: empty reconstruction, Chamfer distance undefined", input_path)
         chamfer = math.nan
     transform = entry.transform
-    out_points = transform.to_source(points) if is_mesh else points
-    write_ply_points(out_ply, out_points.astype(np.float32))
+    write_ply_points(out_ply, (transform.to_source(points) if is_mesh else points).astype(np.float32))
+    png = None
+    if picture:
+        title = f"{Path(input_path).name}: Chamfer {chamfer:.3g} (squared, frame units)"
+        png = str(render_side_by_side({"input": entry.surface_points, "VQUDF reconstruction": points},
+                                      picture_path_for(out_ply), title=title))
+    mesh_rec = None
+    if mesh:
+        offset = estimate_udf_offset(udf_fn, points, dev) if mesh == "udf" else 0.0
+        try:
+            mesh_rec = mesh_to_file(mesh_path_for(out_ply), mesh, udf_fn=udf_fn, points=points,
+                                    resolution=mesh_resolution, device=dev,
+                                    transform=transform if is_mesh else None,
+                                    **({"udf_offset": offset} if mesh == "udf" else {}))
+        except NoSurfaceError as exc:   # an undertrained field: say so, keep the cloud
+            logger.warning("%s: no mesh: %s", input_path, exc)
+            mesh_rec = {"mesh_error": str(exc)}
     result = {
         "input": str(input_path), "out_ply": str(out_ply), "n_points": int(len(points)),
         "chamfer": chamfer, "chamfer_variant": CD_VARIANT, "chamfer_points": cd_points,
         "chamfer_source": chamfer / transform.scale ** 2 if is_mesh else None,
         "frame": "source" if is_mesh else "toolkit", "transform": transform.as_dict(),
-        "far_field": far_field, "extraction": ext_stats,
+        "far_field": far_field, "extraction": cloud.stats, "dropped_outside_frame": cloud.dropped_outside,
         "cloud_input": entry.meta.get("cloud_input"),  # None unless the input was a point cloud (then: vs it)
-        "codes_used": int(torch.unique(indices).numel()), "checkpoint_sha256": sha, "run_dir": str(run_dir),
+        "mesh": mesh_rec, "picture": png,
+        "codes_used": int(torch.unique(indices).numel()), "checkpoint_sha256": run.sha256, "run_dir": str(run_dir),
         "seconds": {"encode": round(t_enc - t0, 3), "extract": round(t_ext - t_enc, 3),
                     "total": round(time.time() - t0, 3)},
     }

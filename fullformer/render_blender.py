@@ -11,7 +11,8 @@ defined here once (:data:`RENDER_ENGINES`, :data:`PREVIEW_ENGINES`); ``FULLFORME
 How it runs: the geometry is brought to the toolkit frame (its own bbox centred, longest side 1: every
 figure is framed the same), written to a temporary ``.npz``, and ``blender_scripts/render.py`` renders one PNG
 per view in a child process (the bpy module in this interpreter, or a ``blender`` binary on PATH), under a
-timeout. The views are tiled left to right into the output PNG (written atomically).
+timeout. The views are tiled left to right into the output PNG (written atomically), each with its caption
+(:func:`view_label`: "iso view", "cut-away (x > mid removed)", ...).
 
 Views: ``iso`` (3/4 front view from above), ``front``, ``side``, ``top``, ``back``, and ``cutaway``: the half
 of the shape on the near side of the mid-plane across its shorter horizontal axis is removed
@@ -163,6 +164,39 @@ def cutaway_geometry(geometry: dict) -> tuple[dict, list[float]]:
     return cut, direction
 
 
+def view_label(view: str, geometry: dict) -> str:
+    """The caption of a view's tile: its name; the cut-away says which half was removed (the same words as
+    the matplotlib previews, :func:`fullformer.render.cutaway_mask`)."""
+    if view != "cutaway":
+        return f"{view} view"
+    pts = geometry["points"] if "points" in geometry else geometry["vertices"]
+    axis, _ = _cut_axis(np.asarray(pts))
+    return f"cut-away ({'xyz'[axis]} > mid removed)"
+
+
+def label_tile(image, text: str):
+    """``image`` (PIL RGB) with ``text`` in a light band across its top-left corner: every tiled view says
+    which one it is (a cut-away of a hull-only car looks like a plain side view otherwise)."""
+    from PIL import ImageDraw, ImageFont
+
+    w, h = image.size
+    draw = ImageDraw.Draw(image)
+    size = max(8, h // 22)
+    while True:  # the largest font up to h / 22 whose caption fits the tile's width
+        try:
+            font = ImageFont.load_default(size=size)
+        except (TypeError, OSError):  # a Pillow without FreeType: the fixed bitmap font
+            font = ImageFont.load_default()
+        left, top, right, bottom = draw.textbbox((0, 0), text, font=font)
+        pad = max(2, size // 3)
+        if right - left + 2 * pad <= w or size <= 8:
+            break
+        size -= 1
+    draw.rectangle((0, 0, min(w, right - left + 2 * pad), bottom - top + 2 * pad), fill=(255, 255, 255))
+    draw.text((pad - left, pad - top), text, fill=(30, 30, 30), font=font)
+    return image
+
+
 def _save_geometry(path: Path, geometry: dict) -> None:
     np.savez(path, **{k: np.asarray(v) for k, v in geometry.items()})
 
@@ -239,7 +273,7 @@ def render_blender_batch(items, views=("iso",), resolution=DEFAULT_RESOLUTION, s
             first = len(job_views)
             for i, view in enumerate(views):
                 entry = {"name": view, "file": str(tmp / f"shape{k}_view{i}_{view}.png"), "geometry": str(full),
-                         "ground": str(full), "point_radius": float(radius)}
+                         "ground": str(full), "point_radius": float(radius), "label": view_label(view, geometry)}
                 if view == "cutaway":
                     cut, direction = cutaway_geometry(geometry)
                     _save_geometry(tmp / f"shape{k}_cut.npz", cut)
@@ -264,7 +298,7 @@ def render_blender_batch(items, views=("iso",), resolution=DEFAULT_RESOLUTION, s
             raise RuntimeError(f"Blender render failed (exit code {proc.returncode}): {tail}")
         result = json.loads(result_path.read_text())
         for p in prepared:
-            images = [Image.open(v["file"]).convert("RGB") for v in p["views"]]
+            images = [label_tile(Image.open(v["file"]).convert("RGB"), v["label"]) for v in p["views"]]
             w, h = images[0].size
             sheet = Image.new("RGB", (w * len(images), h), (255, 255, 255))
             for i, im in enumerate(images):
@@ -279,7 +313,8 @@ def render_blender_batch(items, views=("iso",), resolution=DEFAULT_RESOLUTION, s
         out.append({**{k: v for k, v in result.items() if k not in ("seconds", "views")},
                     "seconds": {"total": result.get("seconds", {}).get("total"),
                                 "render_per_view": per_view[p["first"]:p["first"] + len(views)]},
-                    "out_png": str(p["out_png"]), "views": list(views), "resolution": list(resolution),
+                    "out_png": str(p["out_png"]), "views": list(views), "labels": [v["label"] for v in p["views"]],
+                    "resolution": list(resolution),
                     "samples": int(samples), key: count, "point_radius": float(p["radius"]),
                     "renderer": "blender", "seconds_wall": round(wall / len(prepared), 3),
                     "batch": {"size": len(prepared), "seconds_wall": round(wall, 3)}})
@@ -372,6 +407,7 @@ def render_previews(items, engine: str = DEFAULT_ENGINE, views=PREVIEW_VIEWS, re
         else:
             for k, res in zip(todo, done):
                 results[k] = {"out_png": res["out_png"], "renderer": "blender", "views": res["views"],
+                              "labels": res["labels"],
                               "resolution": res["resolution"], "seconds_wall": res["seconds_wall"],
                               "batch": res["batch"]}
     for k, it in enumerate(items):

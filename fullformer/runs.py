@@ -14,12 +14,19 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import ClassVar
+from pathlib import Path
+from typing import Any, ClassVar
 
+
+from .checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint
 from .config import ConfigError, TrainConfig, load_config
+from .data.cache import CacheError, entry_path, load_entry, read_splits
+from .models.completion import CHECKPOINT_KIND as COMPLETION_CHECKPOINT_KIND
+from .models.completion import CompletionModelConfig, CompletionTransformer
 from .models.gpt import CHECKPOINT_KIND as GPT_CHECKPOINT_KIND
 from .models.gpt import GPT, GPTModelConfig
 from .models.vqudf import VQUDF, DataConfig, LossConfig, ModelConfig
+from .weights import resolve_release
 
 VQUDF_CHECKPOINT_KIND = "vqudf"
 
@@ -42,6 +49,71 @@ class GPTConfig:
     preset_dir: ClassVar[str] = "gpt"
     model: GPTModelConfig = field(default_factory=GPTModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+
+
+@dataclass
+class CompletionConfig:
+    """A completion run: ``model`` (decoder = GPT architecture, + ``n_encoder_layer``) and ``train``.
+    Presets in ``fullformer/configs/completion/``; codebook_size / grid_size / block_size come from the token
+    set as for the GPT (:func:`fill_from_tokens`)."""
+
+    preset_dir: ClassVar[str] = "completion"
+    model: CompletionModelConfig = field(default_factory=CompletionModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+#: run kind (the checkpoint's ``kind``) -> (its config class, its model class)
+RUN_KINDS = {
+    VQUDF_CHECKPOINT_KIND: (VQUDFConfig, VQUDF),
+    GPT_CHECKPOINT_KIND: (GPTConfig, GPT),
+    COMPLETION_CHECKPOINT_KIND: (CompletionConfig, CompletionTransformer),
+}
+
+
+@dataclass(frozen=True)
+class Run:
+    """A trained run, loaded: ``model`` (eval mode, on the device asked for), its ``config`` (VQUDFConfig,
+    GPTConfig or CompletionConfig), the checkpoint file's ``sha256`` (the identity outputs record), the task's
+    ``task_state`` (e.g. a VQUDF's ``prep_config``, a transformer's ``vqudf_sha256``) and the checkpoint
+    ``path``."""
+
+    kind: str
+    model: Any
+    config: Any
+    sha256: str
+    task_state: dict
+    path: Path
+
+    @property
+    def trained_sha256(self) -> str:
+        """The sha256 of the checkpoint this model came from: the file's own, or for release weights
+        (:mod:`fullformer.weights`) the run checkpoint they were exported from -- what token sets and the
+        transformers trained on them record."""
+        return self.task_state.get("released_from_sha256") or self.sha256
+
+
+def load_run(run_dir_or_ckpt, kind: str, device="cpu") -> Run:
+    """A run folder (its ``checkpoints/last.pt``), a ``.pt`` file or the name of a release in ``weights/``
+    (:mod:`fullformer.weights`) of ``kind`` (:data:`RUN_KINDS`) -> Run.
+
+    Raises :class:`CheckpointError` naming the file when it is missing, of another kind, unreadable, or its
+    stored config or weights do not fit the model (a ``torch.compile`` prefix ``_orig_mod.`` is stripped)."""
+    if kind not in RUN_KINDS:
+        raise ValueError(f"run kind must be one of {sorted(RUN_KINDS)}, got {kind!r}")
+    config_cls, model_cls = RUN_KINDS[kind]
+    ckpt = load_checkpoint(resolve_release(run_dir_or_ckpt, kind), map_location="cpu", kind=kind)
+    path = Path(ckpt["path"])
+    try:
+        cfg = load_config(config_cls, ckpt["config"])
+        model = model_cls(cfg.model)
+    except (ConfigError, ValueError) as exc:
+        raise CheckpointError(f"{path}: its config is not a valid {config_cls.__name__} ({exc})") from exc
+    try:
+        model.load_state_dict({k.removeprefix("_orig_mod."): v for k, v in ckpt["model"].items()})
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: model weights do not match its config ({exc})") from exc
+    return Run(kind=kind, model=model.to(device).eval(), config=cfg, sha256=checkpoint_sha256(path),
+               task_state=dict(ckpt.get("task_state") or {}), path=path)
 
 
 def resolve_input_resolution(cfg: VQUDFConfig, cache_resolution: int, source: str = "the cache") -> VQUDFConfig:
@@ -75,50 +147,9 @@ def fill_from_tokens(cfg: GPTConfig, codebook_size: int, grid_size: int, source:
     return dataclasses.replace(cfg, model=model)
 
 
-def _model_of(ckpt: dict, config_cls, model_cls, path):
-    """(untrained model, config) from a checkpoint's stored config; a config that no longer validates
-    (edited file, older version) is a CheckpointError naming the file."""
-    from .checkpoint import CheckpointError
-
-    try:
-        cfg = load_config(config_cls, ckpt["config"])
-        return model_cls(cfg.model), cfg
-    except (ConfigError, ValueError) as exc:
-        raise CheckpointError(f"{path}: its config is not a valid {config_cls.__name__} ({exc})") from exc
-
-
-def load_vqudf(run_dir_or_ckpt, device="cpu"):
-    """A VQUDF run folder (its ``checkpoints/last.pt``) or a checkpoint path -> (model.eval(), cfg, sha256)."""
-    from .checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint, resolve_checkpoint
-
-    path = resolve_checkpoint(run_dir_or_ckpt)
-    ckpt = load_checkpoint(path, map_location="cpu", kind=VQUDF_CHECKPOINT_KIND)
-    model, cfg = _model_of(ckpt, VQUDFConfig, VQUDF, path)
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: model weights do not match its config ({exc})") from exc
-    return model.to(device).eval(), cfg, checkpoint_sha256(path)
-
-
-def load_gpt(run_dir, device="cpu"):
-    """Load a trained transformer: ``(model.eval(), GPTConfig, checkpoint_sha256)``.
-
-    ``run_dir``: a run folder written by ``train_transformer`` (its ``checkpoints/last.pt``) or a ``.pt`` file.
-    """
-    from .checkpoint import checkpoint_sha256, load_checkpoint
-
-    ckpt = load_checkpoint(run_dir, map_location="cpu", kind=GPT_CHECKPOINT_KIND)
-    model, cfg = _model_of(ckpt, GPTConfig, GPT, ckpt["path"])
-    model.load_state_dict({k.removeprefix("_orig_mod."): v for k, v in ckpt["model"].items()})
-    return model.to(device).eval(), cfg, checkpoint_sha256(ckpt["path"])
-
-
 def cache_input_resolution(cache_dir) -> int:
     """The voxel resolution R of a preprocessing cache (its first training entry; ``check_cache`` then
     verifies every entry agrees)."""
-    from .data.cache import CacheError, entry_path, load_entry, read_splits
-
     ids = read_splits(cache_dir).get("train") or []
     if not ids:
         raise CacheError(f"{cache_dir}: no training entries (empty or missing 'train' split)")
@@ -128,12 +159,8 @@ def cache_input_resolution(cache_dir) -> int:
 def resolve_for_cache(cfg: VQUDFConfig, cache_dir) -> VQUDFConfig:
     """``cfg`` with a null ``model.input_resolution`` taken from the cache folder ``cache_dir``; a stated
     value is left for ``train.vqudf_task.check_cache`` to compare with every entry (naming the file)."""
-    from pathlib import Path
-
     if cfg.model.input_resolution is not None:
         return cfg
     if not Path(cache_dir).is_dir():
-        from .data.cache import CacheError
-
         raise CacheError(f"{cache_dir}: cache folder not found")
     return resolve_input_resolution(cfg, cache_input_resolution(cache_dir), f"the cache {cache_dir}")

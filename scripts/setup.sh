@@ -35,10 +35,11 @@ fi
 if [ -n "$TORCH_SPEC" ]; then
   "$VENV/bin/python" -m pip install -q "$TORCH_SPEC"
 fi
-"$VENV/bin/python" -m pip install -q -e ".[dev]"
+# dask: the optional `--scheduler` extra, installed here so the test suite runs its cluster tests
+"$VENV/bin/python" -m pip install -q -e ".[dev,dask]"
 "$VENV/bin/python" - <<'PY'
 import bpy  # noqa: F401  (import bpy before pymeshlab: both ship libembree)
-import numpy, torch, trimesh, open3d, pymeshlab  # noqa: F401
+import numpy, torch, trimesh, open3d, pymeshlab, distributed  # noqa: F401
 print(f"[setup] ok: numpy {numpy.__version__}, torch {torch.__version__} (cuda={torch.cuda.is_available()}), "
       f"bpy {bpy.app.version_string}, open3d {open3d.__version__}, trimesh {trimesh.__version__}")
 PY

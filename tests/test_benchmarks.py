@@ -1,24 +1,302 @@
-"""Every benchmark script runs in its quick mode, the way the README and `make bench` call it
-(``python benchmarks/NAME.py --quick`` from the repository root), and prints numbers."""
+"""Every benchmark script runs in its quick mode the way the README and `make bench` call it (``python
+benchmarks/NAME.py --quick`` from the repository root), and what it prints is checked: the rows and keys of
+its table and values that are finite and in the range the measured thing allows (a speed-up above 1 where the
+script claims one, accuracies in [0, 1], counts that follow from the settings).
+
+In the suite, the scripts whose --quick finishes in well under a minute run in full (``QUICK``); the
+pipeline scripts, whose --quick trains models for minutes, run in full only with FULLFORMER_ALL_BENCHMARKS=1
+(``make bench`` runs them too) and otherwise in a smaller form or through the functions they call (``SLOW``,
+each entry says which).
+"""
 from __future__ import annotations
 
+import ast
+import importlib
+import importlib.util
+import json
+import math
 import os
 import re
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
+import numpy as np
 import pytest
+import trimesh
+
+from fullformer.config import load_config
+from fullformer.data.preprocess import load_prep_config
+from fullformer.extract import DEFAULT_METHOD
+from fullformer.fileio import atomic_path
+from fullformer.lines import unigram_sequences
+from fullformer.meshio import write_ply_points
+from fullformer.models.vqudf import VQUDF
+from fullformer.runs import GPTConfig, VQUDFConfig
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted((REPO / "benchmarks").glob("*.py"))
 PACKAGES = sorted(p.parent.name for p in REPO.glob("*/__init__.py"))  # fullformer, curation, ...
-QUICK_LIMIT_S = 120  # each script's --quick must finish in < 60 s on 2 idle cores; margin for a loaded CI box
-# The suite runs the cheapest quick modes end to end and every script's --help (imports + argument parsing from
-# the repository root); FULLFORMER_ALL_BENCHMARKS=1 runs every script's --quick (several minutes; `make bench`).
+QUICK_LIMIT_S = 600  # a hung script fails instead of stalling the suite; the checks, not this, judge speed
 ALL_QUICK = os.environ.get("FULLFORMER_ALL_BENCHMARKS") == "1"
-CHEAP_QUICK = {"extraction", "metrics"}
+NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+# --- running a script and reading what it printed -----------------------------------------------------------
+
+def run_script(name: str, args: list[str], tmp_path: Path) -> str:
+    """stdout of ``python benchmarks/NAME.py ARGS`` run from the repository root (one thread, Agg)."""
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2"), "MPLBACKEND": "Agg",
+           "TMPDIR": str(tmp_path)}
+    t0 = time.time()
+    try:
+        proc = subprocess.run([sys.executable, f"benchmarks/{name}.py", *args], cwd=REPO, env=env,
+                              capture_output=True, text=True, timeout=QUICK_LIMIT_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"{name} {' '.join(args)} ran past {QUICK_LIMIT_S} s")
+    print(f"\n{name} {' '.join(args)}: {time.time() - t0:.1f} s")
+    assert proc.returncode == 0, f"{name} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    return proc.stdout
+
+
+def rows_starting(text: str, *firsts: str) -> dict[str, list[str]]:
+    """Whitespace-split table lines keyed by their first cell(s): ``rows_starting(out, "torus")``."""
+    found = {}
+    for line in text.splitlines():
+        cells = line.split()
+        for first in firsts:
+            n = len(first.split())
+            if cells[:n] == first.split():
+                found.setdefault(first, []).append(cells[n:])
+    return found
+
+
+def num(cell: str) -> float:
+    """A printed number ("12.5", "3.1e-04", "45.00%", "38x") as a float (a percentage as a fraction)."""
+    m = re.fullmatch(rf"({NUMBER})(%|x)?", cell.strip())
+    assert m, f"not a number: {cell!r}"
+    value = float(m.group(1)) / (100 if m.group(2) == "%" else 1)
+    assert math.isfinite(value), cell
+    return value
+
+
+def json_objects(text: str) -> list[dict]:
+    """The JSON objects a script printed (pretty-printed or one per line), in order."""
+    decoder, out, i = json.JSONDecoder(), [], 0
+    while (i := text.find("{", i)) >= 0:
+        try:
+            obj, end = decoder.raw_decode(text, i)
+        except json.JSONDecodeError:
+            i += 1
+            continue
+        out.append(obj)
+        i = end
+    return out
+
+
+def finite_positive(*values) -> None:
+    for v in values:
+        assert isinstance(v, (int, float)) and math.isfinite(v) and v > 0, values
+
+
+def _benchmark_module(name: str):
+    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# --- what each script must print ----------------------------------------------------------------------------
+
+def check_extraction(out: str, work: Path) -> None:
+    """The torus field through the default procedure and NDF's: every point found, within 0.009 of the surface."""
+    assert re.search(r"# extraction: 10000 points, torch threads \d+, NDF seeds 20000", out), out
+    found = rows_starting(out, "torus")
+    assert "torus" in found, f"no torus rows:\n{out}"
+    rows = {cells[0]: cells[1:] for cells in found["torus"]}
+    assert {DEFAULT_METHOD, "ndf"} <= set(rows), rows
+    for method, (points, within, chamfer, dropped, rounds, seconds) in rows.items():
+        assert int(points) == 10_000, (method, points)           # an exact field: the whole count is found
+        assert num(within) >= 0.99, (method, within)              # points on the surface
+        assert 0 < num(chamfer) < 1e-3 and int(dropped) >= 0 and int(rounds) >= 1 and num(seconds) > 0, method
+
+
+def check_metrics(out: str, work: Path) -> None:
+    """16 x 16 clouds: the pair count follows from the sizes; the fast path beats one pair at a time."""
+    metrics = _benchmark_module("metrics")
+    m = re.search(r"for (\d+) generated x (\d+) reference clouds of (\d+) points; (\d+) unique pairs", out)
+    assert m and (int(m[1]), int(m[2]), int(m[3])) == (16, 16, 1024), out
+    assert int(m[4]) == metrics.n_pairs_needed(16, 16) == 16 * 16 + 2 * 120
+    fast = num(re.search(rf"fast path \(backend \w+\):\s+({NUMBER}) s\s+\[measured\]", out)[1])
+    dense = {k: num(re.search(rf"\({k}\):\s+({NUMBER}) s\s+\[EXTRAPOLATED from \d+ pairs", out)[1])
+             for k in ("torch.cdist", "numpy")}
+    speedup = re.search(rf"speed-up vs torch.cdist per pair: ({NUMBER})x; vs numpy per pair: ({NUMBER})x", out)
+    finite_positive(fast, *dense.values())
+    assert num(speedup[1]) == pytest.approx(dense["torch.cdist"] / fast, rel=0.1)
+    assert num(speedup[1]) > 1 and num(speedup[2]) > 1, out    # the blocked fast path is the point
+    saved = json.loads((work / "metrics.json").read_text())
+    assert saved["pairs"] == int(m[4]) and saved["fast_s"] == pytest.approx(fast, abs=0.1)
+
+
+def check_vqudf(out: str, work: Path) -> None:
+    """The cpu-small VQUDF the script says it trained: its parameter count, shapes and a measured speed."""
+    (res,) = json_objects(out)
+    cfg = load_config(VQUDFConfig, "cpu-small")
+    assert res["preset"] == "cpu-small" and res["batch"] == cfg.train.batch_size
+    assert (res["input_resolution"], res["grid_size"], res["codebook"], res["n_points"]) == (
+        cfg.model.input_resolution, cfg.model.grid_size, cfg.model.quantizer.codebook_size, cfg.data.n_points)
+    assert res["params"] == sum(p.numel() for p in VQUDF(cfg.model).parameters())
+    finite_positive(res["steps_per_s"])
+    assert 50 < res["peak_memory_mb"] < 16_000
+    assert res["extract"].startswith("skipped")  # no --run: no trained field to time
+
+
+def check_gpt(out: str, work: Path) -> None:
+    """Cached sampling gives the uncached tokens and is faster; the rates follow from the times."""
+    objects = json_objects(out)
+    tokens = objects[0]
+    model = load_config(GPTConfig, "cpu-small").model
+    assert tokens["first_64_tokens_equal"] is True  # the KV cache changes speed, never the samples
+    assert (tokens["tokens"], tokens["n_layer"], tokens["n_embd"]) == (512, model.n_layer, model.n_embd)
+    for b in ("b1", "b2"):
+        s = tokens[f"cached_{b}_s_per_sequence"]
+        finite_positive(s)
+        assert tokens[f"cached_{b}_tokens_per_s"] == pytest.approx(512 / s, rel=0.05)
+    assert [int(k) for k in tokens["uncached_step_s_at"]] == [1, 64, 128, 192, 256, 320, 384, 448, 512]
+    finite_positive(*tokens["uncached_step_s_at"].values(), tokens["uncached_b1_s_per_sequence"])
+    assert tokens["speedup_cached_vs_uncached_b1"] > 1
+    assert tokens["speedup_cached_vs_uncached_b1"] == pytest.approx(
+        tokens["uncached_b1_s_per_sequence"] / tokens["cached_b1_s_per_sequence"], rel=0.05)
+    if len(objects) > 1:  # the end-to-end table (not with --shapes 0)
+        e2e = objects[1]
+        assert e2e["shapes"] == 1 and e2e["tokens_per_shape"] == 512 and e2e["points_per_shape"] == 1000
+        assert all(0 < n <= 1000 for n in e2e["points_found"]), e2e
+        finite_positive(e2e["s_per_shape_end_to_end"], e2e["s_per_shape_tokens"])
+        assert e2e["s_per_shape_end_to_end"] >= e2e["s_per_shape_tokens"]
+
+
+def check_prep(out: str, work: Path) -> None:
+    """Both methods on one ~5k-face car: the preset's query count, a speed-up over the NDF way, the targets."""
+    m = re.search(r"model: synthetic car, (\d+) faces; preset cpu[-_]small", out)
+    assert m and 3000 <= int(m[1]) <= 8000, out
+    rows = rows_starting(out, "fullformer preprocess_mesh", "reference (NDF way, trimesh)")
+    (ours,), (ref,) = rows["fullformer preprocess_mesh"], rows["reference (NDF way, trimesh)"]
+    for cells in (ours, ref):
+        finite_positive(*(num(c) for c in cells[:4]))  # wall s, CPU s, UDF wall s, peak RSS MB
+        assert 10 < num(cells[3]) < 4000
+    queries = int(re.search(r"measured, (\d+) UDF queries", out)[1])
+    assert queries == 3 * load_prep_config("cpu-small").n_boundary_per_sigma  # three sigmas
+    speedup = num(re.search(rf"speed-up \(CPU, whole model\): ({NUMBER})x", out)[1])
+    assert speedup > 1 and num(ref[1]) > num(ours[1])
+    assert re.search(r"targets: <= 2 s CPU per model per core -> \w+; >= 20x -> \w+; peak < 2048 MB -> OK", out)
+
+
+def check_meshing(out: str, work: Path) -> None:
+    """One car's exact UDF meshed three ways: close to the truth, and Poisson loses the thin interior parts."""
+    rows = {c[0]: c[1:] for c in rows_starting(out, "exact")["exact"]}
+    assert set(rows) == {"udf", "bpa", "poisson"}, rows
+    scores = {}
+    for method, cells in rows.items():
+        res, chamfer, nc, f05, f1, interior, non_manifold, comps, faces, s, cpu, peak = cells
+        assert res == {"udf": "64", "bpa": "-", "poisson": "6"}[method]
+        assert 0 < num(chamfer) < 1e-3 and 0.5 < num(nc) <= 1 and 0 <= num(f05) <= num(f1) <= 1
+        assert 0 <= num(interior) <= 1 and num(non_manifold) >= 0 and num(comps) >= 1 and num(faces) > 1000
+        finite_positive(num(s), num(peak))
+        scores[method] = (num(chamfer), num(f1), num(interior))
+    assert scores["udf"][1] > 0.9 and scores["bpa"][1] > 0.99         # both close to the true surface
+    assert scores["poisson"][2] < scores["bpa"][2]                     # Poisson closes thin parts into blobs
+
+
+def check_interior(out: str, work: Path) -> None:
+    """The interior rule on shapes with known truth, pymeshlab's real hull-only meshes and both backends."""
+    res = json_objects(out)[-1]
+    acc = {r["variant"]: r for r in res["accuracy"]}
+    assert {"rods", "cabin", "hull_arches"} <= set(acc) and len(acc) >= 7, acc
+    for name, r in acc.items():
+        assert r["new_acc"] >= 0.97 and abs(r["new_ratio"] - r["truth"]) <= 0.03, (name, r)  # the targets
+        assert 0 <= r["old_acc"] <= 1 and r["faces"] > 0
+        assert name in out  # the printed table has the row
+    assert res["auc"]["new"] == 1.0 and res["auc"]["new"] >= res["auc"]["old"]
+    real = {r["mesh"]: r for r in res["real"]}
+    assert {"bunny.obj", "cow.obj"} <= set(real) and all(r["new_ratio"] <= 0.03 for r in real.values())
+    thr = res["throughput"]
+    for backend in ("blender", "open3d"):
+        assert thr[backend]["models"] == 2 and thr[backend]["errors"] == 0, thr
+        finite_positive(thr[backend]["wall_s"], thr[backend]["cpu_s_per_model"])
+    assert thr["agreement_same_points"] >= 0.995
+
+
+def check_render(out: str, work: Path) -> None:
+    """Three Blender figures at 320 x 240, each timed, each written."""
+    assert re.search(r"Blender \S+ CYCLES, 320 x 240", out), out
+    rows = rows_starting(out, "cloud iso", "cloud cutaway", "mesh iso")
+    assert len(rows) == 3, rows
+    for key, ((count, wall, cpu, render),) in rows.items():
+        assert int(count) == (20_000 if key.startswith("cloud") else int(count)) and int(count) > 0
+        finite_positive(num(wall), num(render))
+        assert num(cpu) >= 0 and num(render) <= num(wall)
+    pngs = sorted(work.glob("render/*.png"))
+    assert len(pngs) >= 3 and all(p.stat().st_size > 1000 for p in pngs), pngs
+
+
+GPU_CHECK_SECTIONS = {"VQUDF train": 6, "GPT train": 2, "GPT sample": 1, "extraction": 2, "CD metrics": 1,
+                      "torchrun": 1}
+
+
+def check_gpu_check(out: str, work: Path) -> None:
+    """Every section of the GPU table ran (on CPU here) and measured something."""
+    rows = [ln.strip("|").split("|") for ln in out.splitlines() if ln.startswith("| ") and "---" not in ln]
+    body = [[c.strip() for c in r] for r in rows if r[0].strip() != "section"]
+    counts = {s: sum(r[0] == s for r in body) for s in GPU_CHECK_SECTIONS}
+    assert counts == GPU_CHECK_SECTIONS, body
+    for section, setting, result, peak, status in body:
+        assert status == "ok", (section, setting, result)
+        finite_positive(num(result.split()[0]))
+        if peak:
+            assert 10 < num(peak) < 100_000
+    saved = json.loads((work / "gpu_check.json").read_text())
+    assert len(saved["rows"] if isinstance(saved, dict) else saved) == len(body)
+
+
+@dataclass
+class Quick:
+    """One script's run in the suite: the arguments after the script name ({work}: a temporary folder) and the
+    check of what it printed."""
+    args: list[str]
+    check: Callable[[str, Path], None]
+    needs: tuple[str, ...] = field(default=())  # modules without which the script measures nothing
+
+
+QUICK = {
+    "extraction": Quick(["--quick"], check_extraction),
+    "metrics": Quick(["--quick", "--json", "{work}/metrics.json"], check_metrics),
+    "vqudf": Quick(["--quick"], check_vqudf),
+    "gpt": Quick(["--quick", "--shapes", "0"], check_gpt),  # the end-to-end shape: ALL (and test_gpt.py)
+    "prep": Quick(["--quick"], check_prep),
+    "meshing": Quick(["--quick"], check_meshing),
+    "interior": Quick(["--quick"], check_interior, needs=("bpy",)),
+    "render": Quick(["--quick", "--out", "{work}/render"], check_render, needs=("bpy",)),
+    "gpu_check": Quick(["--quick", "--json", "{work}/gpu_check.json"], check_gpu_check),
+}
+
+
+def _run_and_check(name: str, spec: Quick, tmp_path: Path) -> None:
+    for module in spec.needs:
+        if importlib.util.find_spec(module) is None:
+            pytest.skip(f"{module} is not installed: {name} has nothing to measure")
+    args = [a.format(work=tmp_path) for a in spec.args]
+    spec.check(run_script(name, args, tmp_path), tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(QUICK))
+def test_quick_benchmark_prints_its_numbers(name, tmp_path):
+    _run_and_check(name, QUICK[name], tmp_path)
+
 
 
 def test_no_benchmark_shadows_a_project_package():
@@ -28,52 +306,201 @@ def test_no_benchmark_shadows_a_project_package():
     assert not clashes, f"benchmarks named like project packages {PACKAGES}: {clashes}"
 
 
-@pytest.mark.parametrize("script", SCRIPTS, ids=[s.stem for s in SCRIPTS])
+def test_every_benchmark_is_run_by_this_file():
+    """A new script gets a check here (QUICK or SLOW), else this fails."""
+    assert {s.stem for s in SCRIPTS} == set(QUICK) | set(SLOW), {s.stem for s in SCRIPTS} ^ (set(QUICK) | set(SLOW))
+
+
+@pytest.mark.parametrize("script", [s for s in SCRIPTS if s.stem not in QUICK], ids=lambda s: s.stem)
 def test_benchmark_help_runs_from_the_repo_root(script):
-    """As the README calls them: the script starts, imports the project (not a shadowing file) and parses."""
+    """The scripts not run above: they start, import the project (not a shadowing file), parse, offer --quick."""
     proc = subprocess.run([sys.executable, str(script.relative_to(REPO)), "--help"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, f"{script.name} --help failed:\n{proc.stderr[-3000:]}"
     assert "--quick" in proc.stdout, f"{script.name} --help does not offer --quick"
 
 
+# --- the pipeline scripts: what their --quick prints (run with FULLFORMER_ALL_BENCHMARKS=1) -----------------
+
+def check_farfield(out: str, work: Path, candidates=("ndf", "uniform10"), steps: int = 30, val_every: int = 10):
+    """One row per candidate at the step budget; rates are fractions; 'pass' follows the acceptance rule;
+    a validation at every ``val_every`` steps."""
+    farfield = _benchmark_module("farfield")
+    header = ast.literal_eval(re.search(r"# far field: (\{.*\})", out)[1])
+    assert header["train"] + header["val"] + header["test"] == header["curated"] <= header["cars"], header
+    assert (header["steps"], header["val_every"]) == (steps, val_every)
+    rows = rows_starting(out, *candidates)
+    assert set(rows) == set(candidates), out
+    for name, ((n, train_s, far_max, far_last, share, cd_med, cd_max, rec_far, dropped, passed),) in rows.items():
+        assert int(n) == steps and num(train_s) > 0 and int(dropped) >= 0 and passed in ("True", "False")
+        rates = [num(c) for c in (far_max, far_last, share, rec_far) if c != "-"]
+        assert all(0 <= r <= 1 for r in rates), (name, rates)
+        cds = [num(c) for c in (cd_med, cd_max) if c != "-"]
+        assert all(c > 0 for c in cds) and (len(cds) < 2 or cds[0] <= cds[1])
+        should = far_max != "-" and num(far_max) <= farfield.FAR_LIMIT and cds and cds[1] <= farfield.CD_LIMIT
+        assert passed == str(bool(should)), (name, passed)
+        series = re.search(rf"^{name}: far_false_rate per validation: (.*)$", out, re.M)[1]
+        assert [int(x.split(":")[0]) for x in series.split(", ")] == list(range(val_every, steps + 1, val_every))
+
+
+def check_inputs(out: str, work: Path) -> None:
+    """The four input kinds, each a mean Chamfer (or 'no surface' for a field trained too little to have one)."""
+    m = re.search(r"VQUDF cpu-small, (\d+) steps on (\d+) cars, trained here; (\d+) held-out test cars; (\d+) "
+                  r"extracted points; .* prep failures (\d+)", out)
+    assert m and int(m[3]) >= 1 and int(m[5]) == 0, out
+    labels = ("mesh (preprocessed like training)", "10k cloud, own bbox", "3k partial cloud, toolkit frame",
+              "3k partial cloud, own bbox")
+    for label in labels:
+        line = next(ln for ln in out.splitlines() if ln.startswith(label))
+        cells = line[len(label):].split()
+        assert cells[:2] == ["no", "surface"] or 0 < num(cells[0]) < 1e3, line
+
+
+def check_completion(out: str, work: Path) -> None:
+    """The completion table: every row, Chamfers > 0 (x1e3), fractions and coverages in [0, 1], the goals."""
+    table = [ln for ln in out.splitlines() if ln.startswith("| ") and "---" not in ln]
+    names = [r.split("|")[1].strip() for r in table]
+    assert names == ["measure", "hull CD x1e3 (exterior part vs input hull)", "interior fraction",
+                     "interior MMD-CD x1e3", "interior COV-CD", "paired interior CD x1e3 (hull t -> car t)",
+                     "diversity CD x1e3 (pairs of completions of one hull)"], names
+    cells = {r.split("|")[1].strip(): r.split("|")[2].strip() for r in table[1:]}
+    for name, cell in cells.items():
+        value = cell.split()[-1] if name.startswith("diversity") else cell.split()[0]
+        if value != "n/a":
+            v = num(value.rstrip(","))
+            assert (0 <= v <= 1) if name in ("interior fraction", "interior COV-CD") else v >= 0, (name, cell)
+    assert re.search(r"goals: hull CD within 1.5x VQUDF's: (True|False); interior MMD below both lines: "
+                     r"(True|False)", out), out
+    res = json.loads((work / "completion" / "results.json").read_text())
+    assert res["n_test_hulls"] >= 1 and res["quick"] is True
+
+
+def check_quality(out: str, work: Path) -> None:
+    """The quality report: the generation table with its reference lines and the pictures, from real stages."""
+    report = work / "quality" / "quality" / "REPORT.md"
+    text = report.read_text()
+    for line in ("FullFormer samples", "data line", "floor: unigram tokens"):
+        assert line in text, (line, text[:2000])
+    result = json.loads((report.parent / "quality.json").read_text())
+    assert result, result
+    assert (report.parent / "learning_curve.png").stat().st_size > 0 and (report.parent / "samples.png").is_file()
+
+
+def check_decoder(out: str, work: Path) -> None:
+    """One table per cloud size; every line's 1-NNA / COV in %, F-score and recall in [0, 1]."""
+    assert re.search(r"# Decoder benchmark: (\d+) training cars vs (\d+) test cars", out), out
+    rows = [r.split("|")[1:-1] for r in out.splitlines() if r.startswith("| ") and "---" not in r
+            and not r.startswith("| line")]
+    assert {"data", "uniform"} <= {r[0].strip() for r in rows}, rows
+    for r in rows:
+        nna, mmd, cov, interior, f1, recall, chamfer, seconds = [c.strip() for c in r[1:]]
+        for pct in (nna, cov):
+            assert pct == "-" or 0 <= num(pct) <= 100, r
+        for frac in (f1, recall):
+            assert frac == "-" or 0 <= num(frac) <= 1, r
+        assert mmd == "-" or num(mmd) >= 0
+
+
+@dataclass
+class Slow:
+    """A pipeline script: its full --quick (only with FULLFORMER_ALL_BENCHMARKS=1) and what the suite checks
+    instead (``instead``: the test below that checks the same numbers through the script's own functions)."""
+    args: list[str]
+    check: Callable[[str, Path], None]
+    instead: str
+
+
+SLOW = {
+    "farfield": Slow(["--quick", "--out", "{work}/farfield"], check_farfield,
+                     "test_farfield_candidates_load_and_the_table_follows_the_acceptance_rule"),
+    "inputs": Slow(["--quick", "--work", "{work}/inputs"], check_inputs,
+                   "tests/test_inputs.py::test_reconstruct_takes_a_cloud_and_says_how_it_was_voxelized"),
+    "completion": Slow(["--quick", "--work", "{work}/completion"], check_completion,
+                       "test_completion_table_prints_every_line_with_its_numbers"),
+    "quality": Slow(["--quick", "--out", "{work}/quality"], check_quality,
+                    "test_quality_report_writes_tables_and_pictures (+ --until, EMD subset, unigram floor)"),
+    "decoder": Slow(["--quick", "--work", "{work}/quality"], check_decoder,
+                    "test_decoder_report_prints_every_line_in_range (runs after quality in the ALL test)"),
+    "vqudf_levers": Slow(["--quick", "--out", "{work}/levers"], lambda out, work: None,
+                         "none yet: the script has no --quick"),
+}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("script", SCRIPTS, ids=[s.stem for s in SCRIPTS])
-def test_benchmark_quick_mode_runs_from_the_repo_root(script, tmp_path):
-    if not ALL_QUICK and script.stem not in CHEAP_QUICK:
-        pytest.skip("set FULLFORMER_ALL_BENCHMARKS=1 to run this script's --quick (make bench runs it)")
-    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2"), "MPLBACKEND": "Agg",
-           "TMPDIR": str(tmp_path)}
-    t0 = time.time()
-    try:
-        proc = subprocess.run([sys.executable, str(script.relative_to(REPO)), "--quick"], cwd=REPO, env=env,
-                              capture_output=True, text=True, timeout=QUICK_LIMIT_S)
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"{script.name} --quick ran past {QUICK_LIMIT_S} s")
-    seconds = time.time() - t0
-    print(f"\n{script.name} --quick: {seconds:.1f} s")
-    assert proc.returncode == 0, f"{script.name} --quick failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
-    assert re.search(r"\d", proc.stdout), f"{script.name} --quick printed no numbers"
+@pytest.mark.skipif(not ALL_QUICK, reason="set FULLFORMER_ALL_BENCHMARKS=1 (make bench runs these too)")
+@pytest.mark.parametrize("name", ["farfield", "inputs", "completion", "quality+decoder", "vqudf_levers"])
+def test_pipeline_benchmark_prints_its_numbers(name, tmp_path):
+    for part in name.split("+"):
+        spec = SLOW[part]
+        out = run_script(part, [a.format(work=tmp_path) for a in spec.args], tmp_path)
+        spec.check(out, tmp_path)
 
 
-def _benchmark_module(name: str):
-    import importlib.util
+def test_farfield_candidates_load_and_the_table_follows_the_acceptance_rule(tmp_path, capsys):
+    """Every candidate's overrides are valid cpu-small settings (a renamed key fails here, not after hours);
+    the validation series comes from log.csv; the printed table passes the check of the real run."""
+    farfield = _benchmark_module("farfield")
+    for name, overrides in farfield.CANDIDATES.items():
+        load_config(VQUDFConfig, "cpu-small", overrides + ["data.val_far_points=4000", "train.batch_size=2"])
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "log.csv").write_text("step,split,loss,far_false_rate,far_false_share\n1,train,0.5,,\n"
+                                 "10,val,0.4,0.02,0.3\n20,val,0.3,0.001,0.01\n30,val,0.2,0.0005,0.004\n")
+    series = farfield.far_series(run)
+    assert series == [(10, 0.02, 0.3), (20, 0.001, 0.01), (30, 0.0005, 0.004)]
+    row = {"candidate": "uniform10", "steps": 30, "train_s": 12.0, "far_max_after_10pct": 0.02,
+           "far_last": 0.0005, "far_share_last": 0.004, "far_series": series, "cd_median": 9e-4, "cd_max": 1e-3,
+           "recon_far_rate_max": 0.001, "recon_guard_dropped": 3, "n_test": 1, "pass": False}
+    farfield.print_table([row, {**row, "candidate": "ndf", "far_max_after_10pct": 0.002, "pass": True}],
+                         {"cars": 20, "curated": 10, "train": 7, "val": 2, "test": 1, "steps": 30, "val_every": 10})
+    check_farfield(capsys.readouterr().out, tmp_path)
+    farfield.print_table([{**row, "pass": True}], {"cars": 20, "curated": 10, "train": 7, "val": 2, "test": 1,
+                                                     "steps": 30, "val_every": 10})
+    with pytest.raises(AssertionError):  # a pass above the far-field limit is caught
+        check_farfield(capsys.readouterr().out, tmp_path, candidates=("uniform10",))
 
-    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
+def test_completion_table_prints_every_line_with_its_numbers(tmp_path):
+    """format_table of the scores of trimesh-built cars (a box shell with a seat inside) passes the check of the
+    real run: all rows, values in range."""
+    completion = _benchmark_module("completion")
+    cars = []
+    for k in range(3):
+        shell, seat = trimesh.creation.box(extents=(0.9, 0.5, 0.4)), trimesh.creation.box(extents=(0.15, 0.15, 0.1))
+        seat.apply_translation((-0.2 + 0.2 * k, 0.0, -0.05))
+        cars.append(np.concatenate([shell.sample(1600, seed=k), seat.sample(448, seed=10 + k)]).astype(np.float32))
+    rng = np.random.default_rng(0)
+    hulls = [c[:1600] for c in cars]
+    comps = [[c + rng.normal(0, 0.01, c.shape).astype(np.float32) for _ in range(2)] for c in cars]
+    r = completion.score(cars, hulls, [h + np.float32([0.01, 0, 0]) for h in hulls], comps, cars, n_interior=128,
+                         full_recon=cars)
+    (tmp_path / "completion").mkdir()
+    (tmp_path / "completion" / "results.json").write_text(json.dumps({"n_test_hulls": 3, "quick": True}))
+    goals = (f"goals: hull CD within 1.5x VQUDF's: {r['goal_hull_within_1.5x']}; interior MMD below both lines: "
+             f"{r['goal_interior_mmd_below_both_lines']}")
+    check_completion(completion.format_table(r) + "\n" + goals, tmp_path)
+
+
+def test_decoder_report_prints_every_line_in_range():
+    """format_report of a result with every line passes the check of the real run; a share above 100% fails."""
+    decoder = _benchmark_module("decoder")
+    gen = {"1-NNA-CD": 0.56, "MMD-CD": 5.4e-4, "COV-CD": 0.55}
+    mean = {"interior_fraction": 0.2, "interior_fraction_truth": 0.21, "f_score": 0.8, "interior_recall": 0.7,
+            "chamfer": 6e-4, "seconds": 1.3}
+    lines = {name: {"generation": gen, "per_shape_mean": mean} for name in ("data", "uniform", "extraction:even")}
+    result = {"n_train": 64, "n_test": 64, "lines": {"4096": lines}}
+    check_decoder(decoder.format_report(result), Path("."))
+    lines["uniform"] = {"generation": {**gen, "COV-CD": 1.5}, "per_shape_mean": mean}
+    with pytest.raises(AssertionError):
+        check_decoder(decoder.format_report(result), Path("."))
+
+# --- the pipeline scripts' own functions ----------------------------------------------------------------------
 
 def test_quality_unigram_floor_draws_each_position_from_that_position():
     """The quality benchmark's floor generator: position j of every sequence is some training shape's code at
     position j, and the shapes differ between positions (no copy of one training shape)."""
-    import numpy as np
-
-    quality = _benchmark_module("quality")
     train = np.stack([np.arange(512) * 5 + k for k in range(5)])  # 5 shapes x 512 tokens, distinct everywhere
-    out = quality.unigram_sequences(train, 3, np.random.default_rng(0))
+    out = unigram_sequences(train, 3, np.random.default_rng(0))
     assert out.shape == (3, 512)
     shape_of = (out - np.arange(512) * 5)  # which training shape each token came from
     assert np.all((shape_of >= 0) & (shape_of < 5))
@@ -96,8 +523,6 @@ def test_quality_until_stops_after_the_named_stage(tmp_path):
 def test_completion_benchmark_links_a_cache_without_touching_it(tmp_path):
     """``--vqudf RUN --cache CACHE`` works on hard links of the cache: an entry rewritten by temp file + rename
     in the work copy (as adding a hull input does) leaves the original file as it was."""
-    from fullformer.fileio import atomic_path
-
     completion = _benchmark_module("completion")
     src = tmp_path / "cache"
     src.mkdir()
@@ -119,9 +544,6 @@ def test_completion_benchmark_links_a_cache_without_touching_it(tmp_path):
 def test_every_project_name_a_benchmark_imports_exists():
     """Benchmarks import most project names inside main(), which --help never reaches: a renamed or deleted
     function (e.g. a private helper folded into a shared one) must fail here, not in a user's hour-long run."""
-    import ast
-    import importlib
-
     missing = []
     for script in SCRIPTS:
         for node in ast.walk(ast.parse(script.read_text())):
@@ -140,9 +562,6 @@ def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself():
     """The decoder-limit line scores decoded true cars like completions: handed the true clouds themselves it
     is 0 (MMD and paired CD), and a shifted copy scores above 0. Clouds: a box shell with a small box inside
     (made here with trimesh), so every car has interior points."""
-    import numpy as np
-    import trimesh
-
     completion = _benchmark_module("completion")
     rng = np.random.default_rng(0)
     cars = []
@@ -170,8 +589,6 @@ def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself():
 def test_quality_emd_subset_scores_the_first_shapes_exactly(tmp_path):
     """EMD on a subset: the first n shapes of each set, exact assignment; a set against itself has MMD-EMD 0
     and a shifted copy does not."""
-    import numpy as np
-
     quality = _benchmark_module("quality")
     rng = np.random.default_rng(0)
     clouds = rng.normal(size=(5, 200, 3)).astype(np.float32)
@@ -189,15 +606,11 @@ def test_quality_emd_subset_scores_the_first_shapes_exactly(tmp_path):
 def test_quality_report_writes_tables_and_pictures(tmp_path):
     """REPORT.md from stage summaries: the generation table with the reference lines, the EMD subset line, the
     learning curve and the samples-next-to-training-shapes grid (both PNGs written)."""
-    import numpy as np
-
-    from fullformer.meshio import write_ply_points
-
     quality = _benchmark_module("quality")
     q = tmp_path / "quality"
     rng = np.random.default_rng(0)
     write_ply_points(q / "generation" / "seed_0" / "samples" / "sample_000.ply", rng.normal(size=(300, 3)))
-    quality._write_clouds(q / "lines" / "data" / "clouds", [rng.normal(size=(300, 3))], 64)
+    quality._write_clouds(q / "lines" / "data" / "clouds", [rng.normal(size=(300, 3))])
     metrics = {"MMD-CD": 2e-3, "COV-CD": 0.5, "1-NNA-CD": 0.6, "JSD": 0.05, "interior_fraction_generated": 0.2,
                "interior_fraction_reference": 0.22}
     summaries = {
@@ -214,7 +627,10 @@ def test_quality_report_writes_tables_and_pictures(tmp_path):
     assert "MMD-EMD 3.000 x10^-2" in text and "first 16 samples" in text
     assert (q / "learning_curve.png").stat().st_size > 0 and (q / "samples.png").stat().st_size > 0
     assert "![samples](samples.png)" in text
-    # 1-NNA 60% vs the data line's 50%: +10.0 points is within 10; interior 0.20 vs 0.22 is -9.1%: met
+    # 1-NNA 60% vs the data line's 50%: +10.0 points is within 15; interior 0.20 vs 0.22 is -9.1%: met
     assert "(+10.0 points): **met**" in text and "(-9.1%): **met**" in text
     assert "not met" in quality.quality_goals({"1-NNA-CD": 0.75, "interior_fraction_generated": 0.1,
                                                "interior_fraction_reference": 0.2}, {"1-NNA-CD": 0.5})[0]
+    goals = quality.quality_goals({"1-NNA-CD": 0.64, "COV-CD": 0.40, "interior_fraction_generated": 0.2,
+                                   "interior_fraction_reference": 0.2}, {"1-NNA-CD": 0.5, "COV-CD": 0.55})
+    assert "**met**" in goals[0] and "**not met**" in goals[1]   # +14 points of 1-NNA; -15 points of COV

@@ -242,6 +242,21 @@ def test_train_and_complete_cli_end_to_end(pairs, tmp_path):
         assert rec["mesh_faces"] > 0 and Path(f"{stem}.mesh.ply").is_file() and Path(f"{stem}.mesh.png").is_file()
         assert rec["n_points"] == len(pts) and rec["n_points_scored"] == 2048 and rec["dropped_outside_hull_box"] >= 0
     assert summary["previews"]["n"] >= 2 and summary["settings"]["mesh"]["method"] == "bpa"
+    # resume: a re-run keeps finished completions; one whose record is missing (killed while writing it) is
+    # redone to the same cloud; other settings are refused
+    args = ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull", str(hull_mesh), "--n",
+            "2", "--out", str(out), "--points", "500", "--seed", "5", "--max-rounds", "3", "--device", "cpu",
+            "--mesh", "bpa", "--preview-engine", "none"]
+    first = np.load(out / "completion_001.npz")["points"]
+    kept = (out / "completion_000.npz").stat().st_mtime_ns
+    (out / "completion_001.json").unlink()
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    assert (out / "completion_000.npz").stat().st_mtime_ns == kept
+    assert np.array_equal(np.load(out / "completion_001.npz")["points"], first)
+    assert len(json.loads((out / "completion.json").read_text())["completions"]) == 2
+    res = CliRunner().invoke(main, [a if a != "5" else "6" for a in args])
+    assert res.exit_code != 0 and "other settings" in res.output
     # a cache entry works as the hull too (its stored hull input)
     res = CliRunner().invoke(main, ["complete", "--vqudf", str(root / "vqudf"), "--completion", str(run), "--hull",
                                     str(root / "cache" / f"{pairs['ids'][5]}.npz"), "--n", "1", "--out",

@@ -1,4 +1,4 @@
-"""The far field (issue 19): uniform queries with exact UDF in the cache, the false-surface metric, the
+"""The far field: uniform queries with exact UDF in the cache, the false-surface metric, the
 extraction guard, and NDF's exact extraction. Shapes with known truth are built here with trimesh; one real
 mesh (pymeshlab's bunny) checks the cache against trimesh's own closest-point search."""
 from __future__ import annotations
@@ -116,14 +116,16 @@ def _near_sphere(points, tol=0.009):
 
 
 def test_guard_drops_a_flat_false_plateau_and_keeps_the_sphere():
-    def plateau(x):  # a smooth low valley in a corner: small positive distances, gentle slope (issue 19)
+    def plateau(x):  # a smooth low valley in a corner: small positive distances, gentle slope (a false far field)
         valley = 0.004 + 0.1 * (0.35 - x).clamp(min=0).norm(dim=-1)
         return torch.minimum(_sphere_udf(x), valley)
 
-    unguarded = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, guard=None)
+    # the resample procedure keeps what reaches f < 0.009 (the even one seeds only within 0.003 of the
+    # field's surface level, below the valley's 0.004, so it never meets this plateau)
+    unguarded = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, guard=None, method="resample")
     assert (~_near_sphere(unguarded)).sum() > 0          # without the guard the false surface is kept
     stats = {}
-    pts = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, stats=stats,
+    pts = dense_point_cloud(plateau, n_points=4000, batch_size=8192, seed=0, stats=stats, method="resample",
                             guard=ExtractionGuard(min_slope=0.3))  # the opt-in slope check
     assert pts.shape == (4000, 3) and _near_sphere(pts).all()
     assert stats["dropped"]["flat"] > 0 and stats["dropped"]["outside_occupancy"] == 0
@@ -139,7 +141,7 @@ def test_occupancy_guard_drops_a_false_sheet_far_from_the_input():
     d = rng.normal(size=(3000, 3))
     occupancy = voxelize_points(0.3 * d / np.linalg.norm(d, axis=1, keepdims=True), 32)
     unguarded = dense_point_cloud(sheet, n_points=4000, batch_size=8192, seed=0)
-    assert (np.abs(unguarded[:, 2] + 0.42) < 0.009).sum() > 100   # the slope check alone cannot tell
+    assert (np.abs(unguarded[:, 2] + 0.42) < 0.009).sum() > 100   # a perfect UDF there: nothing else can tell
     stats = {}
     pts = dense_point_cloud(sheet, n_points=4000, batch_size=8192, seed=0, stats=stats,
                             guard=ExtractionGuard(occupancy=occupancy))

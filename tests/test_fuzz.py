@@ -1,4 +1,4 @@
-"""Fuzz corpus (issue 17): >= 150 generated bad or odd files in a ShapeNet-style folder, through the interior
+"""Fuzz corpus: >= 150 generated bad or odd files in a ShapeNet-style folder, through the interior
 filter (both backends) and ``sample-udf``. 0 crashes, 0 hangs, one row per model naming the path and the
 reason, the same verdict (and message) from every stage as from the one loader, every valid file accepted."""
 from __future__ import annotations

@@ -13,7 +13,7 @@ from fullformer.data.tokens import (TokenError, TokenSet, cell_position, grid_to
 from fullformer.frame import cell_centers, inside_frame
 from fullformer.generate import SamplingSettings, filter_logits, generate
 from fullformer.models.gpt import GPT, GPTModelConfig, make_inputs, sequence_loss
-from fullformer.runs import load_gpt
+from fullformer.runs import load_run
 
 QUIET = ["train.progress=false", "train.device=cpu"]
 
@@ -144,7 +144,8 @@ def test_tiny_gpt_learns_markov_chain(markov_tokens, tmp_path):
     train, val = load_token_set(split_path(markov_tokens, "train")), load_token_set(split_path(markov_tokens, "val"))
     freq = np.bincount(train.sequences.ravel(), minlength=V) / train.sequences.size
     unigram_nll = float(-np.log(freq[val.sequences]).mean())  # ~1.9 nats
-    model, cfg, sha = load_gpt(tmp_path / "run")
+    run = load_run(tmp_path / "run", "gpt")
+    model, cfg, sha = run.model, run.config, run.sha256
     assert len(sha) == 64 and cfg.model.codebook_size == V
     with torch.no_grad():
         nll = float(sequence_loss(model, torch.as_tensor(val.sequences)))
@@ -207,7 +208,7 @@ def test_vocabulary_comes_from_the_token_set_and_a_stated_mismatch_is_caught_bef
     # the preset states none of the three: they come from the token set (V = 8, K = 3) into the run's records
     train_transformer("cpu-small", markov_tokens, tmp_path / "ok", max_steps=1, overrides=QUIET + [
         "model.n_layer=1", "model.n_embd=32", "model.n_head=2", "train.batch_size=2", "train.val_every=0"])
-    _, cfg, _ = load_gpt(tmp_path / "ok")
+    cfg = load_run(tmp_path / "ok", "gpt").config
     assert (cfg.model.codebook_size, cfg.model.grid_size, cfg.model.block_size) == (V, K, K ** 3 + 2)
     saved = yaml.safe_load((tmp_path / "ok" / "config.yaml").read_text())["model"]
     assert (saved["codebook_size"], saved["grid_size"], saved["block_size"]) == (V, K, K ** 3 + 2)
@@ -324,19 +325,82 @@ def test_fullformer_sample_writes_valid_clouds(pipeline, tmp_path):
     assert res.exit_code != 0 and "other settings" in res.output
 
 
+def test_sample_killed_mid_run_resumes_to_the_uninterrupted_outputs(pipeline, tmp_path):
+    """kill -9 of `fullformer sample` after its first shape: the re-run (also with a larger --n) redoes only
+    what is missing and ends with the same clouds as a run that was never interrupted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    def cmd(out, n):
+        return [sys.executable, "-m", "fullformer.cli", "sample", "--vqudf", str(pipeline / "vqudf"), "--transformer",
+                str(pipeline / "gpt"), "--n", str(n), "--out", str(out), "--points", "1500", "--preview-engine",
+                "none", "--batch-size", "1", "--device", "cpu"]
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run(cmd(whole, 3), check=True, env=env, capture_output=True, timeout=600)
+    proc = subprocess.Popen(cmd(killed, 2), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while not (killed / "sample_000.json").exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (killed / "sample_000.json").exists()
+    res = subprocess.run(cmd(killed, 3), env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rec = json.loads((killed / "samples.json").read_text())
+    assert rec["complete"] and [s["index"] for s in rec["samples"]] == [0, 1, 2]
+    for i in range(3):
+        with np.load(whole / f"sample_{i:03d}.npz") as a, np.load(killed / f"sample_{i:03d}.npz") as b:
+            assert np.array_equal(a["points"], b["points"]) and np.array_equal(a["tokens"], b["tokens"])
+
+
+def test_release_weights_load_by_name_and_sample_like_the_runs(pipeline, tmp_path, monkeypatch):
+    """A release (model-only files + release.json) is a few times smaller than the run's checkpoint, loads by
+    name, and samples exactly what the run folders sample."""
+    from click.testing import CliRunner
+
+    import fullformer.weights as weights
+    from fullformer.checkpoint import CheckpointError
+    from fullformer.cli import main
+    from fullformer.runs import load_run
+
+    folder = weights.make_release("tiny", {"vqudf": pipeline / "vqudf", "gpt": pipeline / "gpt"},
+                                  notes="test weights", root=tmp_path / "weights")
+    rec = json.loads((folder / "release.json").read_text())
+    assert set(rec["files"]) == {"vqudf", "gpt"} and rec["files"]["vqudf"]["step"] == 60
+    assert (folder / "vqudf.pt").stat().st_size < 0.6 * (pipeline / "vqudf" / "checkpoints" / "last.pt").stat().st_size
+    monkeypatch.setattr(weights, "WEIGHTS_DIR", tmp_path / "weights")
+    run = load_run("tiny", "vqudf")
+    assert run.path == folder / "vqudf.pt" and run.sha256 == rec["files"]["vqudf"]["sha256"]
+    with pytest.raises(CheckpointError, match="no completion weights"):
+        load_run("tiny", "completion")
+    outs = {}
+    for name, vq, gpt in (("by_name", "tiny", "tiny"), ("by_run", str(pipeline / "vqudf"), str(pipeline / "gpt"))):
+        outs[name] = tmp_path / name
+        res = CliRunner().invoke(main, ["sample", "--vqudf", vq, "--transformer", gpt, "--n", "1", "--out",
+                                        str(outs[name]), "--points", "1000", "--preview-engine", "none",
+                                        "--device", "cpu"])
+        assert res.exit_code == 0, res.output
+    with np.load(outs["by_name"] / "sample_000.npz") as a, np.load(outs["by_run"] / "sample_000.npz") as b:
+        assert np.array_equal(a["points"], b["points"]) and np.array_equal(a["tokens"], b["tokens"])
+
+
 def test_stale_tokens_and_mismatched_checkpoints_are_clear_errors(pipeline, tmp_path):
     import shutil
 
-    from fullformer.runs import load_vqudf
     from fullformer.sample import SampleError, check_compatible, sample_shapes
     from fullformer.train.transformer_task import train_transformer
     from fullformer.train.vqudf_task import train_vqudf
 
-    vqudf, _, sha = load_vqudf(pipeline / "vqudf")
-    _, gpt_cfg, _ = load_gpt(pipeline / "gpt")
-    gpt_cfg.model.codebook_size = 128
+    vq_run, gpt_run = load_run(pipeline / "vqudf", "vqudf"), load_run(pipeline / "gpt", "gpt")
+    check_compatible(vq_run, gpt_run)  # the pair the fixture trained
+    gpt_run.config.model.codebook_size = 128
     with pytest.raises(SampleError, match="vocabulary mismatch"):
-        check_compatible(vqudf, gpt_cfg, {}, sha, "gpt.pt", "vqudf.pt")
+        check_compatible(vq_run, gpt_run)
     # the VQUDF moves on (2 more steps): its old tokens and the transformer trained on them are stale
     shutil.copytree(pipeline / "vqudf", tmp_path / "vqudf")
     shutil.copytree(pipeline / "tokens", tmp_path / "tokens")

@@ -1,7 +1,7 @@
 """THE interior definition (fullformer/geometry/interior.py), its Blender twin and both scoring backends.
 
 Truth comes from construction: every test shape is built here with trimesh from parts whose role
-(interior / exterior) is known, and a sample's truth is its face's part. Targets (issue 11): per-point
+(interior / exterior) is known, and a sample's truth is its face's part. Targets: per-point
 accuracy >= 0.97, |interior_ratio - truth| <= 0.03, hull-only shapes <= 0.03, twin agreement >= 99.5%.
 """
 from __future__ import annotations
@@ -84,7 +84,7 @@ def test_variants_construction_is_what_it_claims():
     assert areas[t].sum() / areas.sum() > 0.4  # thin parts are > 40% of the surface
     v, f, t = join_parts(build_variant("rods"))
     areas = trimesh.triangles.area(v[f])
-    assert 0.3 < areas[t].sum() / areas.sum() < 0.4  # like the issue's rods case (true ratio 0.345)
+    assert 0.3 < areas[t].sum() / areas.sum() < 0.4  # a thin-rods-in-a-box case (true ratio ~0.34)
     holed = grid_box_shell((2.0, 1.0, 1.0), 0.02, holes=[((0.0, 0.5, 0.0), 0.012)])
     assert len(holed.faces) < len(grid_box_shell((2.0, 1.0, 1.0), 0.02).faces)  # the holes are there
     with pytest.raises(ValueError, match="unknown interior variant"):

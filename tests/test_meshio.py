@@ -101,7 +101,7 @@ def test_fast_obj_path_equals_strict_path(pymeshlab_meshes, name, monkeypatch):
     assert np.array_equal(fast[0], strict[0]) and np.array_equal(fast[1], strict[1]) and fast[2] == strict[2]
 
 
-# --- issue 17: legal OBJ syntax accepted, invalid OBJ refused, one verdict for odd coordinates -------------
+# --- legal OBJ syntax accepted, invalid OBJ refused, one verdict for odd coordinates -------------
 
 TETRA_AREA = load_mesh.__globals__["trimesh"].Trimesh(
     [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]).area
@@ -202,3 +202,117 @@ def test_pipe_where_a_mesh_should_be_is_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     with pytest.raises(MeshError, match="not a regular file"):
         load_mesh(fifo)
+
+
+# --- encodings and line ends read as the plain file; content checked before a file is read whole ----------
+
+def _triangles(mesh) -> np.ndarray:
+    """The mesh's triangles as sorted rows of 9 coordinates (independent of vertex order and numbering)."""
+    tri = np.round(np.asarray(mesh.vertices)[np.asarray(mesh.faces)], 9)
+    corners = np.array([np.lexsort(t.T[::-1]) for t in tri])  # each triangle's corners in a fixed order
+    tri = np.take_along_axis(tri, corners[:, :, None], axis=1).reshape(len(tri), 9)
+    return tri[np.lexsort(tri.T[::-1])]
+
+
+@pytest.mark.parametrize("name", ["bunny.obj", "cow.obj", "airplane.obj"])
+@pytest.mark.parametrize("variant", ["bom", "crlf", "cr_only", "bom_cr_only", "bom_inside"])
+def test_real_meshes_read_the_same_with_a_bom_and_any_line_end(tmp_path, pymeshlab_meshes, name, variant):
+    text = (pymeshlab_meshes / name).read_bytes().decode()
+    plain = tmp_path / "plain.obj"
+    plain.write_bytes(text.replace("\r\n", "\n").encode())
+    edit = {"bom": lambda t: "\ufeff" + t, "crlf": lambda t: t.replace("\n", "\r\n"),
+            "cr_only": lambda t: t.replace("\n", "\r"), "bom_cr_only": lambda t: "\ufeff" + t.replace("\n", "\r"),
+            "bom_inside": lambda t: t + "\ufeff# a second file appended\n"}[variant]
+    odd = tmp_path / "odd.obj"
+    odd.write_bytes(edit(text.replace("\r\n", "\n")).encode())
+    a, b = load_mesh(plain), load_mesh(odd)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+
+
+def test_quads_with_mixed_vt_vn_corners_read_as_their_plain_twin(tmp_path):
+    # A torus of 12 x 8 quads built here (known truth): its fan triangulation, as a trimesh, is the answer.
+    m, n, big, small = 12, 8, 1.0, 0.3
+    u, v = np.meshgrid(2 * np.pi * np.arange(m) / m, 2 * np.pi * np.arange(n) / n, indexing="ij")
+    verts = np.stack([(big + small * np.cos(v)) * np.cos(u), small * np.sin(v),
+                      (big + small * np.cos(v)) * np.sin(u)], -1).reshape(-1, 3)
+    idx = lambda i, j: (i % m) * n + (j % n)  # noqa: E731
+    quads = [(idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)) for i in range(m) for j in range(n)]
+    truth = trimesh.Trimesh(verts, [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))], process=False)
+    forms = ("{v}", "{v}/{t}", "{v}//{n}", "{v}/{t}/{n}")
+    head = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in verts) + "vt 0 0\nvt 1 0\nvt 1 1\nvn 0 0 1\n"
+    plain = head + "".join("f " + " ".join(str(i + 1) for i in q) + "\n" for q in quads)
+    mixed = head + "".join("f " + " ".join(forms[(k + j) % 4].format(v=i + 1, t=1 + j % 3, n=1)
+                                           for j, i in enumerate(q)) + "\n" for k, q in enumerate(quads))
+    (tmp_path / "plain.obj").write_text(plain)
+    a = load_mesh(tmp_path / "plain.obj")
+    assert np.array_equal(_triangles(a), _triangles(truth)) and a.area == pytest.approx(truth.area)
+    for eol in ("\n", "\r\n", "\r"):
+        (tmp_path / "mixed.obj").write_bytes(mixed.replace("\n", eol).encode())
+        assert np.array_equal(_triangles(load_mesh(tmp_path / "mixed.obj")), _triangles(truth)), repr(eol)
+
+
+@pytest.mark.parametrize("corner, kind", [("100000000000000000000", "vertex"), ("-100000000000000000000", "vertex"),
+                                          ("1/100000000000000000000", "vt"), ("1//18446744073709551617", "vn")])
+def test_indices_beyond_64_bits_are_a_mesh_error_with_the_line(tmp_path, corner, kind):
+    path = tmp_path / "big.obj"
+    path.write_text(GOOD_OBJ + "vt 0 0\nvn 0 0 1\n" + f"f 1 2 {corner}\n")
+    with pytest.raises(MeshError, match=rf"line 11: {kind} index .* out of range \(beyond 64 bits\)"):
+        load_mesh(path)
+
+
+def test_text_mesh_padded_with_gigabytes_of_nul_is_refused_fast_at_bounded_memory(tmp_path):
+    import time
+    import tracemalloc
+
+    cases = {}
+    path = tmp_path / "padded.obj"  # a valid cube, then 2 GiB of zeros (a sparse file: no disk used)
+    with open(path, "wb") as fh:
+        fh.write(GOOD_OBJ.encode())
+        fh.truncate(2 << 30)
+    cases["tail"] = path
+    inside = tmp_path / "inside.obj"  # zeros between 1 MiB of text and more text: past the head / tail checks
+    with open(inside, "wb") as fh:
+        fh.write((GOOD_OBJ + "# c\n" * 300_000).encode())
+        start = fh.tell()
+        fh.seek(start + (256 << 20))
+        fh.write(b"# tail\n" * 20_000)
+    cases["inside"] = inside
+    for where, p in cases.items():
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        with pytest.raises(MeshError, match="binary data in a text OBJ file: a NUL byte at byte") as info:
+            load_mesh(p)
+        seconds, peak = time.perf_counter() - t0, tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert seconds < 5 and peak < 8 << 20, (where, seconds, peak)
+        assert (f"{len(GOOD_OBJ):,}" if where == "tail" else f"{start:,}") in info.value.problem
+
+
+def test_a_file_whose_parse_needs_more_memory_than_available_is_refused_before_parsing(tmp_path):
+    from fullformer.meshio import PARSE_BYTES_PER_FILE_BYTE, check_mesh_content
+
+    path = tmp_path / "big.obj"
+    path.write_text(GOOD_OBJ * 5000)
+    size = path.stat().st_size
+    assert check_mesh_content(path, ".obj", size, available=size * PARSE_BYTES_PER_FILE_BYTE) is True
+    with pytest.raises(MeshError, match="file too large to read here") as info:
+        check_mesh_content(path, ".obj", size, available=size * PARSE_BYTES_PER_FILE_BYTE - 1)
+    assert str(path) in str(info.value) and "available" in str(info.value)
+
+
+def test_binary_files_whose_size_disagrees_with_their_header_are_refused(tmp_path, pymeshlab_meshes):
+    cow = load_mesh(pymeshlab_meshes / "cow.obj")
+    for ext, cut, needle in (("stl", -25, "truncated or padded"), ("ply", -25, "truncated binary PLY"),
+                             ("glb", -25, "truncated")):
+        data = cow.export(file_type=ext)
+        good = tmp_path / f"cow.{ext}"
+        good.write_bytes(data)
+        assert len(load_mesh(good).faces) == len(cow.faces)
+        bad = tmp_path / f"cut.{ext}"
+        bad.write_bytes(data[:cut])
+        with pytest.raises(MeshError, match=needle):
+            load_mesh(bad)
+    padded = tmp_path / "padded.stl"
+    padded.write_bytes(cow.export(file_type="stl") + bytes(4096))
+    with pytest.raises(MeshError, match="truncated or padded"):
+        load_mesh(padded)

@@ -40,7 +40,7 @@ def test_chamfer_of_two_single_points_is_twice_squared_distance():
     assert pairwise_chamfer(a[None], b[None])[0, 0] == pytest.approx(expected, rel=1e-5)
 
 
-@pytest.mark.parametrize("backend", ["torch", "kdtree"])
+@pytest.mark.parametrize("backend", ["faiss", "torch", "kdtree"])
 def test_pairwise_chamfer_matches_one_pair_at_a_time_and_is_oriented(backend):
     gen, ref = _clouds(5, 64, 0), _clouds(3, 80, 1)  # different point counts across sets
     dense = np.array([[chamfer_distance(g, r) for r in ref] for g in gen])
@@ -55,6 +55,31 @@ def test_pairwise_chamfer_matches_one_pair_at_a_time_and_is_oriented(backend):
     # Far from the origin the float32 expansion would cancel; pairs are centred first.
     far = np.float32(50.0)
     np.testing.assert_allclose(pairwise_chamfer(gen + far, ref + far, backend=backend), dense, rtol=1e-3)
+
+
+def test_chamfer_backends_agree_with_float64_on_shape_like_clouds_and_auto_choice():
+    """faiss (float32, fused search) against the float64 kdtree on surface-like clouds of 2048 points, some
+    far apart (large distances) and some overlapping (small ones); the blocks the metrics share."""
+    from fullformer.metrics.chamfer import chamfer_blocks, pick_backend
+
+    rng = np.random.default_rng(21)
+    v = rng.normal(size=(6, 2048, 3))
+    clouds = (v / np.linalg.norm(v, axis=-1, keepdims=True) * rng.uniform(0.1, 0.5, (6, 1, 3))).astype(np.float32)
+    clouds[5] += np.float32(3.0)  # one cloud far from the rest
+    gen, ref = clouds[:4], clouds[2:]  # two shared clouds: CD 0 between them
+    fast = chamfer_blocks(gen, ref, backend="faiss")
+    exact = chamfer_blocks(gen, ref, backend="kdtree")
+    for k in ("gr", "gg", "rr"):
+        np.testing.assert_allclose(fast[k], exact[k], rtol=2e-5, atol=2e-8)  # float32 rounding of ~1e-8
+    assert fast["gr"][2, 0] <= 2e-8 and fast["gr"][3, 1] <= 2e-8 and fast["gr"][0, 3] > 8
+    assert pick_backend("auto", torch.device("cpu")) == "faiss"
+    assert pick_backend("auto", torch.device("cuda")) == "torch"  # a device object only: no GPU needed
+    with pytest.raises(ValueError, match="backend must be one of"):
+        pick_backend("keops", torch.device("cpu"))
+    bad = gen.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        pairwise_chamfer(bad, ref)
 
 
 # --- MMD / COV / 1-NNA -----------------------------------------------------------------------------------
@@ -128,6 +153,32 @@ def test_exact_emd_matches_brute_force_permutations(cost):
     brute = min(c[np.arange(6), list(p)].mean() for p in itertools.permutations(range(6)))
     assert emd_exact(a, b, cost) == pytest.approx(brute, rel=1e-12)
     assert emd_exact(a, a, cost) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_exact_emd_equals_the_optimal_assignment_and_workers_change_nothing():
+    """The network simplex against scipy's assignment solver (an independent exact method) on shape-like
+    clouds; the pairwise matrix in worker processes equals the in-process one; bad input is refused."""
+    from scipy.optimize import linear_sum_assignment
+
+    from fullformer.metrics.emd import cost_matrix
+
+    gen, ref = _clouds(3, 200, 22), _clouds(2, 200, 23)
+    for cost in ("euclidean", "squared"):
+        c = cost_matrix(gen[0].astype(np.float64), ref[1].astype(np.float64), cost)
+        rows, cols = linear_sum_assignment(c)
+        assert emd_exact(gen[0], ref[1], cost) == pytest.approx(c[rows, cols].mean(), rel=1e-12)
+    one = pairwise_emd(gen, ref, method="exact", workers=1)
+    assert one.shape == (3, 2) and one[0, 1] == pytest.approx(emd_exact(gen[0], ref[1]), rel=1e-12)
+    np.testing.assert_array_equal(pairwise_emd(gen, ref, method="exact", workers=2), one)
+    sym = pairwise_emd(gen, gen, method="exact", symmetric=True)
+    assert np.all(np.diag(sym) == 0) and np.array_equal(sym, sym.T) and sym[0, 2] == pytest.approx(
+        emd_exact(gen[0], gen[2]), rel=1e-12)
+    with pytest.raises(ValueError, match="equal size"):
+        emd_exact(gen[0], ref[0][:100])
+    with pytest.raises(ValueError, match="cost must be one of"):
+        emd_exact(gen[0], ref[0], "manhattan")
+    with pytest.raises(ValueError, match="method must be one of"):
+        pairwise_emd(gen, ref, method="auction")
 
 
 def test_sinkhorn_emd_is_a_close_upper_bound():

@@ -231,11 +231,15 @@ def test_corrupt_corpus_goes_to_error_log_and_batch_continues(synth_root, tmp_pa
     assert [p.stem for p in out.glob("*.npz")] == ["good"]
 
 
-def _write_manifest(path, splits: dict) -> Path:
+def _write_manifest(path, splits: dict, root) -> Path:
+    from fullformer.meshio import file_sha256
+
     models = [{"id": i, "split": s, "interior_ratio": 0.5, "n_points": 1, "n_interior": 1, "faces": 1,
-               "sha256": ""} for s, ids in splits.items() for i in ids]
+               "sha256": file_sha256(root / CAR / i / "models" / "model_normalized.obj")}
+              for s, ids in splits.items() for i in ids]
+    counts = {"selected": len(models), **{s: len(ids) for s, ids in splits.items()}}
     path.write_text(json.dumps({"schema_version": 1, "name": "t", "source": {"synset": CAR}, "curation": {},
-                                "counts": {}, "models": models}))
+                                "counts": counts, "models": models}))
     return path
 
 
@@ -243,7 +247,8 @@ def test_manifest_splits_are_merged_across_runs(synth_root, tmp_path):
     from curation.prep import run_sample_udf
 
     ids = [p.parents[1].name for p in _car_paths(synth_root, 4)]
-    manifest = _write_manifest(tmp_path / "manifest.json", {"train": ids[:2], "val": ids[2:3], "test": ids[3:]})
+    manifest = _write_manifest(tmp_path / "manifest.json", {"train": ids[:2], "val": ids[2:3], "test": ids[3:]},
+                               synth_root)
     out = tmp_path / "cache"
     s1 = run_sample_udf(synth_root, out, preset="cpu_small", overrides=SMALL, manifest=manifest, split="train",
                         progress=False)
@@ -310,7 +315,7 @@ def test_udf_dataset_shapes_mix_and_reproducibility(small_cache):
     assert not np.array_equal(ds[1]["points"], item["points"])
     other = UDFDataset(small_cache, n_points=50, sigma_fractions=(0, 0, 1))
     assert np.isin(other[0]["udf"].numpy(), load_entry(entry_path(small_cache, other.ids[0])).boundary_udf[2]).all()
-    # issue 19: a share of uniform queries in the box, and fixed far-field queries for validation
+    # the far field: a share of uniform queries in the box, and fixed far-field queries for validation
     mixed = UDFDataset(small_cache, split="train", n_points=1000, seed=0, uniform_fraction=0.25, n_far_points=100)
     assert mixed.counts.tolist() == [8, 367, 375, 250]
     it = mixed[1]

@@ -1,5 +1,6 @@
-"""Issue 17 reliability: logs that do not grow, kill-safe batches, safe checkpoints, validated manifests and
-command-line values, and the silent oddities made loud. Each test failed before its fix."""
+"""Reliability: logs that do not grow, kill-safe batches, safe checkpoints, validated manifests and
+command-line values, the silent oddities made loud, one writer per output folder. Each test failed before
+its fix; the case catalogue of tests/fuzz_cases.py covers every class more broadly."""
 from __future__ import annotations
 
 import csv
@@ -285,8 +286,8 @@ def test_prep_cli_refuses_bad_values_before_work(tmp_path, args, needle):
 def test_prep_library_checks_workers_and_seed(tmp_path):
     from curation.prep import run_sample_udf
 
-    for kw in ({"workers": 0}, {"workers": -3}, {"seed": -1}):
-        with pytest.raises(ValueError, match="workers must be|seed must be"):
+    for kw in ({"workers": 0}, {"workers": -3}, {"workers": 10 ** 4}, {"seed": -1}, {"seed": 2 ** 32}):
+        with pytest.raises(ValueError, match=r"(workers|seed)=.* is out of range"):
             run_sample_udf(tmp_path, tmp_path / "out", preset="cpu-small", **kw)
     assert not (tmp_path / "out").exists()
 
@@ -295,9 +296,10 @@ def test_prep_library_checks_workers_and_seed(tmp_path):
 
 def _manifest(path, ids, synset=CAR, sha=None):
     models = [{"id": i, "split": "train", "interior_ratio": 0.5, "n_points": 1, "n_interior": 1, "faces": 1,
-               "sha256": (sha or {}).get(i, "")} for i in ids]
+               "sha256": (sha or {}).get(i, "0" * 64)} for i in ids]
+    counts = {"selected": len(ids), "train": len(ids), "val": 0, "test": 0}
     path.write_text(json.dumps({"schema_version": 1, "name": "t", "source": {"synset": synset}, "curation": {},
-                                "counts": {}, "models": models}))
+                                "counts": counts, "models": models}))
     return path
 
 

@@ -39,8 +39,8 @@ def test_cutaway_removes_the_near_half_of_clouds_and_cuts_meshes_exactly():
 def test_blender_renders_a_cloud_with_cutaway_and_a_real_mesh(tmp_path, pymeshlab_meshes):
     import importlib.util
 
-    # Only look for bpy: importing it here, after pymeshlab in the same process, breaks it (REFERENCE.md 6);
-    # the render runs in a child process anyway.
+    # Only look for bpy: importing it here, after pymeshlab in the same process, breaks it (docs/reference.md,
+    # "Software facts"); the render runs in a child process anyway.
     if importlib.util.find_spec("bpy") is None:
         pytest.skip("bpy is not installed")
     out = tmp_path / "cloud.png"
@@ -84,15 +84,14 @@ def test_cli_render_matplotlib_and_bad_input(tmp_path):
 
 
 def _preview_folder(tmp_path):
-    """What `fullformer sample` leaves before its previews: two clouds (one empty) and one mesh."""
-    from fullformer.meshio import write_ply_points
+    """What `fullformer sample` leaves before its previews: two clouds (one empty), their records, one mesh."""
+    from fullformer.decode import write_shape
 
     out = tmp_path / "samples"
     out.mkdir()
     pts = _car_like() * np.float32(0.9)
     for i, cloud in enumerate((pts, np.zeros((0, 3), np.float32))):
-        np.savez(out / f"sample_{i:03d}.npz", points=cloud)
-        write_ply_points(out / f"sample_{i:03d}.ply", cloud)
+        write_shape(out, f"sample_{i:03d}", cloud, record={"index": i})
     shell = trimesh.creation.box(extents=(0.9, 0.35, 0.45))
     seat = trimesh.creation.box(extents=(0.2, 0.15, 0.2))
     trimesh.util.concatenate([shell, seat]).export(out / "sample_000.mesh.ply")
@@ -108,20 +107,21 @@ def _assert_real_image(png, size):
 
 @pytest.mark.slow
 def test_sample_previews_render_with_blender_in_one_batch(tmp_path):
-    """The preview pass `fullformer sample` runs (sample.make_previews): one Blender process for every preview,
+    """The preview pass `fullformer sample` runs (decode.make_previews): one Blender process for every preview,
     each of the requested size and not blank, the renderer recorded per sample; an empty cloud -> matplotlib."""
     import importlib.util
     import time
 
+    from fullformer.decode import make_previews, read_record
     from fullformer.render_blender import PREVIEW_VIEWS
-    from fullformer.sample import make_previews
 
     if importlib.util.find_spec("bpy") is None:
         pytest.skip("bpy is not installed")
     out = _preview_folder(tmp_path)
-    per_sample = {}
+    names = ["sample_000", "sample_001"]
     t0 = time.perf_counter()
-    summary = make_previews(out, range(2), per_sample, "blender", (160, 120))
+    summary = make_previews(out, names, "blender", (160, 120))
+    per_sample = [read_record(out, name) for name in names]
     seconds = time.perf_counter() - t0
     print(f"blender preview batch (2 shapes x {len(PREVIEW_VIEWS)} views, 160x120): {seconds:.1f} s")
     for name in ("sample_000.png", "sample_000.mesh.png"):
@@ -132,19 +132,19 @@ def test_sample_previews_render_with_blender_in_one_batch(tmp_path):
     assert per_sample[1]["preview"]["renderer"] == "matplotlib"  # nothing to frame: a blank matplotlib panel
     assert (out / "sample_001.png").stat().st_size > 1000
     assert summary["engine"] == "blender" and summary["n"] == 3 and summary["renderers"] == ["blender", "matplotlib"]
-    assert make_previews(out, range(2), {}, "blender", (160, 120)) is None  # resume: nothing missing, nothing made
+    assert make_previews(out, names, "blender", (160, 120)) is None  # resume: nothing missing, nothing made
 
 
 def test_previews_fall_back_to_matplotlib_when_blender_is_switched_off(tmp_path, monkeypatch):
     from fullformer.render_blender import (BLENDER_ENV, BlenderNotFound, blender_available, find_blender,
                                            render_previews)
-    from fullformer.sample import make_previews
+    from fullformer.decode import make_previews, read_record
 
     monkeypatch.setenv(BLENDER_ENV, "none")
     assert not blender_available()
     out = _preview_folder(tmp_path)
-    per_sample = {}
-    summary = make_previews(out, range(2), per_sample, "auto", (160, 120))
+    summary = make_previews(out, ["sample_000", "sample_001"], "auto", (160, 120))
+    per_sample = [read_record(out, "sample_000")]
     assert summary["renderers"] == ["matplotlib"]
     for key in ("preview", "mesh_preview"):
         assert per_sample[0][key]["renderer"] == "matplotlib" and BLENDER_ENV in per_sample[0][key]["fallback_reason"]

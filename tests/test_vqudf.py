@@ -164,7 +164,7 @@ def test_dense_point_cloud_on_a_sphere_is_seeded_and_handles_no_surface():
 
 
 def test_decoder_stays_fp32_under_bf16_autocast():
-    """Issue 16 item 2: query coordinates, grid_sample and the distance output stay float32 under autocast."""
+    """Query coordinates, grid_sample and the distance output stay float32 under autocast."""
     from fullformer.models.decoder import ImplicitUDFDecoder
 
     torch.manual_seed(0)
@@ -212,9 +212,10 @@ def test_paper_preset_one_training_step_at_reduced_resolution(cache, tmp_path):
         "model.input_resolution=32", "data.n_points=256", "data.val_n_points=256", "train.num_workers=0",
         "model.quantizer.kmeans_iters=1"])
     assert summary["steps"] == 1 and np.isfinite(summary["final_train_loss"])
-    from fullformer.runs import load_vqudf
+    from fullformer.runs import load_run
 
-    model, cfg, sha = load_vqudf(tmp_path / "paper")
+    run = load_run(tmp_path / "paper", "vqudf")
+    model, cfg, sha = run.model, run.config, run.sha256
     assert model.encoder.out_channels == 497 and model.grid_size == 16
     assert tuple(model.quantizer.codebook.shape) == (8192, 512) and len(sha) == 64
     assert cfg.train.lr == 1e-6 and cfg.train.batch_size == 1
@@ -288,7 +289,7 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     from scipy.spatial import cKDTree
 
     from fullformer.meshio import load_mesh, read_points
-    from fullformer.runs import load_vqudf
+    from fullformer.runs import load_run
     from fullformer.reconstruct import reconstruct
     from fullformer.train.vqudf_task import train_vqudf
 
@@ -302,11 +303,11 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
         torch.set_num_threads(threads)
     assert summary["steps"] == OVERFIT_STEPS
     assert (run / "curves.png").stat().st_size > 0 and (run / "config.yaml").exists()
-    with open(run / "log.csv") as fh:  # the far-field check runs at every validation (issue 19)
+    with open(run / "log.csv") as fh:  # the far-field check runs at every validation
         val_rows = [r for r in csv.DictReader(fh) if r["split"] == "val"]
     assert val_rows and all(r["far_false_rate"] != "" and r["far_false_share"] != "" for r in val_rows)
     # codebook usage over the whole synthetic set (eval-mode encoding of every shape)
-    model, _, _ = load_vqudf(run)
+    model = load_run(run, "vqudf").model
     used = set()
     for p in cache.glob("*.npz"):
         vox = torch.from_numpy(load_entry(p).voxels().astype(np.float32))[None]
@@ -319,7 +320,7 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     res = reconstruct(run, entry_path(cache, seated["id"]), tmp_path / "rec.ply", n_points=20000)
     print("overfit reconstruction:", res["chamfer"], res["seconds"])
     print("far field:", res["far_field"], "extraction:", res["extraction"])
-    assert res["far_field"]["n_far"] > 0 and res["extraction"]["method"] == "default"
+    assert res["far_field"]["n_far"] > 0 and res["extraction"]["method"] == "even"
     assert res["n_points"] == 20000 and res["chamfer"] < CD_BAR, res
     pts = read_points(tmp_path / "rec.ply")
     seats = _seat_points(_car_mesh(synth_root, seated), entry)
@@ -336,3 +337,137 @@ def test_overfit_reconstructs_cars_with_seats_and_keeps_the_codebook_alive(cache
     # robust bbox (a few floaters may stick out): 1st / 99th percentiles against the mesh's bounds
     np.testing.assert_allclose(np.percentile(src, 1, axis=0), mesh.bounds[0], atol=0.05)
     np.testing.assert_allclose(np.percentile(src, 99, axis=0), mesh.bounds[1], atol=0.05)
+
+
+# --- levers: finite scalar quantization, the continuous line, the point encoder, the conv upsampler ------
+
+def test_fsq_codes_round_trip_and_every_dimension_takes_exactly_its_levels():
+    from fullformer.models.quantizer import FiniteScalarQuantizer
+
+    torch.manual_seed(0)
+    fsq = FiniteScalarQuantizer([8, 5, 5, 5], dim=16).train()
+    assert fsq.codebook_size == 1000 and fsq.codes().shape == (1000, 4)
+    # the bound gives exactly L integer steps per dimension, even L included (8: -4 .. 3)
+    z = torch.linspace(-20, 20, 20001)[:, None].repeat(1, 4)
+    steps = fsq._bound(z).round()
+    for i, lv in enumerate([8, 5, 5, 5]):
+        assert sorted(steps[:, i].unique().tolist()) == list(range(-(lv // 2), lv - lv // 2))
+    # every index in [0, 1000) names a distinct code, and lookup(index) is the forward's z_q
+    assert len({tuple(c) for c in fsq.codes().tolist()}) == 1000
+    z_e = (torch.randn(2, 16, 4, 4, 4) * 3).requires_grad_()
+    z_q, idx, loss, stats = fsq(z_e)
+    assert idx.shape == (2, 4, 4, 4) and int(idx.min()) >= 0 and int(idx.max()) < 1000
+    assert float(loss) == 0.0 and float(stats["perplexity"]) > 1.0
+    assert torch.allclose(fsq.lookup(idx), z_q, atol=1e-6)
+    z_q.sum().backward()  # straight-through: the encoder side gets a gradient
+    assert z_e.grad is not None and float(z_e.grad.abs().sum()) > 0
+    assert fsq.usage()["codes_used"] == len(torch.unique(idx))
+    with pytest.raises(ValueError, match="out of range"):
+        fsq.lookup(torch.tensor([1000]))
+
+
+def test_continuous_line_passes_the_encoding_through_and_has_no_tokens():
+    cfg = load_config(VQUDFConfig, "cpu-small", ["model.quantizer.kind=none"])
+    torch.manual_seed(0)
+    model = VQUDF(cfg.model).eval()
+    vox = (torch.rand(1, 32, 32, 32) < 0.05).float()
+    with torch.no_grad():
+        z_e = model.encode(vox)
+        z_q, idx, loss, _ = model.quantize(z_e)
+    assert torch.equal(z_q, z_e) and bool((idx == -1).all()) and float(loss) == 0.0
+    assert not model.is_quantized and model.codebook_size == 0
+    with pytest.raises(ValueError, match="no quantizer"):
+        model.decode_indices(torch.zeros(1, 8, 8, 8, dtype=torch.long))
+
+
+def test_fsq_codebook_size_must_match_its_levels():
+    with pytest.raises(ConfigError, match=r"model\.quantizer\.codebook_size=64.*1000"):
+        load_config(VQUDFConfig, "cpu-small", ["model.quantizer.kind=fsq", "model.quantizer.levels=[8,5,5,5]"])
+    with pytest.raises(ConfigError, match=r"model\.encoder\.input"):
+        load_config(VQUDFConfig, "cpu-small", ["model.encoder.input=mesh"])
+
+
+def test_point_encoder_sees_where_inside_a_voxel_a_point_lies():
+    """Two inputs with the same occupancy grid (every point in the same voxel) but points at different
+    places inside the voxels: the occupancy-only encoder cannot tell them apart, the point encoder can."""
+    from fullformer import frame
+    from fullformer.geometry.voxel import voxelize_points
+    from fullformer.models.pointnet import LocalPoolPointNet
+
+    rng = np.random.default_rng(0)
+    r = 32
+    nodes = rng.integers(0, r, size=(200, 3))
+    centre = frame.node_index_to_frame(nodes, r)
+    half = 0.45 / (r - 1)  # stay inside each node's voxel
+    a = centre + rng.uniform(-half, half, size=centre.shape)
+    b = centre + rng.uniform(-half, half, size=centre.shape)
+    assert np.array_equal(voxelize_points(a, r), voxelize_points(b, r))
+    torch.manual_seed(0)
+    net = LocalPoolPointNet(r, channels=8, blocks=2)
+    with torch.no_grad():
+        fa = net(torch.tensor(a, dtype=torch.float32)[None])
+        fb = net(torch.tensor(b, dtype=torch.float32)[None])
+    assert fa.shape == (1, 8, r, r, r)
+    occupied = torch.from_numpy(voxelize_points(a, r))
+    assert float(fa[0][:, ~occupied].abs().max()) == 0.0          # nothing where no point falls
+    assert float((fa - fb)[0][:, occupied].abs().mean()) > 1e-3    # sub-voxel positions reach the grid
+    cfg = load_config(VQUDFConfig, "cpu-small", ["model.encoder.input=both", "model.encoder.point_channels=8"])
+    model = VQUDF(cfg.model).eval()
+    vox = torch.from_numpy(voxelize_points(a, r).astype(np.float32))[None]
+    with torch.no_grad():
+        za = model.encode(vox, torch.tensor(a, dtype=torch.float32)[None])
+        zb = model.encode(vox, torch.tensor(b, dtype=torch.float32)[None])
+    assert model.uses_input_points and float((za - zb).abs().max()) > 1e-4
+    with pytest.raises(ValueError, match="input_points"):
+        model.encode(vox)
+
+
+def test_upsampler_keeps_nodes_and_reuses_its_volume_only_for_the_same_grid():
+    from fullformer.models.decoder import ImplicitUDFDecoder
+
+    torch.manual_seed(0)
+    dec = ImplicitUDFDecoder(8, hidden=(32,), upsample_channels=[16, 8]).eval()
+    grid = torch.randn(1, 8, 8, 8, 8)
+    vols = dec.volumes(grid)
+    assert [tuple(v.shape) for v in vols] == [(1, 8, 8, 8, 8), (1, 8, 29, 29, 29)]   # 8 -> 15 -> 29 nodes
+    pts = torch.rand(1, 500, 3) - 0.5
+    with torch.no_grad():
+        first = dec(grid, pts)
+        assert dec.volumes(grid)[1] is vols[1]                  # same grid object, unchanged: reused
+        grid.mul_(2.0)                                          # changed in place: recomputed
+        changed = dec(grid, pts)
+    assert not torch.allclose(first, changed)
+    with torch.no_grad():
+        assert torch.allclose(changed, dec(grid.clone(), pts), atol=1e-6)   # a copy decodes the same
+    dec.train()
+    assert dec.volumes(grid)[1] is not dec.volumes(grid)[1]      # training: never reused
+
+
+def test_lever_variants_train_resume_and_load(cache, tmp_path, one_thread):
+    """The point encoder (input points from the cache), FSQ and the upsampler through the real training
+    loop, validation with the far-field check, checkpoint and loading; and the continuous line."""
+    from fullformer.runs import load_run
+    from fullformer.train.vqudf_task import train_vqudf
+
+    levers = ["model.encoder.input=both", "model.encoder.point_channels=4", "model.quantizer.kind=fsq",
+              "model.quantizer.levels=[4,4,4]", "model.quantizer.codebook_size=64",
+              "model.decoder.upsample_channels=[8]", "data.n_points=256", "train.batch_size=2",
+              "train.progress=false", "train.val_every=3", "train.log_every=1"]
+    summary = train_vqudf("cpu-small", cache, tmp_path / "levers", max_steps=3, overrides=levers)
+    assert summary["steps"] == 3 and np.isfinite(summary["final_train_loss"])
+    with open(tmp_path / "levers" / "log.csv") as fh:
+        val = [r for r in csv.DictReader(fh) if r["split"] == "val"]
+    assert val and val[-1]["far_false_rate"] != ""
+    model = load_run(tmp_path / "levers", "vqudf").model
+    entry = load_entry(sorted(cache.glob("*.npz"))[0])
+    vox = torch.from_numpy(entry.voxels().astype(np.float32))[None]
+    pts = torch.from_numpy(entry.input_points)[None]
+    with torch.no_grad():
+        z_q, idx, _, _ = model.quantize(model.encode(vox, pts))
+        assert torch.allclose(model.decode_indices(idx), z_q, atol=1e-6)   # tokens decode to the same grid
+    assert model.codebook_size == 64 and idx.shape == (1, 8, 8, 8)
+    summary = train_vqudf("cpu-small", cache, tmp_path / "levers", max_steps=4, resume=True, overrides=levers)
+    assert summary["steps"] == 4
+    cont = train_vqudf("cpu-small", cache, tmp_path / "cont", max_steps=2, overrides=FAST + [
+        "model.quantizer.kind=none", "data.n_points=256", "train.batch_size=2"])
+    assert cont["steps"] == 2 and not load_run(tmp_path / "cont", "vqudf").model.is_quantized

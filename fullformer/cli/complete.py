@@ -2,14 +2,15 @@
 import click
 
 from ..render_blender import PREVIEW_ENGINES
-from ..sample import SampleConfig
+from ..sample_config import SampleConfig
 from .run_options import output_options, sampling_options
 
 
 @click.command(name="complete")
-@click.option("--vqudf", "vqudf_run", required=True, type=click.Path(exists=True), help="VQUDF run folder or .pt")
-@click.option("--completion", "completion_run", required=True, type=click.Path(exists=True),
-              help="completion run folder or .pt (`fullformer train completion`)")
+@click.option("--vqudf", "vqudf_run", required=True,
+              help="VQUDF run folder, .pt, or the name of a release in weights/")
+@click.option("--completion", "completion_run", required=True,
+              help="completion run folder or .pt (`fullformer train completion`), or a release name")
 @click.option("--hull", "hull_path", required=True, type=click.Path(exists=True, dir_okay=False),
               help="hull mesh (OBJ/OFF/PLY/STL/GLB) or a cache .npz")
 @click.option("--n", "n", default=4, show_default=True, type=int, help="number of completions")
@@ -28,20 +29,21 @@ def complete(vqudf_run, completion_run, hull_path, n, out_dir, seed, n_points, t
     shape with how well the hull was kept."""
     import logging
 
-    from ..complete import CompletionError, complete_hull
-    from ..sample import SampleError
     from ..checkpoint import CheckpointError
+    from ..complete import CompletionError, complete_hull
+    from ..runlock import RunLockedError
+    from ..sample import SampleError
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    extract_options = dict({"method": "ndf"} if extraction == "ndf" else {},
-                           **({"max_rounds": max_rounds} if max_rounds else {})) or None
+    extract_options = {"max_rounds": max_rounds} if max_rounds else None
     try:
         rec = complete_hull(vqudf_run, completion_run, hull_path, n, out_dir, seed=seed, n_points=n_points,
                             temperature=temperature, top_k=top_k or None,
                             top_p=top_p if top_p is not None and top_p < 1.0 else None,
                             device=device, mesh=mesh, mesh_resolution=mesh_resolution,
-                            preview_engine=preview_engine, extract_options=extract_options)
-    except (CompletionError, SampleError, CheckpointError, ValueError) as exc:
+                            preview_engine=preview_engine, extraction=extraction,
+                            extract_options=extract_options)
+    except (CompletionError, SampleError, CheckpointError, RunLockedError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     for c in rec["completions"]:
         click.echo(f"{out_dir}/{c['name']}: {c['n_points']} points, interior fraction {c['interior_fraction']}, "

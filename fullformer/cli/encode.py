@@ -20,7 +20,7 @@ def encode(vqudf_run, cache_dir, out_dir, device, batch_size):
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         summary = encode_cache(vqudf_run, cache_dir, out_dir, device=device, batch_size=batch_size)
-    except (TokenError, CheckpointError) as exc:
+    except (TokenError, CheckpointError, ValueError) as exc:  # ValueError: a bad --batch-size, a torn file
         raise click.ClickException(str(exc)) from exc
     splits = ", ".join(f"{k} {v['n']}" for k, v in summary["splits"].items())
     click.echo(f"{out_dir}: {splits} sequences of {summary['grid_size'] ** 3} tokens "

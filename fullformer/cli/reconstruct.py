@@ -5,7 +5,8 @@ from .run_options import output_options
 
 
 @click.command(name="reconstruct")
-@click.option("--run", "run", required=True, type=click.Path(exists=True), help="VQUDF run folder or checkpoint.")
+@click.option("--run", "run", required=True,
+              help="VQUDF run folder, checkpoint, or the name of a release in weights/ (e.g. synthetic-cars).")
 @click.option("--input", "input_path", required=True, type=click.Path(exists=True, dir_okay=False),
               help="Mesh file (OBJ/OFF/PLY/STL/GLB), cache entry .npz, or point cloud (.ply without faces, "
                    ".xyz/.txt, .npy/.npz of (N, 3)).")
@@ -20,14 +21,15 @@ def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extra
     """Encode, quantize and decode a mesh or cache entry; write its dense cloud and print the Chamfer distance."""
     import json
 
+    from ..checkpoint import CheckpointError
     from ..data.cache import CacheError
     from ..meshio import MeshError
     from ..reconstruct import reconstruct as run_reconstruct
-    from ..checkpoint import CheckpointError
 
     try:
         result = run_reconstruct(run, input_path, out, n_points=n_points, device=device, seed=seed,
-                                 cloud_frame=cloud_frame, extraction=extraction)
+                                 cloud_frame=cloud_frame, extraction=extraction, mesh=mesh,
+                                 mesh_resolution=mesh_resolution)
     except (CacheError, MeshError, CheckpointError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
     if result["n_points"] == 0:  # an undertrained model: its UDF never gets near zero, so nothing is extracted
@@ -36,14 +38,9 @@ def reconstruct(run, input_path, cloud_frame, out, n_points, seed, device, extra
                                    f"cloud to {out}")
     click.echo(f"chamfer distance (squared, sum of means, toolkit frame, {result['chamfer_points']} pts): "
                f"{result['chamfer']:.6g}")
+    click.echo(f"picture: {result['picture']} (the reconstruction next to its input)")
     if mesh:
-        from ..mesh import mesh_path_for, reconstruct_mesh
-
-        try:
-            result["mesh"] = reconstruct_mesh(run, input_path, mesh_path_for(out), method=mesh,
-                                              resolution=mesh_resolution, device=device, seed=seed, cloud_ply=out,
-                                              cloud_frame=cloud_frame)
-        except (CacheError, MeshError, CheckpointError, ValueError) as exc:  # NoSurfaceError is a ValueError
-            raise click.ClickException(f"{input_path}: --mesh {mesh}: {exc}") from exc
+        if "mesh_error" in result["mesh"]:
+            raise click.ClickException(f"{input_path}: --mesh {mesh}: {result['mesh']['mesh_error']}")
         click.echo(f"mesh: {result['mesh']['out']} ({result['mesh']['faces']} faces)")
     click.echo(json.dumps(result, indent=2, default=str))

@@ -1,10 +1,10 @@
 """Options that several commands share, declared once: training runs (`fullformer train ...`) and sampling
 (`fullformer sample`, `fullformer complete`). Sampling defaults come from the library's
-:class:`fullformer.sample.SampleConfig`."""
+:class:`fullformer.sample_config.SampleConfig`."""
 import click
 
 from ..config import list_presets
-from ..sample import SampleConfig
+from ..sample_config import SampleConfig
 
 _S = SampleConfig  # the library's sampling defaults
 
@@ -51,9 +51,11 @@ def output_options(command):
     """--extraction, --mesh, --mesh-resolution (keyword args extraction, mesh, mesh_resolution): how a decoded
     field becomes a cloud and, optionally, a mesh written as ``<name>.mesh.ply`` (+ ``.mesh.png``)."""
     for option in reversed([
-        click.option("--extraction", type=click.Choice(["default", "ndf"]), default=_S.extraction, show_default=True,
-                     help="default: toolkit extraction + far-field guard; ndf: NDF's generation.py procedure "
-                          "exactly."),
+        click.option("--extraction", type=click.Choice(["even", "resample", "ndf"]), default=_S.extraction,
+                     show_default=True,
+                     help="even: points spread evenly over the surface (every part its area's share); resample: "
+                          "the earlier NDF-style procedure (kept for comparison); ndf: NDF's generation.py "
+                          "procedure exactly."),
         click.option("--mesh", "mesh", type=click.Choice(["udf", "bpa", "poisson"]), default=_S.mesh,
                      help="Also write <name>.mesh.ply (+ .mesh.png): udf meshes the decoded field directly "
                           "(MeshUDF-style), bpa / poisson mesh the dense cloud."),

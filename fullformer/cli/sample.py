@@ -2,16 +2,17 @@
 import click
 
 from ..render_blender import PREVIEW_ENGINES
-from ..sample import SampleConfig
+from ..sample_config import SampleConfig
 from .run_options import output_options, sampling_options
 
 _S = SampleConfig  # the library's defaults
 
 
 @click.command(name="sample")
-@click.option("--vqudf", "vqudf_run", required=True, type=click.Path(exists=True), help="VQUDF run folder or .pt")
-@click.option("--transformer", "transformer_run", required=True, type=click.Path(exists=True),
-              help="transformer run folder or .pt")
+@click.option("--vqudf", "vqudf_run", required=True,
+              help="VQUDF run folder, .pt, or the name of a release in weights/ (e.g. synthetic-cars)")
+@click.option("--transformer", "transformer_run", required=True,
+              help="transformer run folder, .pt, or a release name")
 @click.option("--n", "n", required=True, type=int, help="number of shapes")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 @sampling_options
@@ -26,20 +27,21 @@ def sample(vqudf_run, transformer_run, n, out_dir, seed, n_points, temperature, 
     """Generate new shapes: tokens -> UDF -> dense point clouds (.ply/.npz) with PNG previews (resumable)."""
     import logging
 
-    from ..data.tokens import TokenError
-    from ..sample import SampleError, sample_shapes
     from ..checkpoint import CheckpointError
+    from ..data.tokens import TokenError
+    from ..runlock import RunLockedError
+    from ..sample import SampleError, sample_shapes
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         rec = sample_shapes(vqudf_run, transformer_run, n, out_dir, seed=seed, n_points=n_points,
                             batch_size=batch_size, temperature=temperature, top_k=top_k or None,
                             top_p=top_p if top_p is not None and top_p < 1.0 else None, device=device,
-                            extract_options={"method": "ndf"} if extraction == "ndf" else None,
+                            extraction=extraction,
                             mesh=mesh, mesh_resolution=mesh_resolution, preview_engine=preview_engine)
-    except (SampleError, TokenError, CheckpointError, ValueError) as exc:
+    except (SampleError, TokenError, CheckpointError, RunLockedError, ValueError) as exc:
         raise click.ClickException(str(exc)) from exc
-    pts = [s["n_points"] for s in rec["samples"]]
+    pts = [s["n_points"] for s in rec["samples"] if "n_points" in s]
     click.echo(f"{out_dir}: {len(pts)} samples, {min(pts) if pts else 0}-{max(pts) if pts else 0} points each")
     made = rec.get("previews") or {}
     if made.get("n"):

@@ -8,7 +8,7 @@ from .train_vqudf import vqudf
 
 @click.group()
 def train():
-    """Train the VQUDF autoencoder or the latent transformer."""
+    """Train the VQUDF autoencoder, the latent transformer or the completion transformer."""
 
 
 train.add_command(vqudf)

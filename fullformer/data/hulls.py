@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .cache import CacheError, entry_path, list_entries, load_entry, pack_voxels, save_entry
+from .npzfile import NPZ_READ_ERRORS
 
 logger = logging.getLogger(__name__)
 
@@ -66,49 +67,77 @@ def interior_faces_fn(params=None):
     return lambda vertices, faces: interior_face_mask(vertices, faces, params)
 
 
-def add_hull_inputs(cache_dir, ids=None, mask_fn=None, overwrite: bool = False, progress: bool = True) -> dict:
+def hull_input(path, mask_fn=None, overwrite: bool = False) -> dict:
+    """One cache entry's hull input, computed but not stored: {"id", "status": "added" | "kept" |
+    "no_interior" | "failed", "hull": packed voxels (with "added"), "error" (with "failed")}. Reads the entry
+    and its source mesh (``meta.source_path``; its sha256 must still match) and writes nothing, so a batch
+    worker can run it; :func:`add_hull_inputs` stores the result. mask_fn: as there."""
+    from ..meshio import MeshError, file_sha256, load_mesh
+
+    path = Path(path)
+    mid = path.stem
+    try:
+        entry = load_entry(path)
+        if entry.hull_voxels_packed is not None and not overwrite:
+            return {"id": mid, "status": "kept"}
+        source = entry.meta.get("source_path")
+        if not source or not Path(source).is_file():
+            raise CacheError(f"{path}: source mesh {source!r} not found (needed for the hull)")
+        if file_sha256(source) != entry.source_sha256:
+            raise CacheError(f"{path}: source mesh {source} changed since preprocessing; re-run prep")
+        mesh = load_mesh(source)
+        vertices = entry.transform.to_frame(mesh.vertices)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        interior = np.asarray((mask_fn or interior_faces_fn())(vertices, faces), dtype=bool)
+        if not interior.any():
+            return {"id": mid, "status": "no_interior"}
+        n_points = int(entry.meta.get("preset", {}).get("n_input_points", len(entry.input_points)))
+        packed = hull_voxels(vertices, faces, interior, n_points, entry.voxel_resolution, hull_rng(entry.seed, mid))
+        return {"id": mid, "status": "added", "hull": packed}
+    except (CacheError, MeshError, ValueError) as exc:
+        return {"id": mid, "status": "failed", "error": str(exc)}
+
+
+def add_hull_inputs(cache_dir, ids=None, mask_fn=None, overwrite: bool = False, progress: bool = True,
+                    map_unordered=None) -> dict:
     """Store ``hull_voxels_packed`` in every entry of ``cache_dir`` (or of ``ids``) whose shape has interior
     faces, reading each entry's source mesh (``meta.source_path``; its sha256 must still match).
 
     mask_fn(vertices (V, 3), faces (F, 3)) -> (F,) bool interior: default THE interior definition with its
     default parameters (:func:`interior_faces_fn`; about 6 s per car on one core at resolution 256).
-    Entries that already hold a hull are kept (resume) unless ``overwrite``. Returns
-    {"added": [ids], "kept": [ids], "no_interior": [ids], "failures": [{"id", "error"}]}.
+    Entries that already hold a hull are kept (resume) unless ``overwrite``.
+    map_unordered(fn, paths, mask_fn, overwrite) -> iterator of (path, result, error): runs :func:`hull_input`
+    per entry elsewhere (worker processes, a cluster: ``curation.cluster``), in any order; ``error`` is None
+    or why a task did not come back. Default: one by one in this process. Only this function writes.
+    Returns {"added": [ids], "kept": [ids], "no_interior": [ids], "failures": [{"id", "error"}]} (ids sorted).
     """
     from tqdm import tqdm
-
-    from ..meshio import MeshError, file_sha256, load_mesh
 
     mask_fn = mask_fn or interior_faces_fn()
     paths = [entry_path(cache_dir, i) for i in ids] if ids is not None else list_entries(cache_dir)
     out = {"added": [], "kept": [], "no_interior": [], "failures": []}
-    for path in tqdm(paths, desc="hull inputs", unit="shape", disable=not progress):
-        mid = path.stem
-        try:
-            entry = load_entry(path)
-            if entry.hull_voxels_packed is not None and not overwrite:
-                out["kept"].append(mid)
-                continue
-            source = entry.meta.get("source_path")
-            if not source or not Path(source).is_file():
-                raise CacheError(f"{path}: source mesh {source!r} not found (needed for the hull)")
-            if file_sha256(source) != entry.source_sha256:
-                raise CacheError(f"{path}: source mesh {source} changed since preprocessing; re-run prep")
-            mesh = load_mesh(source)
-            vertices = entry.transform.to_frame(mesh.vertices)
-            faces = np.asarray(mesh.faces, dtype=np.int64)
-            interior = np.asarray(mask_fn(vertices, faces), dtype=bool)
-            if not interior.any():
-                out["no_interior"].append(mid)
-                continue
-            n_points = int(entry.meta.get("preset", {}).get("n_input_points", len(entry.input_points)))
-            entry.hull_voxels_packed = hull_voxels(vertices, faces, interior, n_points, entry.voxel_resolution,
-                                                   hull_rng(entry.seed, mid))
-            save_entry(path, entry)
-            out["added"].append(mid)
-        except (CacheError, MeshError, ValueError) as exc:
-            logger.error("no hull for %s: %s", mid, exc)
-            out["failures"].append({"id": mid, "error": str(exc)})
+    if map_unordered is None:
+        tasks = ((p, hull_input(p, mask_fn, overwrite), None) for p in paths)
+    else:
+        tasks = map_unordered(hull_input, paths, mask_fn, overwrite)
+    for path, result, error in tqdm(tasks, total=len(paths), desc="hull inputs", unit="shape", disable=not progress):
+        if error is not None:
+            result = {"id": Path(path).stem, "status": "failed", "error": f"{path}: {error}"}
+        if result["status"] == "added":
+            try:
+                entry = load_entry(path)
+                entry.hull_voxels_packed = result["hull"]
+                save_entry(path, entry)
+            except (CacheError, ValueError) as exc:
+                result = {"id": result["id"], "status": "failed", "error": str(exc)}
+        if result["status"] == "failed":
+            logger.error("no hull for %s: %s", result["id"], result["error"])
+            out["failures"].append({"id": result["id"], "error": result["error"]})
+        else:
+            out[result["status"]].append(result["id"])
+    for key in ("added", "kept", "no_interior"):
+        out[key].sort()
+    out["failures"].sort(key=lambda f: f["id"])
     logger.info("hull inputs in %s: %d added, %d kept, %d without interior, %d failures", cache_dir,
                 len(out["added"]), len(out["kept"]), len(out["no_interior"]), len(out["failures"]))
     return out
@@ -122,6 +151,6 @@ def entries_with_hull(cache_dir, ids) -> list[str]:
             with np.load(entry_path(cache_dir, mid), allow_pickle=False) as data:
                 if HULL_KEY in data.files:
                     found.append(mid)
-        except (OSError, ValueError):
-            continue  # unreadable entries are reported by the full shapes' encoding
+        except NPZ_READ_ERRORS:  # a torn entry too (BadZipFile): reported by the full shapes' encoding
+            continue
     return found

@@ -8,22 +8,33 @@ then checks in the arrays (shapes, ranges, versions) stays with the format (:mod
 """
 from __future__ import annotations
 
+import struct
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from ..fileio import atomic_path
 
-# What np.load and reading a member raise for a file that is not a (complete) npz archive.
-NPZ_READ_ERRORS = (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError)
+# What np.load and reading a member raise for a file that is not a (complete) npz archive (a torn or
+# corrupted header can also claim an unsupported zip version or compression: NotImplementedError, zlib.error).
+NPZ_READ_ERRORS = (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError, zlib.error,
+                   struct.error)
 
 
 def write_npz(path, arrays: dict) -> None:
-    """Write ``arrays`` (name -> array) to ``path`` atomically (temp file + rename)."""
+    """Write ``arrays`` (name -> array) to ``path`` atomically (temp file + rename).
+
+    The same archive as ``np.savez`` (stored members ``<name>.npy``, zip64), but the archive is closed even
+    when a write fails (a full disk): ``np.savez`` leaves it open, and its later garbage collection prints an
+    "Exception ignored" traceback."""
     with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+        with open(tmp, "wb") as fh, zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_STORED,
+                                                    allowZip64=True) as archive:
+            for name, value in arrays.items():
+                with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
 
 
 def read_npz(path, required, error: type[ValueError], what: str, *, keys=None, optional=(), not_found: str = "",

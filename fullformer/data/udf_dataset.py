@@ -9,6 +9,8 @@
     item["model_id"] # str
     item["far_points"], item["far_udf"]  # (F, 3), (F,) only with n_far_points=F > 0: the first F cached
                                          # uniform queries and their exact UDF (fixed: the far-field check)
+    item["input_points"]  # (N, 3) float32 only with input_points=True: the surface points that made the
+                          # voxel input (a point encoder's input); N = the fewest any entry of the set holds
 
 The M query points are drawn from the cached boundary samples, ``round(M * (1 - u) * fraction)`` from each
 sigma (``sigma_fractions``; NDF's mix: 1% sigma 0.08, 49% sigma 0.02, 50% sigma 0.003) and ``round(M * u)``
@@ -83,13 +85,14 @@ class UDFDataset(Dataset):
     n_points: M query points per item; sigma_fractions: share of each cached sigma (must match the number of
     sigmas in the cache); uniform_fraction: share of the M drawn from the uniform queries in the box;
     n_far_points: up to F fixed uniform queries added per item for the far-field check (0: none; fewer, with
-    a warning, when an entry holds fewer; ``self.n_far_points`` is the count used); seed: base seed
-    of the per-item sampling; ids: explicit model ids (overrides split).
+    a warning, when an entry holds fewer; ``self.n_far_points`` is the count used); input_points: add each
+    entry's input surface points (the first ``self.n_input_points``, the smallest count in the set, so items
+    stack into batches); seed: base seed of the per-item sampling; ids: explicit model ids (overrides split).
     """
 
     def __init__(self, cache_dir, split: str = "train", n_points: int = 50000,
                  sigma_fractions=NDF_SIGMA_FRACTIONS, seed: int = 0, ids=None, uniform_fraction: float = 0.0,
-                 n_far_points: int = 0):
+                 n_far_points: int = 0, input_points: bool = False):
         self.cache_dir = Path(cache_dir)
         if not self.cache_dir.is_dir():
             raise CacheError(f"{self.cache_dir}: cache folder not found")
@@ -112,6 +115,8 @@ class UDFDataset(Dataset):
         self.uniform_fraction = float(uniform_fraction)
         if not 0.0 <= self.uniform_fraction <= 1.0:
             raise ValueError(f"uniform_fraction must be in [0, 1], got {uniform_fraction}")
+        self.with_input_points = bool(input_points)
+        self.n_input_points = 0
         self.n_far_points = int(n_far_points)
         if self.n_far_points < 0:
             raise ValueError(f"n_far_points must be >= 0, got {n_far_points}")
@@ -126,7 +131,7 @@ class UDFDataset(Dataset):
 
     def _validate_all(self):
         """Check every entry's keys, schema version and shapes (headers only, fast); returns (R, sigmas)."""
-        resolution, sigmas, first, min_uniform = None, None, None, None
+        resolution, sigmas, first, min_uniform, min_input = None, None, None, None, None
         for path in self.paths:
             if not path.is_file():
                 raise CacheError(f"{path}: cache entry listed in splits.json is missing")
@@ -145,6 +150,10 @@ class UDFDataset(Dataset):
                 raise CacheError(f"{path}: no uniform queries (uniform_points is empty) but uniform_fraction="
                                  f"{self.uniform_fraction}; re-run prep (schema v{SCHEMA_VERSION}, n_uniform > 0)")
             min_uniform = n_uniform if min_uniform is None else min(min_uniform, n_uniform)
+            n_input = int(header["input_points"][0][0])
+            if self.with_input_points and n_input == 0:
+                raise CacheError(f"{path}: no input_points, but the model reads the input's surface points")
+            min_input = n_input if min_input is None else min(min_input, n_input)
             if vp != (packed_length(r),):
                 raise CacheError(f"{path}: voxels_packed has shape {vp}, expected ({packed_length(r)},) for R={r}")
             if s != len(self.sigma_fractions):
@@ -160,6 +169,8 @@ class UDFDataset(Dataset):
             logger.warning("%s: far-field check on %d uniform queries per shape (asked %d; the cache has no more)",
                            self.cache_dir, min_uniform or 0, self.n_far_points)
             self.n_far_points = int(min_uniform or 0)
+        if self.with_input_points:
+            self.n_input_points = int(min_input)
         return resolution, sigmas
 
     def set_epoch(self, epoch: int) -> None:
@@ -171,7 +182,8 @@ class UDFDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict:
         with_uniform = self.counts[-1] > 0 or self.n_far_points > 0
-        data = load_entry(self.paths[index], keys=ITEM_KEYS + (UNIFORM_KEYS if with_uniform else ()))
+        keys = ITEM_KEYS + (UNIFORM_KEYS if with_uniform else ()) + (("input_points",) if self.with_input_points else ())
+        data = load_entry(self.paths[index], keys=keys)
         rng = np.random.default_rng([self.seed, self.epoch, int(index)])
         sources = [(data["boundary_points"][s], data["boundary_udf"][s]) for s in range(len(self.counts) - 1)]
         if self.counts[-1] > 0:
@@ -189,6 +201,8 @@ class UDFDataset(Dataset):
             "udf": torch.from_numpy(np.concatenate(udf).astype(np.float32, copy=False)),
             "model_id": str(data["model_id"]),
         }
+        if self.with_input_points:
+            item["input_points"] = torch.from_numpy(data["input_points"][:self.n_input_points].astype(np.float32))
         if self.n_far_points:
             item["far_points"] = torch.from_numpy(data["uniform_points"][:self.n_far_points].astype(np.float32))
             item["far_udf"] = torch.from_numpy(data["uniform_udf"][:self.n_far_points].astype(np.float32))

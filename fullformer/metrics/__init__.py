@@ -1,4 +1,5 @@
-"""Evaluation metrics for generated point clouds (PointFlow-compatible semantics, REFERENCE.md section 5).
+"""Evaluation metrics for generated point clouds (PointFlow-compatible semantics: docs/reference.md,
+"Generation metrics").
 
 chamfer     CD (squared distances, sum of the two means); chunked torch pairwise matrices (CPU / CUDA)
 emd         EMD: exact assignment, and an approximate (Sinkhorn, upper bound) batched version

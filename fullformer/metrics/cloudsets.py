@@ -11,6 +11,7 @@ and the cloud's index in its sorted folder).
 """
 from __future__ import annotations
 
+import json
 import logging
 import warnings
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.cache import list_entries
+from ..data.npzfile import NPZ_READ_ERRORS
 from ..geometry.sampling import EVAL_CLOUD_POINTS, resample_cloud
 
 logger = logging.getLogger(__name__)
@@ -26,12 +28,14 @@ CLOUD_SUFFIXES = (".ply", ".npz")
 
 
 def _is_cache_dir(folder: Path) -> bool:
-    for p in list_entries(folder)[:1]:
+    # The first readable entry decides: a torn first file (a killed writer) must not turn a cache into a
+    # "folder of clouds" whose every entry then fails.
+    for p in list_entries(folder)[:16]:
         try:
             with np.load(p) as data:
                 return "surface_fps" in data.files
-        except Exception:
-            return False
+        except NPZ_READ_ERRORS:
+            continue
     return False
 
 
@@ -88,6 +92,17 @@ def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split
             for name in split.split("+"):  # "test+val" pools splits (small demo sets)
                 if name not in splits:
                     raise ValueError(f"{folder}: unknown split {name!r} (have {sorted(splits)})")
+                if not splits[name]:
+                    sizes = ", ".join(f"{k} {len(v)}" for k, v in splits.items())
+                    listed = (json.loads((folder / "splits.json").read_text()).get(name, [])
+                              if (folder / "splits.json").exists() else None)
+                    why = ("the cache has no splits.json, so every entry counts as train" if listed is None else
+                           f"splits.json lists {len(listed)} {name} ids but none has an entry here (run prep for "
+                           f"them)" if listed else
+                           f"splits.json lists no {name} ids (too few models were selected for a {name} split; "
+                           "`fullformer-curate split` warned)")
+                    raise ValueError(f"{folder}: the {name} split is empty (entries per split: {sizes}): {why}; "
+                                     f"choose another --split or select more models")
                 ids.update(splits[name])
             files = [folder / f"{i}.npz" for i in sorted(ids)]
         else:
@@ -121,7 +136,7 @@ def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split
             pts = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
             if len(pts) == 0 or not np.all(np.isfinite(pts)):
                 raise MeshError(f, "empty cloud or non-finite coordinates")
-        except (MeshError, CacheError, OSError, ValueError) as exc:
+        except (MeshError, CacheError, *NPZ_READ_ERRORS) as exc:  # a torn .npz too: skipped, recorded
             logger.warning("skipping %s: %s", f, exc)
             failures.append({"file": str(f), "error": str(exc)})
             continue

@@ -24,8 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-from ..fileio import write_json_atomic, write_text_atomic
+from ..fileio import check_writable_space, write_json_atomic, write_text_atomic
 from ..geometry.sampling import EVAL_CLOUD_POINTS, resample_cloud  # noqa: F401  resample_cloud: re-exported for callers
+from ..limits import check_point_count, check_seed
 from .cloudsets import is_array_file, load_cloud_set
 from .frames import FRAME_DESCRIPTIONS, FRAMES, apply_frame
 from .report import format_report
@@ -43,6 +44,7 @@ class EvaluateConfig:
     n_points: int = EVAL_CLOUD_POINTS  # points per cloud (others are resampled, seeded)
     emd: bool = False               # also MMD / COV / 1-NNA with EMD
     emd_method: str = "auto"        # auto | exact | sinkhorn; auto: exact on CPU, the approximate Sinkhorn on CUDA
+    emd_workers: int = -1           # worker processes of the exact EMD (-1: one per CPU core, 1: none)
     seeds: Optional[int] = None     # K generated subsets of the reference size (or a list of seeds); None: all once
     device: str = "auto"            # auto | cpu | cuda | cuda:N
     interior: bool = True           # the interior split and interior metrics
@@ -51,7 +53,7 @@ class EvaluateConfig:
     cache_dir: Optional[str] = None  # reference-block cache; None: out_dir/../.metric_cache; False disables
     seed: int = 0                   # seed of the resampling and of the subsets
     chunk: Optional[int] = None     # cloud pairs per batched product (None: by memory, see .chamfer)
-    backend: str = "auto"           # Chamfer backend: auto | torch | kdtree; auto: kdtree on CPU, torch on CUDA
+    backend: str = "auto"           # Chamfer backend: auto | faiss | kdtree | torch; auto: faiss on CPU, torch on CUDA
 
 
 _D = EvaluateConfig  # the defaults below
@@ -60,17 +62,18 @@ _D = EvaluateConfig  # the defaults below
 def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_points: int = _D.n_points,
              emd: bool = _D.emd, seeds=_D.seeds, device=_D.device, interior: bool = _D.interior,
              split: str | None = _D.split, cache_dir=_D.cache_dir, seed: int = _D.seed,
-             emd_method: str = _D.emd_method, n_interior: int = _D.n_interior, chunk: int | None = _D.chunk,
-             backend: str = _D.backend, progress: bool = True, generated_key: str | None = None,
-             reference_key: str | None = None) -> dict:
+             emd_method: str = _D.emd_method, emd_workers: int = _D.emd_workers, n_interior: int = _D.n_interior,
+             chunk: int | None = _D.chunk, backend: str = _D.backend, progress: bool = True,
+             generated_key: str | None = None, reference_key: str | None = None) -> dict:
     """Evaluate ``generated`` against ``reference`` (folders, caches or array files, see :mod:`.cloudsets`).
 
     frame: "none" | "bbox_unit" | "bbox_pm1" (applied to both sets). seeds: None, K, or a list of seeds for
     K generated subsets of the reference size. split: cache split of the reference (and of the generated set
     when it is a cache too). cache_dir: where reference-reference blocks are cached (default
     ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact on CPU, the APPROXIMATE
-    Sinkhorn on CUDA), "exact" or "sinkhorn". backend: Chamfer backend ("auto": kdtree on CPU, torch on
-    CUDA; see :mod:`.chamfer`). Returns the dict written to ``out_dir/metrics.json``.
+    Sinkhorn on CUDA), "exact" or "sinkhorn"; emd_workers: processes of the exact EMD. backend: Chamfer
+    backend ("auto": faiss on CPU, torch on CUDA; see :mod:`.chamfer`). Returns the dict written to
+    ``out_dir/metrics.json``.
 
     Either set may be one array file (N, P, 3) as other methods write their samples (``generated_key`` /
     ``reference_key`` pick the npz array or HDF5 dataset). Such a file carries no frame, so ``frame=None``
@@ -93,9 +96,12 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
         frame = "none"
     if frame not in FRAMES:
         raise ValueError(f"unknown frame {frame!r}; choose one of {FRAMES}")
+    check_point_count(n_points, "--points")  # before any cloud is loaded
+    check_seed(seed, "--seed")
     t0 = time.time()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable_space(out_dir)  # a full disk fails now, not after the metrics
     if cache_dir is None:
         cache_dir = out_dir.resolve().parent / ".metric_cache"
     elif cache_dir is False:
@@ -117,7 +123,7 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
     # computing
     cd_kw = dict(device=dev, chunk=chunk, progress=progress, backend=backend)
     blocks, cd_cache, emd_label = scores.distance_blocks(gen, ref, frame, cache_dir, cd_kw, emd, emd_method, dev,
-                                                         progress)
+                                                         progress, emd_workers)
     interior_data = scores.interior_blocks(gen, ref, n_interior, seed, cd_kw, progress) if interior else None
     subsets = scores.generated_subsets(G, R, seed, seed_list)
     per_seed = [scores.subset_metrics(sel, gen, ref, blocks, interior_data) for sel in subsets]

@@ -1,6 +1,6 @@
 """Normalisation frames for evaluation, applied identically to the generated and the reference set.
 
-Published numbers differ by large factors depending on this choice (REFERENCE.md section 5), so every
+Published numbers differ by large factors depending on this choice (docs/reference.md, "Generation metrics"), so every
 result records the frame it used.
 
 ==========  ===================================================================================================

@@ -1,5 +1,5 @@
-"""Quality of a triangle mesh against a ground-truth mesh (REFERENCE.md section 7: Chamfer, normal
-consistency, F-score, non-manifold edges), and the recall of labelled faces (a car's interior parts).
+"""Quality of a triangle mesh against a ground-truth mesh (docs/reference.md, "Meshing UDFs": Chamfer,
+normal consistency, F-score, non-manifold edges), and the recall of labelled faces (a car's interior parts).
 
 Conventions: ``n_samples`` area-uniform samples on each mesh; each sample's distance is its exact distance
 to the *other mesh's surface* (:class:`fullformer.geometry.udf.MeshDistance`, not to the other sample set, so

@@ -1,5 +1,5 @@
-"""The FullFormer paper's published numbers (Table "tab:quant", REFERENCE.md section 1), for side-by-side
-reports. Values are exactly as printed; read the conventions before comparing.
+"""The FullFormer paper's published numbers (Table "tab:quant"; docs/reference.md, "The paper"), for
+side-by-side reports. Values are exactly as printed; read the conventions before comparing.
 
 Conventions of the published table (as far as the paper states them):
 * MMD-CD is printed x10^3, COV-CD in %, both with Chamfer distance; 2048-point clouds.

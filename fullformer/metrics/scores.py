@@ -103,9 +103,11 @@ def interior_parts(clouds: np.ndarray, n_interior: int, seed: int, tag: int, pro
                                                                                             np.float32))
 
 def distance_blocks(gen: np.ndarray, ref: np.ndarray, frame: str, cache_dir, cd_kw: dict, emd: bool,
-                    emd_method: str, dev, progress: bool) -> tuple[dict, str | None, str | None]:
+                    emd_method: str, dev, progress: bool, emd_workers: int = 1) -> tuple[dict, str | None, str | None]:
     """-> (blocks {"cd_gr", "cd_gg", "cd_rr"[, "emd_gr", "emd_gg", "emd_rr"]}, path of the cached cd_rr block
-    or None, EMD variant label or None). cd_kw: keyword arguments of :func:`.chamfer.pairwise_chamfer`."""
+    or None, EMD variant label or None). Each block is computed once and shared by MMD, COV and 1-NNA (and
+    by every generated subset). cd_kw: keyword arguments of :func:`.chamfer.pairwise_chamfer`; emd_workers:
+    worker processes of the exact EMD (:func:`.emd.pairwise_emd`)."""
     from .emd import emd_variant, pairwise_emd
 
     blocks = {"cd_gr": pairwise_chamfer(gen, ref, **cd_kw), "cd_gg": self_pairwise_chamfer(gen, **cd_kw)}
@@ -113,12 +115,12 @@ def distance_blocks(gen: np.ndarray, ref: np.ndarray, frame: str, cache_dir, cd_
                                                   lambda: self_pairwise_chamfer(ref, **cd_kw), (frame, CD_VARIANT))
     emd_label = None
     if emd:
-        # On CPU the exact assignment is both faster and exact (2048 points: ~8 s vs ~70 s per pair measured
-        # on a loaded 2-core box); the batched Sinkhorn approximation is for CUDA.
+        # On CPU the exact network simplex is both faster and exact (2048 points: ~2 s vs ~70 s per pair of
+        # the Sinkhorn approximation on a loaded 2-core box); the batched approximation is for CUDA.
         method = ("sinkhorn" if dev.type == "cuda" else "exact") if emd_method == "auto" else emd_method
         emd_label = emd_variant(method, "euclidean", 0.002 if method == "sinkhorn" else None,
                                 100 if method == "sinkhorn" else None)
-        kw = dict(method=method, cost="euclidean", device=dev, progress=progress)
+        kw = dict(method=method, cost="euclidean", device=dev, progress=progress, workers=emd_workers)
         blocks["emd_gr"] = pairwise_emd(gen, ref, **kw)
         blocks["emd_gg"] = pairwise_emd(gen, gen, symmetric=True, **kw)
         blocks["emd_rr"], _ = cached_self_block("emd_rr", ref, cache_dir,

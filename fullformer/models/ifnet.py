@@ -1,11 +1,13 @@
 """NDF's IF-Net encoder: a 3D CNN over the voxelised input that keeps every intermediate feature volume.
 
-Stages (REFERENCE.md section 3): the input itself (1 channel, R^3), then ``conv_in`` 1->16 at R^3, then five
+Stages (NDF's encoder): the input itself (1 channel, R^3), then ``conv_in`` 1->16 at R^3, then five
 stages of two 3^3 convs each (16->32,32 / 32->64,64 / 64->128,128 / 128->128,128 / 128->128,128), each at
 half the previous resolution (max-pool 2 before it). Every conv is followed by ReLU; each stage ends with a
 BatchNorm (ReLU then BatchNorm, as NDF). With all 7 volumes kept: 1+16+32+64+128+128+128 = 497 channels.
 
 Volumes are laid out ``(B, C, X, Y, Z)`` (the frame's ``[ix, iy, iz]`` order, see :mod:`fullformer.frame`).
+The input may carry more than one channel (``in_channels``: e.g. the point encoder's feature volume, with or
+without the occupancy beside it); scale 0 then has that many channels.
 """
 from __future__ import annotations
 
@@ -20,14 +22,16 @@ ALL_SCALES = (0, 1, 2, 3, 4, 5, 6)          # 0 = the input voxels, 1 = conv_in,
 
 
 class IFNetEncoder(nn.Module):
-    """voxels (B, R, R, R) float -> list of feature volumes [(B, C_s, R_s, R_s, R_s)] for the kept scales.
+    """voxels (B, R, R, R) or (B, in_channels, R, R, R) float -> list of feature volumes
+    [(B, C_s, R_s, R_s, R_s)] for the kept scales.
 
     channels: output channels of conv_in and of the five stages (NDF: 16, 32, 64, 128, 128, 128; scale it
     down for CPU). scales: which of the 7 volumes to return (0 = input, 1 = conv_in, 2..6 = stages).
     Resolutions: scale 0 and 1 at R, scale s >= 2 at R / 2^(s-1) (floor; at least 1).
     """
 
-    def __init__(self, channels: Sequence[int] = NDF_CHANNELS, scales: Sequence[int] = ALL_SCALES):
+    def __init__(self, channels: Sequence[int] = NDF_CHANNELS, scales: Sequence[int] = ALL_SCALES,
+                 in_channels: int = 1):
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if len(channels) != 6:
@@ -35,9 +39,9 @@ class IFNetEncoder(nn.Module):
         scales = tuple(sorted(set(int(s) for s in scales)))
         if not scales or scales[0] < 0 or scales[-1] > 6:
             raise ValueError(f"IF-Net scales must be a non-empty subset of 0..6, got {scales}")
-        self.channels, self.scales = channels, scales
+        self.channels, self.scales, self.in_channels = channels, scales, int(in_channels)
         self.n_stages = max(scales) - 1  # stages actually needed (no compute past the last kept scale)
-        self.conv_in = nn.Conv3d(1, channels[0], 3, padding=1)
+        self.conv_in = nn.Conv3d(self.in_channels, channels[0], 3, padding=1)
         self.bn_in = nn.BatchNorm3d(channels[0])
         self.stages = nn.ModuleList()
         c_prev = channels[0]
@@ -52,7 +56,7 @@ class IFNetEncoder(nn.Module):
     @property
     def feature_channels(self) -> list[int]:
         """Channels of each returned volume, in order."""
-        all_c = (1,) + self.channels
+        all_c = (self.in_channels,) + self.channels
         return [all_c[s] for s in self.scales]
 
     @property

@@ -1,4 +1,9 @@
-"""Per-cell vector quantizer with the usual guards against codebook collapse (REFERENCE.md section 4).
+"""Per-cell quantizers: the vector quantizer with the usual guards against codebook collapse, finite scalar
+quantization (:class:`FiniteScalarQuantizer`) and the pass-through of the continuous line
+(:class:`NoQuantizer`). All three share one interface: ``forward(z_e) -> (z_q, indices, vq_loss, stats)``,
+``lookup(indices)``, ``usage()``, ``reset_usage()``, ``codebook_size``.
+
+The vector quantizer (as public VQ-VAE code does it):
 
 ``z_e`` vectors (one per grid cell) are replaced by their nearest code (squared Euclidean distance, or cosine
 when ``l2_normalize``); the gradient passes straight through to the encoder. Loss (VQ-VAE, with beta on the
@@ -317,3 +322,136 @@ def usage_stats(counts: torch.Tensor) -> dict:
     entropy = float(-(p[p > 0] * torch.log(p[p > 0])).sum())
     return {"codebook_usage": float((counts > 0).double().mean()), "codes_used": int((counts > 0).sum()),
             "perplexity": math.exp(entropy)}
+
+
+def _code_stats(indices: torch.Tensor, codebook_size: int):
+    """(N,) long code indices -> ((V,) counts, perplexity 0-d, batch_usage 0-d); no host sync."""
+    counts = torch.bincount(indices, minlength=codebook_size)
+    probs = counts.float() / max(indices.numel(), 1)
+    perplexity = torch.exp(-(probs * torch.log(probs.clamp_min(1e-12))).sum())
+    return counts, perplexity, (counts > 0).float().mean()
+
+
+class FiniteScalarQuantizer(nn.Module):
+    """FSQ (Mentzer et al., "Finite Scalar Quantization: VQ-VAE Made Simple"): z_e (B, D, *grid) ->
+    (z_q (B, D, *grid), indices (B, *grid) long, vq_loss 0, stats) -- the same interface as
+    :class:`VectorQuantizer`.
+
+    Each z_e vector is projected (linear, D -> d = len(levels)), every one of the d values is squashed into
+    ``levels[i]`` integer steps (tanh bound, rounding with a straight-through gradient), scaled to [-1, 1]
+    and projected back (linear, d -> D). The implicit codebook is the grid of all level combinations:
+    prod(levels) codes, index = mixed-radix number of the d digits (first dimension fastest). There is no
+    codebook to learn, so no codebook loss, no initialisation and no collapse to guard against.
+    """
+
+    def __init__(self, levels, dim: int):
+        super().__init__()
+        levels = [int(v) for v in levels]
+        if not levels or min(levels) < 2:
+            raise ValueError(f"FSQ levels must be integers >= 2, got {levels}")
+        self.levels_list, self.dim = levels, int(dim)
+        self.codebook_size = math.prod(levels)
+        self.register_buffer("levels", torch.tensor(levels, dtype=torch.long), persistent=False)
+        basis = [1]
+        for v in levels[:-1]:
+            basis.append(basis[-1] * v)
+        self.register_buffer("basis", torch.tensor(basis, dtype=torch.long), persistent=False)
+        self.project_in = nn.Linear(self.dim, len(levels))
+        self.project_out = nn.Linear(len(levels), self.dim)
+        self.register_buffer("usage_counts", torch.zeros(self.codebook_size, dtype=torch.long))
+
+    def _bound(self, z: torch.Tensor) -> torch.Tensor:
+        """(N, d) -> (N, d) in (-L/2, L/2) per dimension, so that rounding gives exactly L integer steps
+        (even L: steps -L/2 .. L/2 - 1, hence the half-step offset)."""
+        lv = self.levels.float()
+        half = (lv - 1) * (1 + 1e-3) / 2
+        offset = torch.where(self.levels % 2 == 0, 0.5, 0.0)
+        shift = torch.atanh(offset / half)
+        return torch.tanh(z + shift) * half - offset
+
+    def _normalised(self, steps: torch.Tensor) -> torch.Tensor:
+        """integer steps (N, d) -> values in [-1, 1] (step / (L // 2))."""
+        return steps / (self.levels // 2).float()
+
+    def _indices(self, steps: torch.Tensor) -> torch.Tensor:
+        digits = (steps.round().long() + self.levels // 2)          # 0 .. L-1
+        return (digits * self.basis).sum(-1)
+
+    def codes(self) -> torch.Tensor:
+        """(V, d) every code's values in [-1, 1], in index order (before the output projection)."""
+        idx = torch.arange(self.codebook_size, device=self.basis.device)
+        digits = (idx[:, None] // self.basis) % self.levels
+        return self._normalised((digits - self.levels // 2).float())
+
+    def lookup(self, indices: torch.Tensor) -> torch.Tensor:
+        """indices (B, *grid) long -> z_q (B, D, *grid)."""
+        if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.codebook_size):
+            raise ValueError(f"code index out of range [0, {self.codebook_size}): "
+                             f"min {int(indices.min())}, max {int(indices.max())}")
+        digits = (indices[..., None] // self.basis) % self.levels   # (B, *grid, d)
+        values = self._normalised((digits - self.levels // 2).float())
+        return self.project_out(values).movedim(-1, 1).contiguous()
+
+    def forward(self, z_e: torch.Tensor):
+        shape = z_e.shape
+        if shape[1] != self.dim:
+            raise ValueError(f"quantizer expects {self.dim} channels, got {shape[1]}")
+        with torch.autocast(device_type=z_e.device.type, enabled=False):
+            z = self.project_in(z_e.float().movedim(1, -1).reshape(-1, self.dim))   # (N, d)
+            bounded = self._bound(z)
+            steps = bounded + (bounded.round() - bounded).detach()                 # straight-through
+            indices = self._indices(steps.detach())
+            z_q = self.project_out(self._normalised(steps))                        # (N, D)
+            counts, perplexity, batch_usage = _code_stats(indices, self.codebook_size)
+            if self.training:
+                with torch.no_grad():
+                    self.usage_counts += counts
+        zero = torch.zeros((), device=z_e.device)
+        z_q = z_q.reshape(shape[0], *shape[2:], self.dim).movedim(-1, 1).to(z_e.dtype)
+        stats = {"codebook_loss": zero, "commitment_loss": zero, "perplexity": perplexity.detach(),
+                 "batch_usage": batch_usage, "restarted": zero}
+        return z_q, indices.reshape(shape[0], *shape[2:]), zero, stats
+
+    def usage(self) -> dict:
+        counts = self.usage_counts.clone()
+        if _dist_ready():
+            torch.distributed.all_reduce(counts)
+        return usage_stats(counts)
+
+    def reset_usage(self) -> None:
+        self.usage_counts.zero_()
+
+
+class NoQuantizer(nn.Module):
+    """The continuous line: z_e passes unchanged (z_q = z_e), so the same encoder and decoder train and
+    decode without quantization. Same interface as :class:`VectorQuantizer`; ``indices`` are all
+    :data:`NO_CODE` (-1) and there is no codebook: :meth:`lookup` refuses (such a model makes no tokens)."""
+
+    codebook_size = 0
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.dim = int(dim)
+
+    def lookup(self, indices: torch.Tensor) -> torch.Tensor:
+        raise ValueError("this VQUDF has no quantizer (model.quantizer.kind: none): it has no codebook, so it "
+                         "cannot decode token indices")
+
+    def forward(self, z_e: torch.Tensor):
+        if z_e.shape[1] != self.dim:
+            raise ValueError(f"quantizer expects {self.dim} channels, got {z_e.shape[1]}")
+        zero = torch.zeros((), device=z_e.device)
+        indices = torch.full((z_e.shape[0], *z_e.shape[2:]), NO_CODE, dtype=torch.long, device=z_e.device)
+        stats = {"codebook_loss": zero, "commitment_loss": zero, "perplexity": zero, "batch_usage": zero,
+                 "restarted": zero}
+        return z_e, indices, zero, stats
+
+    def usage(self) -> dict:
+        return {"codebook_usage": 0.0, "codes_used": 0, "perplexity": 0.0}
+
+    def reset_usage(self) -> None:
+        pass
+
+
+NO_CODE = -1  # the index a model without a quantizer reports for every cell
+QUANTIZER_KINDS = ("vq", "fsq", "none")

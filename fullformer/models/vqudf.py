@@ -1,14 +1,23 @@
-"""VQUDF: voxels -> IF-Net features -> K^3 grid -> vector quantization -> implicit UDF decoder.
+"""VQUDF: voxels (and/or surface points) -> IF-Net features -> K^3 grid -> quantization -> implicit UDF
+decoder.
 
 Shapes and units (frame units throughout, see :mod:`fullformer.frame`)::
 
     voxels   (B, R, R, R) float {0, 1}  input occupancy, indexed [ix, iy, iz]
+    input_points (B, N, 3)              surface points of the input (cache ``input_points``); read only
+                                        when ``encoder.input`` is points | both (:mod:`.pointnet`
+                                        scatters their features into the R^3 grid the IF-Net reads)
     z_e      (B, C, K, K, K)            encoder output: the kept IF-Net volumes, each trilinearly resampled
                                         to the K^3 node grid (align_corners=True), concatenated, then a
                                         1x1x1 conv to the code dim C
     indices  (B, K, K, K) long          code per grid node; row-major flattening gives the token sequence
-    z_q      (B, C, K, K, K)            quantized grid (codebook vectors)
+                                        (all NO_CODE = -1 without a quantizer)
+    z_q      (B, C, K, K, K)            quantized grid (codebook vectors; z_e itself without a quantizer)
     points   (B, M, 3)                  query points; udf (B, M) >= 0
+
+Quantizers (``quantizer.kind``): ``vq`` (learned codebook, :class:`.quantizer.VectorQuantizer`; cosine lookup
+with ``l2_normalize``), ``fsq`` (finite scalar quantization, ``levels``, prod(levels) codes) and ``none``
+(the continuous line: same encoder and decoder, no quantization, no tokens).
 
 Grid node (i, j, k) sits at ``fullformer.frame.grid_node_coords(K)[[i, j, k]]``.
 
@@ -26,10 +35,12 @@ import torch.nn.functional as F
 
 from .decoder import NDF_OFFSET_GRID_UNITS, ImplicitUDFDecoder
 from .ifnet import ALL_SCALES, NDF_CHANNELS, IFNetEncoder
-from .quantizer import INIT_MODES, VectorQuantizer
+from .pointnet import LocalPoolPointNet
+from .quantizer import INIT_MODES, QUANTIZER_KINDS, FiniteScalarQuantizer, NoQuantizer, VectorQuantizer
 from .ranges import RangeError, check, check_each
 
 RESAMPLE_MODES = ("trilinear", "area")
+ENCODER_INPUTS = ("voxels", "points", "both")  # occupancy grid | point-encoder features | both, stacked
 
 
 @dataclass
@@ -37,6 +48,9 @@ class EncoderConfig:
     channels: list[int] = field(default_factory=lambda: list(NDF_CHANNELS))  # conv_in + 5 stages
     scales: list[int] = field(default_factory=lambda: list(ALL_SCALES))      # 0 = input ... 6 = last stage
     resample: str = "trilinear"  # trilinear (paper) | area (average-pool when shrinking: less aliasing)
+    input: str = "voxels"        # voxels (paper) | points | both: what the IF-Net reads (see the docstring)
+    point_channels: int = 32     # point encoder: feature channels scattered into the R^3 grid
+    point_blocks: int = 3        # point encoder: residual blocks (local max-pooling between them)
 
     def __post_init__(self):
         if len(self.channels) != len(NDF_CHANNELS):
@@ -46,12 +60,21 @@ class EncoderConfig:
             raise RangeError("scales", self.scales, f"distinct indices in {ALL_SCALES}")
         check_each("scales", self.scales, choices=ALL_SCALES)
         check("resample", self.resample, choices=RESAMPLE_MODES)
+        check("input", self.input, choices=ENCODER_INPUTS)
+        check("point_channels", self.point_channels, ge=1, allowed="an integer >= 1")
+        check("point_blocks", self.point_blocks, ge=1, allowed="an integer >= 1")
+
+    @property
+    def uses_points(self) -> bool:
+        return self.input in ("points", "both")
 
 
 @dataclass
 class QuantizerConfig:
-    codebook_size: int = 8192
-    code_dim: int = 512
+    kind: str = "vq"              # vq (learned codebook) | fsq (finite scalar) | none (continuous line)
+    codebook_size: int = 8192     # vq: codes; fsq: must equal prod(levels); none: unused
+    code_dim: int = 512           # channels of z_e / z_q (fsq projects them to len(levels) values and back)
+    levels: list[int] = field(default_factory=lambda: [8, 5, 5, 5])  # fsq only: steps per dimension
     beta: float = 0.25            # commitment weight, on the encoder term
     init: str = "kmeans"          # kmeans | data | random (random = taming's uniform init)
     kmeans_iters: int = 10
@@ -70,6 +93,13 @@ class QuantizerConfig:
     l2_normalize: bool = False
 
     def __post_init__(self):
+        check("kind", self.kind, choices=QUANTIZER_KINDS)
+        check_each("levels", self.levels, ge=2)
+        if not self.levels:
+            raise RangeError("levels", self.levels, "a non-empty list of integers >= 2")
+        if self.kind == "fsq" and self.codebook_size != self.fsq_codes:
+            raise RangeError("codebook_size", self.codebook_size,
+                             f"{self.fsq_codes} = the product of levels {self.levels} (kind fsq)")
         check("codebook_size", self.codebook_size, ge=1, allowed="an integer >= 1")
         check("code_dim", self.code_dim, ge=1, allowed="an integer >= 1")
         check("beta", self.beta, ge=0.0)
@@ -81,7 +111,7 @@ class QuantizerConfig:
         check("restart_every", self.restart_every, ge=0, allowed="an integer >= 0")
         check("dead_threshold", self.dead_threshold, ge=0.0)
         check("buffer_size", self.buffer_size, ge=1, allowed="an integer >= 1")
-        if self.init != "random" and self.buffer_size < self.min_init_vectors:
+        if self.kind == "vq" and self.init != "random" and self.buffer_size < self.min_init_vectors:
             raise RangeError("buffer_size", self.buffer_size,
                              f">= the {self.min_init_vectors} vectors the {self.init} init gathers "
                              "(quantizer.init_vectors, default 2 x codebook_size)")
@@ -90,6 +120,13 @@ class QuantizerConfig:
     def min_init_vectors(self) -> int:
         return self.init_vectors or 2 * self.codebook_size
 
+    @property
+    def fsq_codes(self) -> int:
+        n = 1
+        for v in self.levels:
+            n *= int(v)
+        return n
+
 
 @dataclass
 class DecoderConfig:
@@ -97,9 +134,12 @@ class DecoderConfig:
     offset_grid_units: float = NDF_OFFSET_GRID_UNITS
     use_point_coords: bool = True
     relu_passthrough_grad: bool = True  # train-time straight-through gradient of the output ReLU
+    # conv upsampler before the MLP: one 2x stage (K -> 2K - 1) per entry, that many channels; [] = none (NDF)
+    upsample_channels: list[int] = field(default_factory=list)
 
     def __post_init__(self):
         check_each("hidden", self.hidden, ge=1)
+        check_each("upsample_channels", self.upsample_channels, ge=1)
         check("offset_grid_units", self.offset_grid_units, ge=0.0, le=1.0)
 
 
@@ -176,21 +216,41 @@ class VQUDF(nn.Module):
             raise ValueError("model.input_resolution is not set: take it from the cache "
                              "(fullformer.runs.resolve_input_resolution) before building the model")
         self.cfg = cfg
-        q = cfg.quantizer
-        self.encoder = IFNetEncoder(cfg.encoder.channels, cfg.encoder.scales)
+        q, enc = cfg.quantizer, cfg.encoder
+        self.point_encoder = (LocalPoolPointNet(cfg.input_resolution, enc.point_channels, enc.point_blocks)
+                              if enc.uses_points else None)
+        in_channels = {"voxels": 1, "points": enc.point_channels, "both": enc.point_channels + 1}[enc.input]
+        self.encoder = IFNetEncoder(enc.channels, enc.scales, in_channels=in_channels)
         self.project = nn.Conv3d(self.encoder.out_channels, q.code_dim, kernel_size=1)
-        self.quantizer = VectorQuantizer(
-            q.codebook_size, q.code_dim, beta=q.beta, init=q.init, kmeans_iters=q.kmeans_iters, ema=q.ema,
-            ema_decay=q.ema_decay, restart_dead=q.restart_dead, restart_every=q.restart_every,
-            dead_threshold=q.dead_threshold, buffer_size=q.buffer_size, l2_normalize=q.l2_normalize,
-            init_vectors=q.init_vectors, init_max_batches=q.init_max_batches)
+        if q.kind == "fsq":
+            self.quantizer = FiniteScalarQuantizer(q.levels, q.code_dim)
+        elif q.kind == "none":
+            self.quantizer = NoQuantizer(q.code_dim)
+        else:
+            self.quantizer = VectorQuantizer(
+                q.codebook_size, q.code_dim, beta=q.beta, init=q.init, kmeans_iters=q.kmeans_iters, ema=q.ema,
+                ema_decay=q.ema_decay, restart_dead=q.restart_dead, restart_every=q.restart_every,
+                dead_threshold=q.dead_threshold, buffer_size=q.buffer_size, l2_normalize=q.l2_normalize,
+                init_vectors=q.init_vectors, init_max_batches=q.init_max_batches)
         self.decoder = ImplicitUDFDecoder(q.code_dim, cfg.decoder.hidden, cfg.decoder.offset_grid_units,
                                           cfg.decoder.use_point_coords,
-                                          relu_passthrough_grad=cfg.decoder.relu_passthrough_grad)
+                                          relu_passthrough_grad=cfg.decoder.relu_passthrough_grad,
+                                          upsample_channels=cfg.decoder.upsample_channels)
 
     @property
     def codebook_size(self) -> int:
-        return self.cfg.quantizer.codebook_size
+        """Codes a token can take (0 without a quantizer: such a model makes no tokens)."""
+        return self.quantizer.codebook_size
+
+    @property
+    def is_quantized(self) -> bool:
+        """False for the continuous line (``quantizer.kind: none``): no codebook, no token sequences."""
+        return self.cfg.quantizer.kind != "none"
+
+    @property
+    def uses_input_points(self) -> bool:
+        """True when :meth:`encode` needs the input's surface points (``encoder.input`` points | both)."""
+        return self.point_encoder is not None
 
     @property
     def grid_size(self) -> int:
@@ -212,12 +272,24 @@ class VQUDF(nn.Module):
             return vol
         return F.interpolate(vol, size=(k, k, k), mode="trilinear", align_corners=True)
 
-    def encode(self, voxels: torch.Tensor) -> torch.Tensor:
-        """voxels (B, R, R, R) -> z_e (B, C, K, K, K)."""
+    def encode(self, voxels: torch.Tensor, input_points: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """voxels (B, R, R, R) [+ input_points (B, N, 3), frame units, when :attr:`uses_input_points`]
+        -> z_e (B, C, K, K, K)."""
         if voxels.dim() != 4 or tuple(voxels.shape[1:]) != (self.input_resolution,) * 3:
             raise ValueError(f"VQUDF expects voxels of shape (B, {self.input_resolution}, "
                              f"{self.input_resolution}, {self.input_resolution}), got {tuple(voxels.shape)}")
-        feats = self.encoder(voxels.float())
+        x = voxels.float()[:, None]                                    # (B, 1, R, R, R)
+        if self.point_encoder is not None:
+            if input_points is None:
+                raise ValueError(f"this VQUDF reads the input's surface points (model.encoder.input: "
+                                 f"{self.cfg.encoder.input}); pass input_points (B, N, 3), e.g. a cache "
+                                 "entry's input_points")
+            if input_points.dim() != 3 or input_points.shape[0] != voxels.shape[0] or input_points.shape[-1] != 3:
+                raise ValueError(f"input_points must have shape ({voxels.shape[0]}, N, 3), "
+                                 f"got {tuple(input_points.shape)}")
+            point_feats = self.point_encoder(input_points)              # (B, Cp, R, R, R)
+            x = point_feats if self.cfg.encoder.input == "points" else torch.cat([x, point_feats], dim=1)
+        feats = self.encoder(x)
         grid = torch.cat([self._resample(f) for f in feats], dim=1)   # (B, 497 with all NDF scales, K, K, K)
         return self.project(grid)
 
@@ -226,16 +298,18 @@ class VQUDF(nn.Module):
         return self.quantizer(z_e)
 
     def decode_indices(self, indices: torch.Tensor) -> torch.Tensor:
-        """indices (B, K, K, K) long -> z_q (B, C, K, K, K) (codebook lookup)."""
+        """indices (B, K, K, K) long -> z_q (B, C, K, K, K) (codebook lookup; ValueError without a
+        quantizer)."""
         return self.quantizer.lookup(indices)
 
     def udf(self, z_q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """z_q (B, C, K, K, K), points (B, M, 3) frame units -> (B, M) unsigned distances >= 0."""
         return self.decoder(z_q, points)
 
-    def forward(self, voxels: torch.Tensor, points: torch.Tensor) -> dict:
+    def forward(self, voxels: torch.Tensor, points: torch.Tensor,
+                input_points: Optional[torch.Tensor] = None) -> dict:
         """-> dict(udf (B, M), vq_loss, indices, z_q, z_e, stats)."""
-        z_e = self.encode(voxels)
+        z_e = self.encode(voxels, input_points)
         z_q, indices, vq_loss, stats = self.quantize(z_e)
         return {"udf": self.udf(z_q, points), "vq_loss": vq_loss, "indices": indices, "z_q": z_q, "z_e": z_e,
                 "stats": stats}

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..limits import check_seed
 from .airplane import make_airplane
 from .car import BODY_STYLES, make_car
 from .chair import make_chair
@@ -75,10 +76,15 @@ def write_synthetic_shapenet(out_dir, n_cars: int = 10, n_planes: int = 0, n_cha
                              progress: bool = True, car_target_faces: int | None = None) -> dict:
     """Generate ``n_cars`` cars, ``n_planes`` airplanes and ``n_chairs`` chairs under ``out_dir``.
 
-    Same arguments -> byte-identical files. ``car_target_faces`` (e.g. 50_000) overrides the default
+    Same arguments -> byte-identical files; seed in [0, 2^32), counts >= 0 (ValueError otherwise, before
+    anything is written). ``car_target_faces`` (e.g. 50_000) overrides the default
     per-car face budget (log-uniform 5.5k-18k). Returns
     ``{"cars": n, "planes": n, "chairs": n, "seconds": s, "labels_csv": path}``.
     """
+    check_seed(seed, "seed")  # numpy refuses negative seeds deep inside; say so before any folder is made
+    for name, n in (("n_cars", n_cars), ("n_planes", n_planes), ("n_chairs", n_chairs)):
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"{name}={n!r} is out of range (allowed: an integer >= 0)")
     t0 = time.perf_counter()
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""Shapes with interiors known by construction, for measuring an interior definition (issue 11's variants).
+"""Shapes with interiors known by construction, for measuring an interior definition.
 
 Each builder returns a list of ``(trimesh.Trimesh, is_interior)`` parts in metres-like units (y up, length
 along z); :func:`join_parts` turns them into (vertices, faces, per-face truth), and

@@ -12,33 +12,19 @@ pairs mix codebooks), fit the config's vocabulary and K, are not stale, and the 
 from __future__ import annotations
 
 import logging
-import math
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import ClassVar
 
 import torch
 from torch.utils.data import Dataset
 
-from ..config import ConfigError, TrainConfig, config_to_dict, load_config
 from ..data.hulls import hull_tokens_dir
-from ..data.tokens import TokenError, TokenSet, check_recorded_checkpoint, load_tokens
-from ..models.completion import CHECKPOINT_KIND, CompletionModelConfig, CompletionTransformer, completion_loss
-from ..runs import fill_from_tokens
-from .loop import TrainTask, run_training, seed_everything
+from ..checkpoint import checkpoint_sha256, resolve_checkpoint
+from ..data.tokens import TokenError, TokenSet, check_fresh, check_recorded_checkpoint, load_tokens
+from ..models.completion import CHECKPOINT_KIND, CompletionTransformer, completion_loss
+from ..runs import CompletionConfig, fill_from_tokens
+from .loop import run_training
+from .token_task import TokenTask, resolve_token_config
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass
-class CompletionConfig:
-    """A completion run: ``model`` (decoder = GPT architecture, + ``n_encoder_layer``) and ``train``.
-    Presets in ``fullformer/configs/completion/``; codebook_size / grid_size / block_size come from the token
-    set as for the GPT (:func:`fullformer.runs.fill_from_tokens`)."""
-
-    preset_dir: ClassVar[str] = "completion"
-    model: CompletionModelConfig = field(default_factory=CompletionModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 class PairDataset(Dataset):
@@ -78,44 +64,17 @@ def load_pairs(tokens_dir, splits=("train", "val")) -> dict[str, PairDataset]:
     return {s: PairDataset(full[s], hull[s]) for s in splits}, full
 
 
-class CompletionTask(TrainTask):
+class CompletionTask(TokenTask):
     kind = CHECKPOINT_KIND
-    curve_keys = ("perplexity",)
 
-    def __init__(self, cfg: CompletionConfig, pairs: dict[str, PairDataset], full: dict[str, TokenSet], tokens_dir):
-        seed_everything(cfg.train.seed)  # before building the model: the same init every run
-        self.cfg, self.pairs, self.full, self.tokens_dir = cfg, pairs, full, Path(tokens_dir)
-        self.model = CompletionTransformer(cfg.model)
-        logger.info("completion transformer: %.2fM parameters, %d pairs (train)", self.model.num_parameters() / 1e6,
-                    len(pairs["train"]))
+    def build_model(self):
+        model = CompletionTransformer(self.cfg.model)
+        logger.info("completion transformer: %.2fM parameters, %d pairs (train)", model.num_parameters() / 1e6,
+                    len(self.datasets["train"]))
+        return model
 
-    def train_dataset(self):
-        return self.pairs["train"]
-
-    def val_dataset(self):
-        val = self.pairs.get("val")
-        return val if val is not None and len(val) else None
-
-    def loss(self, model, batch):
-        training = getattr(model, "module", model).training
-        keep = self.cfg.model.keep if training else 1.0  # corruption only while training
-        loss = completion_loss(model, batch["codes"], batch["hull"], self.cfg.model, keep=keep)
-        return loss, {"perplexity": math.exp(min(float(loss.detach()), 50.0))}
-
-    def config_dict(self) -> dict:
-        return config_to_dict(self.cfg)
-
-    def state_dict(self) -> dict:
-        ts = self.full["train"]
-        return {"tokens_dir": str(self.tokens_dir.resolve()), "vqudf_sha256": ts.vqudf_sha256,
-                "vqudf_checkpoint": ts.vqudf_checkpoint, "codebook_size": ts.codebook_size,
-                "grid_size": ts.grid_size, "n_train_pairs": len(self.pairs["train"])}
-
-    def load_state_dict(self, state: dict) -> None:
-        sha = state.get("vqudf_sha256")
-        if sha and sha != self.full["train"].vqudf_sha256:
-            raise TokenError(f"{self.full['train'].path}: cannot resume: the run was trained on tokens of VQUDF "
-                             f"{sha[:16]}..., this token set is from {self.full['train'].vqudf_sha256[:16]}...")
+    def sequence_loss(self, model, batch, keep: float):
+        return completion_loss(model, batch["codes"], batch["hull"], self.cfg.model, keep=keep)
 
 
 def train_completion(config, tokens_dir, out_dir, max_steps=None, resume=False, max_minutes=None,
@@ -125,17 +84,8 @@ def train_completion(config, tokens_dir, out_dir, max_steps=None, resume=False, 
     config: preset name ("paper", "cpu-small"), YAML path, dict, CompletionConfig, or None when resuming.
     vqudf_run: when given, the token sets must have been made by this VQUDF checkpoint (else TokenError).
     """
-    from ..data.tokens import check_fresh
-    from ..checkpoint import checkpoint_sha256, resolve_checkpoint
-
-    if config is None:
-        if not (resume and (Path(out_dir) / "config.yaml").exists()):
-            raise ConfigError("no config given (and no RUN/config.yaml to resume from)")
-        config = Path(out_dir) / "config.yaml"
-    cfg = load_config(CompletionConfig, config_to_dict(config) if isinstance(config, CompletionConfig) else config,
-                      overrides)
+    cfg, name = resolve_token_config(CompletionConfig, config, out_dir, resume, overrides)
     pairs, full = load_pairs(tokens_dir)
-    name = config if isinstance(config, (str, Path)) else "the config"
     ts = full["train"]
     cfg = fill_from_tokens(cfg, ts.codebook_size, ts.grid_size, source=f"{ts.path} ({name})")
     check_recorded_checkpoint(full["train"])
@@ -144,19 +94,8 @@ def train_completion(config, tokens_dir, out_dir, max_steps=None, resume=False, 
         check_fresh(full["train"], checkpoint_sha256(ckpt), what=str(ckpt))
     if len(pairs["train"]) == 0:
         raise TokenError(f"{hull_tokens_dir(tokens_dir) / 'train.npz'}: the train split holds no (hull, shape) pairs")
-    task = CompletionTask(cfg, pairs, full, tokens_dir)
+    task = CompletionTask(cfg, full, pairs, tokens_dir)
     summary = run_training(task, cfg.train, out_dir, max_steps=max_steps, resume=resume, max_minutes=max_minutes)
     summary.update(tokens_dir=str(tokens_dir), vqudf_sha256=full["train"].vqudf_sha256,
                    parameters=task.model.num_parameters(), n_train_pairs=len(pairs["train"]))
     return summary
-
-
-def load_completion(run_dir, device="cpu"):
-    """A trained completion run (folder or .pt) -> (model.eval(), CompletionConfig, sha256, task_state)."""
-    from ..checkpoint import checkpoint_sha256, load_checkpoint
-
-    ckpt = load_checkpoint(run_dir, map_location="cpu", kind=CHECKPOINT_KIND)
-    cfg = load_config(CompletionConfig, ckpt["config"])
-    model = CompletionTransformer(cfg.model)
-    model.load_state_dict({k.removeprefix("_orig_mod."): v for k, v in ckpt["model"].items()})
-    return model.to(device).eval(), cfg, checkpoint_sha256(ckpt["path"]), ckpt.get("task_state", {})

@@ -24,8 +24,19 @@ one ``DistributedSampler`` uses), a checkpoint records the batches already consu
 and all RNG states (python, numpy, torch, CUDA) are restored. An interrupted and resumed single-process run
 therefore reproduces the uninterrupted run's loss trajectory step by step, provided the task's datasets draw
 their randomness from ``(seed, epoch, index)`` (the loop calls ``dataset.set_epoch(epoch)`` when present)
-and validation / hooks do not consume the global RNG. Under DDP only rank 0 writes (logs, checkpoints);
-rank 0's RNG state is the one saved.
+and validation / hooks do not consume the global RNG.
+
+Data-parallel (``torchrun --nproc_per_node W ...``; gloo on CPU, NCCL on GPUs): ``train.batch_size`` is per
+process, so W processes train at a global batch of W x batch_size. Rank r takes every W-th item of each
+epoch's permutation, DDP averages the gradients, and batch norm is synchronised over the ranks
+(:func:`fullformer.device.sync_batchnorm`), so a W-process run follows a one-process run at the global batch
+(measured in tests/test_ddp.py; rank-local randomness such as dropout and the codebook's data-driven init
+and restarts, which draw from rank 0's encoder outputs, are the exceptions). Only rank 0 writes (log,
+checkpoints, curves); validation is sharded over the ranks and its sums all-reduced; logged training metrics
+are averaged over the ranks; the wall-clock budget and a non-finite loss stop every rank at the same step;
+each checkpoint stores every rank's RNG state and is preceded by a check that the replicas still hold the
+same parameters. ``--resume`` needs the world size the run was trained with (the data each rank has
+consumed depends on it): another one is a CheckpointError before anything is written.
 
 Run folder layout and checkpoint contents: see :mod:`fullformer.checkpoint`.
 """
@@ -40,6 +51,7 @@ from typing import Optional
 
 import numpy as np
 import torch
+from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, Sampler
 from torch.utils.data.distributed import DistributedSampler
 
@@ -47,6 +59,7 @@ from .. import device as devmod
 from ..config import TrainConfig, save_config, settings_changes  # the train: section (lives in config.py so models/ need not import train/)
 from ..fileio import write_json_atomic
 from ..provenance import provenance
+from ..runlock import run_lock
 from .. import checkpoint as ckptmod
 from .runlog import RunLog, plot_curves, round_metrics
 
@@ -173,11 +186,29 @@ def check_resume_compatible(saved: dict, current: dict, path) -> None:
                                       f"({', '.join(diff[:6])})")
 
 
+def check_resume_world_size(ckpt: dict, world_size: int, path) -> None:
+    """Raise CheckpointError when the checkpoint was written by a run with another number of processes."""
+    saved = int((ckpt.get("provenance") or {}).get("world_size", 1))
+    if saved != world_size:
+        launch = f"torchrun --nproc_per_node {saved} (or across nodes, {saved} processes in all)" if saved > 1 \
+            else "a single process (no torchrun)"
+        raise ckptmod.CheckpointError(
+            f"{path}: cannot resume: the run was trained by {saved} process(es), this launch has {world_size}; "
+            "the data each process has consumed depends on the world size, so resume with " + launch +
+            ", or start a new run folder to change it")
+
+
 # --- the loop ------------------------------------------------------------------------------------------
 
-def _validate(task: TrainTask, model, dataset, cfg: TrainConfig, device, amp) -> dict:
-    """Mean loss and metrics over the val split (or its first ``val_max_batches`` batches)."""
-    loader = DataLoader(dataset, batch_size=cfg.batch_size, shuffle=False, collate_fn=task.collate,
+def _validate(task: TrainTask, model, dataset, cfg: TrainConfig, device, amp, dist: devmod.DistInfo) -> dict:
+    """Mean loss and metrics over the val split (or its first ``val_max_batches`` batches' items). Under DDP
+    every rank validates every W-th of those items and the sums are combined: the same numbers as one
+    process (every rank must call it)."""
+    n_items = len(dataset)
+    if cfg.val_max_batches:
+        n_items = min(n_items, cfg.val_max_batches * cfg.batch_size)
+    shard = torch.utils.data.Subset(dataset, range(dist.rank, n_items, dist.world_size))
+    loader = DataLoader(shard, batch_size=cfg.batch_size, shuffle=False, collate_fn=task.collate,
                         num_workers=cfg.num_workers, worker_init_fn=_worker_init,
                         generator=torch.Generator().manual_seed(cfg.seed))
     was_training = model.training
@@ -185,9 +216,7 @@ def _validate(task: TrainTask, model, dataset, cfg: TrainConfig, device, amp) ->
     totals: dict = {}
     n = 0
     with torch.no_grad():
-        for i, batch in enumerate(loader):
-            if cfg.val_max_batches and i >= cfg.val_max_batches:
-                break
+        for batch in loader:
             batch = to_device(batch, device)
             with devmod.autocast(device, amp):
                 loss, metrics = task.loss(model, batch)
@@ -196,6 +225,12 @@ def _validate(task: TrainTask, model, dataset, cfg: TrainConfig, device, amp) ->
                 totals[k] = totals.get(k, 0.0) + float(v) * bs
             n += bs
     model.train(was_training)
+    if dist.enabled:  # a rank may have had no item: merge by name
+        parts = devmod.gather_objects((totals, n))
+        totals, n = {}, sum(part_n for _, part_n in parts)
+        for part, _ in parts:
+            for k, v in part.items():
+                totals[k] = totals.get(k, 0.0) + v
     return {k: v / max(n, 1) for k, v in totals.items()}
 
 
@@ -218,7 +253,8 @@ def run_training(task: TrainTask, train_cfg: TrainConfig, out_dir, max_steps: in
     max_steps / max_minutes override ``train_cfg`` when given. ``resume=True`` continues from
     ``out_dir/checkpoints/last.pt`` (or starts fresh if there is none); ``resume=False`` refuses an
     ``out_dir`` that already holds a checkpoint. Datasets are built (and so validated) before anything is
-    written. Summary keys: run_dir, kind, steps, epochs, stopped ("max_steps" | "max_minutes"),
+    written. The run folder is locked while training (:func:`fullformer.runlock.run_lock`, rank 0 only): a
+    second run into it raises RunLockedError naming this one. Summary keys: run_dir, kind, steps, epochs, stopped ("max_steps" | "max_minutes"),
     final_train_loss, final_val_loss, checkpoint, device, amp, steps_per_s, peak_memory_mb, wall_s.
     """
     cfg = train_cfg
@@ -229,7 +265,7 @@ def run_training(task: TrainTask, train_cfg: TrainConfig, out_dir, max_steps: in
     max_steps = int(cfg.max_steps if max_steps is None else max_steps)
     max_minutes = cfg.max_minutes if max_minutes is None else max_minutes
     out_dir = Path(out_dir)
-    dist = devmod.init_distributed()
+    dist = devmod.init_distributed(cfg.device)
     device = devmod.select_device(cfg.device)
     amp = devmod.amp_dtype(device, cfg.amp)
     is_main = dist.is_main
@@ -242,37 +278,44 @@ def run_training(task: TrainTask, train_cfg: TrainConfig, out_dir, max_steps: in
     if val_set is not None and len(val_set) == 0:
         val_set = None
 
-    last_path = ckptmod.last_checkpoint_path(out_dir)
-    if last_path.exists() and not resume:
-        raise ckptmod.CheckpointError(f"{out_dir}: run folder already holds a checkpoint; pass --resume to "
-                                      "continue it or choose another --out")
-    ckpt = None
-    if resume and last_path.exists():
-        ckpt = ckptmod.load_checkpoint(last_path, map_location="cpu", kind=task.kind)
-        check_resume_compatible(ckpt.get("config", {}), task.config_dict(), last_path)
-    elif resume:
-        logger.warning("%s: no checkpoint to resume from; starting a fresh run", out_dir)
+    # One writer per run folder (rank 0 under torchrun): a second run into it is refused, naming this one.
+    with run_lock(out_dir, f"fullformer train {task.kind}", enabled=is_main):
+        last_path = ckptmod.last_checkpoint_path(out_dir)
+        if last_path.exists() and not resume:
+            raise ckptmod.CheckpointError(f"{out_dir}: run folder already holds a checkpoint; pass --resume to "
+                                          "continue it or choose another --out")
+        ckpt = None
+        if resume and last_path.exists():
+            ckpt = ckptmod.load_checkpoint(last_path, map_location="cpu", kind=task.kind)
+            check_resume_compatible(ckpt.get("config", {}), task.config_dict(), last_path)
+            check_resume_world_size(ckpt, dist.world_size, last_path)
+        elif resume:
+            logger.warning("%s: no checkpoint to resume from; starting a fresh run", out_dir)
 
-    file_handler = None
-    if is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        ckptmod.checkpoint_dir(out_dir).mkdir(exist_ok=True)
-        file_handler = logging.FileHandler(out_dir / "train.log")
-        file_handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-        logging.getLogger("fullformer").addHandler(file_handler)
-        if logging.getLogger("fullformer").level == logging.NOTSET:
-            logging.getLogger("fullformer").setLevel(logging.INFO)
-    try:
-        return _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_set, val_set, ckpt)
-    finally:
-        if file_handler is not None:
-            logging.getLogger("fullformer").removeHandler(file_handler)
-            file_handler.close()
+        file_handler = None
+        if is_main:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            ckptmod.checkpoint_dir(out_dir).mkdir(exist_ok=True)
+            file_handler = logging.FileHandler(out_dir / "train.log")
+            file_handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+            logging.getLogger("fullformer").addHandler(file_handler)
+            if logging.getLogger("fullformer").level == logging.NOTSET:
+                logging.getLogger("fullformer").setLevel(logging.INFO)
+        try:
+            return _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_set, val_set, ckpt)
+        finally:
+            if file_handler is not None:
+                logging.getLogger("fullformer").removeHandler(file_handler)
+                file_handler.close()
 
 
 def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_set, val_set, ckpt) -> dict:
     is_main = dist.is_main
     model = task.model.to(device)
+    if dist.enabled:  # global-batch statistics: W processes at batch b train like one process at W x b
+        n_bn = devmod.sync_batchnorm(model)
+        if n_bn:
+            logger.info("%d batch-norm layers synchronised over %d ranks", n_bn, dist.world_size)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
                            betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
     scaler = torch.amp.GradScaler(device.type, enabled=(amp == torch.float16))
@@ -286,7 +329,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
         if ckpt.get("scaler") and scaler.is_enabled():
             scaler.load_state_dict(ckpt["scaler"])
         task.load_state_dict(ckpt.get("task_state", {}))
-        ckptmod.set_rng_state(ckpt["rng"])
+        ckptmod.set_rng_state(_own_rng_state(ckpt["rng"], dist))
         step, epoch, batch_in_epoch = ckpt["step"], ckpt["epoch"], ckpt["batch_in_epoch"]
         run_log.load_until(step)
         logger.info("resumed %s at step %d (epoch %d, batch %d)", ckpt["path"], step, epoch, batch_in_epoch)
@@ -301,32 +344,46 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
 
     train_model = model
     if dist.enabled:
-        from torch.nn.parallel import DistributedDataParallel
-
         # broadcast_buffers=False: models sync the buffers that matter themselves (the quantizer all-reduces
         # its statistics); re-broadcasting e.g. a codebook's restart buffer every step would be costly.
         train_model = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None,
                                               broadcast_buffers=False)
 
+    saved_at = [None]  # the step last saved (the final save skips a checkpoint written at that very step)
+
     def save(tag_step: int):
+        saved_at[0] = tag_step
+        # every rank: the replicas must agree, and each rank's RNG state goes into the checkpoint
+        devmod.check_replicas_agree(model, device, f"at step {step}")
+        rng = None
+        if dist.enabled:
+            states = devmod.gather_objects(ckptmod.rng_state())
+            rng = {**states[0], "ranks": states}
         if not is_main:
             return
         kw = dict(kind=task.kind, model=model, optimizer=opt, scaler=scaler, step=step, epoch=epoch,
                   batch_in_epoch=batch_in_epoch, config=config, task_state=task.state_dict(),
-                  provenance=provenance(None, run_dir=str(out_dir), world_size=dist.world_size))
+                  provenance=provenance(None, run_dir=str(out_dir), world_size=dist.world_size), rng=rng)
         ckptmod.save_checkpoint(ckptmod.last_checkpoint_path(out_dir), **kw)
         if cfg.keep_checkpoint_every and tag_step % cfg.keep_checkpoint_every == 0:
             ckptmod.save_checkpoint(ckptmod.step_checkpoint_path(out_dir, tag_step), **kw)
 
     def validate():
-        if val_set is None or not is_main:
+        if val_set is None:
             return None
-        metrics = _validate(task, model, val_set, cfg, device, amp)
-        run_log.add({"step": step, "epoch": epoch, "split": "val", "time_s": round(time.time() - t0, 3),
-                     **round_metrics(metrics)})
-        logger.info("step %d val %s", step, _fmt(metrics))
-        plot_curves(run_log, out_dir / "curves.png", task.curve_keys)
+        metrics = _validate(task, model, val_set, cfg, device, amp, dist)  # every rank: a shard each
+        if is_main:
+            run_log.add({"step": step, "epoch": epoch, "split": "val", "time_s": round(time.time() - t0, 3),
+                         **round_metrics(metrics)})
+            logger.info("step %d val %s", step, _fmt(metrics))
+            plot_curves(run_log, out_dir / "curves.png", task.curve_keys)
         return metrics
+
+    def train_means() -> dict:
+        """The accumulated training metrics' means (over the ranks too: the global batch's)."""
+        if dist.enabled:
+            return devmod.mean_over_ranks({k: v / acc_n for k, v in acc.items()}, device)
+        return {k: float(v) / acc_n for k, v in acc.items()}
 
     t0 = time.time()
     start_step = step
@@ -353,8 +410,9 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             batch = to_device(batch, device)
             with devmod.autocast(device, amp):
                 loss, metrics = task.loss(train_model, batch)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"non-finite loss {float(loss)} at step {step}")
+            if devmod.any_rank(not torch.isfinite(loss), device):  # every rank stops, none waits for the others
+                raise FloatingPointError(f"non-finite loss {float(loss)} at step {step}"
+                                         + (f" (on one of {dist.world_size} ranks)" if dist.enabled else ""))
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             if cfg.grad_clip and cfg.grad_clip > 0:
@@ -376,7 +434,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
                 pbar.set_postfix(loss=f"{last_train_loss:.4g}")
             if step % max(cfg.log_every, 1) == 0:
                 run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
-                             **round_metrics({k: float(v) / acc_n for k, v in acc.items()})})
+                             **round_metrics(train_means())})
                 acc, acc_n = {}, 0
             if cfg.val_every and step % cfg.val_every == 0:
                 last_val = validate() or last_val
@@ -384,7 +442,7 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
                 save(step)
             if step >= max_steps:
                 break
-            if deadline is not None and time.time() > deadline:
+            if deadline is not None and devmod.rank0_flag(time.time() > deadline, device):  # rank 0's clock
                 stopped = "max_minutes"
                 break
         else:
@@ -401,10 +459,12 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
         pbar.close()
     if acc_n:
         run_log.add({"step": step, "epoch": epoch, "split": "train", "time_s": round(time.time() - t0, 3),
-                     **round_metrics({k: float(v) / acc_n for k, v in acc.items()})})
+                     **round_metrics(train_means())})
     if not (cfg.val_every and step % cfg.val_every == 0 and step > start_step):
         last_val = validate() or last_val
-    save(step)
+    if saved_at[0] != step:
+        save(step)
+    devmod.barrier()  # every rank returns once the final checkpoint exists
     wall = time.time() - t0
     summary = {
         "run_dir": str(out_dir), "kind": task.kind, "steps": step, "epochs": epoch, "stopped": stopped,
@@ -419,6 +479,12 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
         write_json_atomic(out_dir / "summary.json", summary)
         logger.info("finished: %s", _fmt({k: v for k, v in summary.items() if isinstance(v, (int, float))}))
     return summary
+
+
+def _own_rng_state(saved: dict, dist: devmod.DistInfo) -> dict:
+    """This rank's RNG state from a checkpoint's ``rng`` (rank 0's when it holds no per-rank states)."""
+    ranks = saved.get("ranks")
+    return ranks[dist.rank] if ranks and len(ranks) == dist.world_size else saved
 
 
 def _fmt(d: dict) -> str:

@@ -13,17 +13,16 @@ checkpoint's ``task_state`` so ``fullformer sample`` can refuse a VQUDF that doe
 from __future__ import annotations
 
 import logging
-import math
-from pathlib import Path
 
 import torch
 from torch.utils.data import Dataset
 
-from ..config import ConfigError, check_run_budget, config_to_dict, load_config
+from ..config import check_run_budget
 from ..data.tokens import TokenError, TokenSet, check_recorded_checkpoint, load_tokens
 from ..models.gpt import CHECKPOINT_KIND, GPT, sequence_loss
 from ..runs import GPTConfig, fill_from_tokens
-from .loop import TrainTask, run_training, seed_everything
+from .loop import run_training
+from .token_task import TokenTask, resolve_token_config
 
 logger = logging.getLogger(__name__)
 
@@ -41,44 +40,17 @@ class TokenDataset(Dataset):
         return {"codes": self.codes[i]}
 
 
-class TransformerTask(TrainTask):
+class TransformerTask(TokenTask):
     kind = CHECKPOINT_KIND
-    curve_keys = ("perplexity",)
 
-    def __init__(self, cfg: GPTConfig, tokens: dict[str, TokenSet], tokens_dir):
-        seed_everything(cfg.train.seed)  # before building the model: the same init every run
-        self.cfg, self.tokens, self.tokens_dir = cfg, tokens, Path(tokens_dir)
-        self.model = GPT(cfg.model)
-        logger.info("GPT: %.2fM parameters, vocab %d, context %d", self.model.num_parameters() / 1e6,
-                    cfg.model.vocab_size, cfg.model.block_size)
+    def build_model(self):
+        model = GPT(self.cfg.model)
+        logger.info("GPT: %.2fM parameters, vocab %d, context %d", model.num_parameters() / 1e6,
+                    self.cfg.model.vocab_size, self.cfg.model.block_size)
+        return model
 
-    def train_dataset(self):
-        return TokenDataset(self.tokens["train"])
-
-    def val_dataset(self):
-        val = self.tokens.get("val")
-        return TokenDataset(val) if val is not None and len(val) else None
-
-    def loss(self, model, batch):
-        training = getattr(model, "module", model).training
-        keep = self.cfg.model.keep if training else 1.0  # corruption only while training
-        loss = sequence_loss(model, batch["codes"], keep=keep, cfg=self.cfg.model)
-        return loss, {"perplexity": math.exp(min(float(loss.detach()), 50.0))}
-
-    def config_dict(self) -> dict:
-        return config_to_dict(self.cfg)
-
-    def state_dict(self) -> dict:
-        ts = self.tokens["train"]
-        return {"tokens_dir": str(self.tokens_dir.resolve()), "vqudf_sha256": ts.vqudf_sha256,
-                "vqudf_checkpoint": ts.vqudf_checkpoint, "codebook_size": ts.codebook_size,
-                "grid_size": ts.grid_size, "n_train": len(ts)}
-
-    def load_state_dict(self, state: dict) -> None:
-        sha = state.get("vqudf_sha256")
-        if sha and sha != self.tokens["train"].vqudf_sha256:
-            raise TokenError(f"{self.tokens['train'].path}: cannot resume: the run was trained on tokens of VQUDF "
-                             f"{sha[:16]}..., this token set is from {self.tokens['train'].vqudf_sha256[:16]}...")
+    def sequence_loss(self, model, batch, keep: float):
+        return sequence_loss(model, batch["codes"], keep=keep, cfg=self.cfg.model)
 
 
 def check_vocabulary(cfg: GPTConfig, ts: TokenSet, config_name: str = "config") -> None:
@@ -102,24 +74,19 @@ def train_transformer(config, tokens_dir, out_dir, max_steps=None, resume=False,
     (then ``RUN/config.yaml``). overrides: ["a.b=v", ...]. The token set is validated (readable, vocabulary
     and K match the config, not stale) before anything is written.
     """
-    if config is None:  # resuming: reuse the run's own config
-        if not (resume and (Path(out_dir) / "config.yaml").exists()):
-            raise ConfigError("no config given (and no RUN/config.yaml to resume from)")
-        config = Path(out_dir) / "config.yaml"
-    cfg = load_config(GPTConfig, config_to_dict(config) if isinstance(config, GPTConfig) else config, overrides)
+    cfg, name = resolve_token_config(GPTConfig, config, out_dir, resume, overrides)
     cfg.train.check_device()
     check_run_budget(max_steps, max_minutes)
     tokens = load_tokens(tokens_dir, splits=("train", "val"))
     # codebook size, K and the context length are declared once, by the token set (its VQUDF checkpoint)
     cfg = fill_from_tokens(cfg, tokens["train"].codebook_size, tokens["train"].grid_size,
                            f"the token set {tokens['train'].path}")
-    name = config if isinstance(config, (str, Path)) else "the config"
     for ts in tokens.values():
-        check_vocabulary(cfg, ts, str(name))
+        check_vocabulary(cfg, ts, name)
     check_recorded_checkpoint(tokens["train"])
     if len(tokens["train"]) == 0:
         raise TokenError(f"{tokens['train'].path}: the train split holds no sequences")
-    task = TransformerTask(cfg, tokens, tokens_dir)
+    task = TransformerTask(cfg, tokens, {s: TokenDataset(ts) for s, ts in tokens.items()}, tokens_dir)
     summary = run_training(task, cfg.train, out_dir, max_steps=max_steps, resume=resume, max_minutes=max_minutes)
     summary["tokens_dir"] = str(tokens_dir)
     summary["vqudf_sha256"] = tokens["train"].vqudf_sha256

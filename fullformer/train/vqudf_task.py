@@ -19,6 +19,7 @@ import torch
 
 from ..config import ConfigError, check_run_budget, config_to_dict, load_config
 from ..data.cache import CacheError, entry_path, load_entry, packed_length, read_splits
+from ..data.udf_dataset import UDFDataset
 from ..farfield import FAR_KEYS, far_field_counts, rates_from_counts
 from ..models.vqudf import VQUDF, udf_loss
 from ..runs import VQUDFConfig, resolve_for_cache
@@ -69,12 +70,10 @@ class VQUDFTask(TrainTask):
         self.model = VQUDF(cfg.model)
 
     def _dataset(self, split: str, n_points: int, seed: int, n_far_points: int = 0):
-        from ..data.udf_dataset import UDFDataset
-
         d = self.cfg.data
         return UDFDataset(self.cache_dir, split=split, n_points=n_points, seed=seed,
                           sigma_fractions=d.sigma_fractions, uniform_fraction=d.uniform_fraction,
-                          n_far_points=n_far_points)
+                          n_far_points=n_far_points, input_points=self.model.uses_input_points)
 
     def train_dataset(self):
         return self._dataset("train", self.cfg.data.n_points, self.cfg.train.seed)
@@ -86,7 +85,7 @@ class VQUDFTask(TrainTask):
                              n_far_points=self.cfg.data.val_far_points)
 
     def loss(self, model, batch):
-        out = model(batch["voxels"], batch["points"])
+        out = model(batch["voxels"], batch["points"], batch.get("input_points"))
         rec = udf_loss(out["udf"], batch["udf"], self.cfg.loss)
         loss = rec + self.cfg.loss.vq_weight * out["vq_loss"]
         s = out["stats"]

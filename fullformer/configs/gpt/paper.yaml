@@ -1,4 +1,4 @@
-# The paper's latent transformer (FullFormer sec. 4 "Training details"; REFERENCE.md section 1).
+# The paper's latent transformer (FullFormer sec. 4 "Training details"; docs/reference.md, "The paper").
 #   [paper] stated by the paper   [standard] the paper is silent: the most standard choice, named as such
 #   [tokens] not set here: declared once by the token set (so by the VQUDF checkpoint)   [toolkit] run settings
 # codebook_size (8192 with the paper VQUDF), grid_size (K = 16) and block_size (K^3 + 2 = 4098) come from the

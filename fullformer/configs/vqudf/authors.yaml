@@ -1,7 +1,7 @@
-# VQUDF as the authors' released code sets it up (REFERENCE.md section 2; the release is incomplete and does
-# not run as released, so this is the closest this model can come, not a reproduction). Starts from `paper`;
-# every key below is a difference, tagged [authors] (their code) or [paper-kept] (their code as described in
-# REFERENCE.md does not say; the paper preset's value stays).
+# VQUDF as the authors' released code sets it up (docs/reference.md, "The authors' code"; the release is incomplete
+# and does not run as released, so this is the closest this model can come, not a reproduction). Starts from `paper`;
+# every key below is a difference, tagged [authors] (their code) or [paper-kept] (what docs/reference.md records of
+# their code does not say; the paper preset's value stays).
 # What this model cannot express: the release cuts its tokens from a channel-first flattening of the feature
 # grid (964 tokens per shape); here every grid node is one token (K^3 = 512 at K = 8).
 extends: paper

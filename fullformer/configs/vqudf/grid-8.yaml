@@ -1,6 +1,6 @@
-# Grid-size ablation of the paper (REFERENCE.md section 1: K = 16 chosen; 64^3 better detail but too long a
+# Grid-size ablation of the paper (docs/reference.md, "The paper": K = 16 chosen; 64^3 better detail but too long a
 # sequence, 8^3 too coarse): the `paper` VQUDF with K = 8 (512 tokens per shape), for reconstruction.
 # Starts from `paper`; the only difference is model.grid_size.
 extends: paper
 model:
-  grid_size: 8
+  grid_size: 8              # [paper] the ablation's 8^3

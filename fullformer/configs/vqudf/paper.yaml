@@ -1,6 +1,6 @@
-# VQUDF as the FullFormer paper states it (paper/fullformer-paper.tex; REFERENCE.md section 1). Every value:
+# VQUDF as the FullFormer paper states it (docs/reference.md, "The paper"). Every value:
 #   [paper]    stated by the paper
-#   [NDF]      the paper builds VQUDF on NDF and is silent; NDF's value (REFERENCE.md section 3)
+#   [NDF]      the paper builds VQUDF on NDF and is silent; NDF's value (docs/reference.md, "NDF")
 #   [standard] the paper is silent; the most standard choice, named as such
 #   [toolkit]  a run setting with no bearing on the model (budgets, logging, hardware)
 # Not in this preset on purpose (they are not in the paper): k-means init, dead-code restarts, lr 1e-4,

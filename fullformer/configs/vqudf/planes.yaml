@@ -1,4 +1,4 @@
-# The paper's VQUDF for ShapeNet planes (REFERENCE.md section 1: 5000 points at 32^3; prep preset `planes`).
+# The paper's VQUDF for ShapeNet planes (docs/reference.md, "The paper": 5000 points at 32^3; prep preset `planes`).
 # Starts from `paper`; the only difference: the cache must hold 32^3 grids (checked before training).
 extends: paper
 model:

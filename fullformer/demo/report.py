@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .demo import DemoConfig, DemoPaths
-from .fileio import write_text_atomic
+from ..fileio import write_text_atomic
+from .config import DemoConfig, DemoPaths
 
 
 def write_report(out: Path, cfg: DemoConfig, summaries: dict) -> Path:

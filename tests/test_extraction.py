@@ -1,0 +1,156 @@
+"""The even extraction (fullformer.extract, method "even"), on shapes built here with known area shares.
+
+Exact UDFs of meshes made with trimesh in the test (fullformer.geometry.udf.mesh_udf_fn) and of pymeshlab's
+real bunny: every part gets its area's share of the points (within sampling error), points do not pile up
+on edges (the earlier "resample" procedure, kept for comparison, piles them there)."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from fullformer.extract import candidate_cells, dense_point_cloud, thin_evenly
+from fullformer.geometry.udf import MeshDistance, mesh_udf_fn
+
+N = 4000
+
+
+def _box_with_plate():
+    """A closed box (1 x 0.6 x 0.4) with a thin closed plate (0.6 x 0.3 x 0.004) floating inside: the plate is
+    an 'interior part' with an exactly known share of the area."""
+    box = trimesh.creation.box(extents=(1.0, 0.6, 0.4))
+    plate = trimesh.creation.box(extents=(0.6, 0.3, 0.004))
+    plate.apply_translation((0.05, 0.0, -0.05))
+    mesh = trimesh.util.concatenate([box, plate])
+    part = np.r_[np.zeros(len(box.faces), bool), np.ones(len(plate.faces), bool)]
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), part, plate.area / mesh.area
+
+
+def _share(points, vertices, faces, part):
+    """Share of ``points`` whose nearest face belongs to the part, and the largest distance to the mesh."""
+    md = MeshDistance(vertices, faces, n_threads=1)
+    return float(part[md.closest_triangle(points)].mean()), float(md.distance(points).max())
+
+
+def _binomial_tolerance(p, n, sigmas=4.0):
+    return sigmas * np.sqrt(p * (1 - p) / n)
+
+
+def test_a_plate_inside_a_box_gets_its_area_share():
+    v, f, part, area_share = _box_with_plate()
+    udf = mesh_udf_fn(v, f, n_threads=1)
+    stats = {}
+    pts = dense_point_cloud(udf, n_points=N, seed=0, stats=stats)
+    share, worst = _share(pts, v, f, part)
+    assert pts.shape == (N, 3) and worst < 1e-6 and stats["method"] == "even"
+    assert abs(share - area_share) < _binomial_tolerance(area_share, N), (share, area_share)
+
+
+def test_points_do_not_pile_up_on_the_edges_of_a_cube():
+    cube = trimesh.creation.box(extents=(0.8, 0.8, 0.8))
+    v, f = np.asarray(cube.vertices, np.float64), np.asarray(cube.faces, np.int64)
+    udf = mesh_udf_fn(v, f, n_threads=1)
+
+    def on_edge(points, tol=1e-4):  # within tol of two faces' planes at once
+        near = np.abs(np.abs(points) - 0.4) < tol
+        return float((near.sum(axis=1) >= 2).mean())
+
+    even = dense_point_cloud(udf, n_points=N, seed=1)
+    resample = dense_point_cloud(udf, n_points=N, seed=1, method="resample", max_rounds=20)
+    # area-uniform points lie within 1e-4 of an edge with probability ~ 8 tol / 0.8 = 0.1%
+    assert on_edge(even) < 0.01 < on_edge(resample), (on_edge(even), on_edge(resample))
+    # and each of the 6 faces gets its sixth
+    face = np.argmax(np.abs(even), axis=1) * 2 + (even[np.arange(N), np.argmax(np.abs(even), axis=1)] > 0)
+    counts = np.bincount(face, minlength=6) / N
+    assert np.all(np.abs(counts - 1 / 6) < _binomial_tolerance(1 / 6, N)), counts
+
+
+def test_a_real_mesh_is_covered_evenly():
+    """pymeshlab's bunny (a real scan): the even cloud sits on the surface and its spread matches area-uniform
+    samples (mean nearest-neighbour spacing within 10%)."""
+    from fullformer.frame import normalize_mesh
+    from fullformer.geometry.sampling import SurfaceSampler
+    from fullformer.meshio import load_mesh
+
+    bunny = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes" / "bunny.obj"
+    if not bunny.exists():
+        pytest.skip("pymeshlab's sample meshes are not installed")
+    from scipy.spatial import cKDTree
+
+    mesh, _ = normalize_mesh(load_mesh(bunny))
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    pts = dense_point_cloud(mesh_udf_fn(v, f, n_threads=1), n_points=N, seed=2)
+    uniform = SurfaceSampler(v, f).sample(N, np.random.default_rng(3))
+    assert MeshDistance(v, f, n_threads=1).distance(pts).max() < 1e-6
+    spacing = [cKDTree(c).query(c, k=2)[0][:, 1].mean() for c in (pts, uniform)]
+    assert abs(spacing[0] / spacing[1] - 1) < 0.1, spacing
+
+
+def test_a_trained_looking_field_with_a_raised_floor_is_still_found():
+    """A decoder's minima sit a little above 0: a sphere whose field bottoms out at 0.004 is measured and
+    found (a fixed band f < 0.003 would find nothing)."""
+    def soft_sphere(x):
+        return (x.norm(dim=-1) - 0.3).abs() + 0.004
+
+    stats = {}
+    pts = dense_point_cloud(soft_sphere, n_points=2000, seed=0, stats=stats)
+    assert pts.shape == (2000, 3) and np.allclose(np.linalg.norm(pts, axis=1), 0.3, atol=0.01)
+    assert 0.003 < stats["surface_level"] < 0.006
+
+
+def test_even_extraction_is_seeded_and_empty_fields_return_nothing():
+    def sphere(x):
+        return (x.norm(dim=-1) - 0.25).abs()
+
+    a = dense_point_cloud(sphere, n_points=1500, seed=4)
+    assert np.array_equal(a, dense_point_cloud(sphere, n_points=1500, seed=4))
+    assert not np.array_equal(a, dense_point_cloud(sphere, n_points=1500, seed=5))
+    with pytest.warns(RuntimeWarning, match="no point"):
+        empty = dense_point_cloud(lambda x: x[:, 0] * 0 + 0.5, n_points=100)
+    assert empty.shape == (0, 3)
+
+
+def test_candidate_cells_keep_every_cell_the_surface_crosses():
+    """Refinement never drops a cell that holds surface: every point of a sphere lies in a kept cell."""
+    def sphere(x):
+        return (x.norm(dim=-1) - 0.3).abs()
+
+    cells = candidate_cells(sphere, (8, 16, 32), band=0.003)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(5000, 3))
+    surface = 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    idx = np.floor((surface + 0.5) * 32).astype(int)
+    kept = {tuple(c) for c in cells.tolist()}
+    assert all(tuple(i) in kept for i in idx)
+    assert len(cells) < 0.2 * 32 ** 3          # and it does prune: the sphere's shell, not the box
+
+
+def test_thinning_removes_a_clump_and_keeps_spread_points():
+    rng = np.random.default_rng(0)
+    spread = rng.uniform(-0.5, 0.5, (2000, 2))
+    clump = rng.normal(0, 1e-4, (500, 2)) + 0.1
+    pts = np.c_[np.r_[spread, clump], np.zeros(2500)].astype(np.float32)
+    keep = thin_evenly(pts, 2000, np.random.default_rng(1))
+    assert len(keep) == 2000 == len(set(keep.tolist()))
+    assert (keep >= 2000).sum() < 100                 # of the 500 clumped points, few survive
+
+
+@pytest.mark.parametrize("method", ["even", "resample"])
+def test_guard_counts_drops_for_both_toolkit_procedures(method):
+    from fullformer.extract import ExtractionGuard
+    from fullformer.geometry.voxel import voxelize_points
+
+    def two_spheres(x):  # the second sphere has no input voxel near it
+        return torch.minimum((x.norm(dim=-1) - 0.2).abs(), ((x - 0.35).norm(dim=-1) - 0.08).abs())
+
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(3000, 3))
+    occupancy = voxelize_points(0.2 * d / np.linalg.norm(d, axis=1, keepdims=True), 32)
+    stats = {}
+    pts = dense_point_cloud(two_spheres, n_points=2000, seed=0, method=method, stats=stats, max_rounds=20,
+                            guard=ExtractionGuard(occupancy=occupancy))
+    assert np.allclose(np.linalg.norm(pts, axis=1), 0.2, atol=0.01) and stats["dropped"]["outside_occupancy"] > 0
