@@ -74,11 +74,11 @@ def client_seconds_per_entry(cache: Path, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
-def client_seconds_per_row(scores: Path, repeats: int = 50) -> float:
+def client_seconds_per_row(curation: Path, repeats: int = 50) -> float:
     """What the client spends per filter result: appending one fsynced score row."""
     from fullformer.fileio import append_jsonl, read_jsonl
 
-    row = read_jsonl(scores)[0]
+    row = read_jsonl(Path(curation) / "scores.jsonl")[0]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         for _ in range(repeats):
@@ -189,6 +189,11 @@ def main(argv=None) -> int:
                 results["client_s_per_row"] = client_seconds_per_row(outs["1 process"])
             else:
                 results["client_s_per_entry"] = client_seconds_per_entry(outs["1 process"])
+                again, wall = _timed(lambda: run_sample_udf(tmp / "synth", outs["1 process"], preset=args.prep_preset,
+                                                            overrides=prep_set, progress=False))[:2]
+                results["resume_check_s_per_model"] = round(wall / max(again["skipped"], 1), 4)
+                print(f"{job:10s} re-run with every entry valid: {again['skipped']} skipped in {wall:.2f} s "
+                      f"({wall / max(again['skipped'], 1) * 1e3:.1f} ms per model: the client's resume check)\n")
 
     print("Scaling model (N machines x c cores, one worker process per core; a model, not a measurement):")
     results["model"] = {}

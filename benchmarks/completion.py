@@ -41,12 +41,40 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
+import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from fullformer.checkpoint import load_checkpoint
+from fullformer.complete import hull_box_test, hull_input
+from fullformer.data.cache import entry_path, entry_status, list_entries, load_entry, save_entry, write_splits
+from fullformer.data.hulls import add_hull_inputs, hull_tokens_dir, interior_faces_fn
+from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
+from fullformer.data.tokens import load_tokens
+from fullformer.decode import dense_cloud, udf_of_codes
+from fullformer.device import select_device
+from fullformer.encode import encode_cache
+from fullformer.fileio import write_json_atomic
+from fullformer.generate import generate
+from fullformer.geometry.interior import InteriorParams, interior_face_mask
+from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, SurfaceSampler, fps_subset, resample_cloud
+from fullformer.meshio import file_sha256, load_mesh
+from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
+from fullformer.metrics.generation import coverage, mmd
+from fullformer.metrics.interior import interior_mask
+from fullformer.runs import load_run
+from fullformer.synth import car_schedule, make_car, model_id
+from fullformer.synth.writer import write_model
+from fullformer.train.completion_task import train_completion
+from fullformer.train.transformer_task import train_transformer
+from fullformer.train.vqudf_task import train_vqudf
 
 SYNSET = "02958343"
 EMPTY_CLOUDS: list = []  # (what, index) of decoded fields without an extractable surface (stand-in point used)
@@ -58,8 +86,6 @@ def _log(msg: str) -> None:
 
 def make_cars(root: Path, n: int, seed: int) -> list[str]:
     """``n`` synthetic cars with cabins written ShapeNet-style under ``root``; returns their ids."""
-    from fullformer.synth import car_schedule, make_car, model_id
-    from fullformer.synth.writer import write_model
 
     ids = []
     for i in range(n):
@@ -72,9 +98,6 @@ def make_cars(root: Path, n: int, seed: int) -> list[str]:
 
 
 def prep_cars(root: Path, cache: Path, ids: list[str], overrides: list[str], seed: int) -> None:
-    from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
-    from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
-    from fullformer.meshio import file_sha256
 
     cfg = load_prep_config("cpu-small", overrides)
     for mid in ids:
@@ -90,10 +113,7 @@ def prep_cars(root: Path, cache: Path, ids: list[str], overrides: list[str], see
 def link_cache(src: Path, dst: Path) -> list[str]:
     """Hard-link (copy where linking fails) the ``.npz`` entries and ``splits.json`` of ``src`` into ``dst``
     -> the entry ids. Entries are rewritten by temp file + rename, so a rewrite in ``dst`` never reaches ``src``."""
-    import os
-    import shutil
 
-    from fullformer.data.cache import list_entries
 
     if not src.is_dir():
         raise SystemExit(f"--cache {src}: not a folder")
@@ -111,8 +131,6 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
     """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud (:mod:`fullformer.decode`, as `sample`
     and `complete` decode; ``inside``: the hull-box test of :func:`fullformer.complete.hull_box_test`, as
     `fullformer complete` applies it; None: the frame)."""
-    from fullformer.decode import dense_cloud, udf_of_codes
-    from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
 
     extract = dict(extract or {})
     attempts = extract.pop("attempts", 4)
@@ -127,10 +145,6 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
 
 def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
     """-> (true car 2048 FPS (frame), hull surface samples 2048 (frame)) of one test car."""
-    from fullformer.data.cache import entry_path, load_entry
-    from fullformer.geometry.interior import interior_face_mask
-    from fullformer.geometry.sampling import SurfaceSampler
-    from fullformer.meshio import load_mesh
 
     entry = load_entry(entry_path(cache, mid))
     mesh = load_mesh(entry.meta["source_path"])
@@ -142,7 +156,6 @@ def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
 
 
 def _fixed(points, n, seed):
-    from fullformer.geometry.sampling import resample_cloud
 
     return resample_cloud(points, n, np.random.default_rng(seed)) if len(points) else np.zeros((n, 3), np.float32)
 
@@ -152,15 +165,7 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
              only_decoder_limit: bool = False) -> dict:
     """Decode, split and score everything on the test hulls (see :func:`score`); ``only_decoder_limit``: only
     the true cars' own tokens decoded -> :func:`decoder_limit_scores` (no transformer is loaded)."""
-    import torch
 
-    from fullformer.data.hulls import hull_tokens_dir
-    from fullformer.data.tokens import load_tokens
-    from fullformer.generate import generate
-    from fullformer.runs import load_run
-
-    from fullformer.complete import hull_box_test, hull_input
-    from fullformer.data.cache import entry_path
 
     vqudf = load_run(vqudf_run or work / "vqudf", "vqudf", dev).model
     if not only_decoder_limit:
@@ -201,7 +206,6 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
 
 def _split_parts(cloud):
     """-> (exterior points, interior points, interior fraction) of one cloud by the visibility rule."""
-    from fullformer.metrics.interior import interior_mask
 
     m = interior_mask(cloud)
     return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
@@ -211,8 +215,6 @@ def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
     """What the frozen decoder allows (no completion can beat its own reconstruction of the true car): the
     interior MMD / COV / paired CD / fraction of ``full_recon`` (T clouds decoded from the true cars' tokens)
     against the true interiors, resampled exactly as :func:`score` resamples them."""
-    from fullformer.metrics.chamfer import pairwise_chamfer
-    from fullformer.metrics.generation import coverage, mmd
 
     true_int = np.stack([_fixed(_split_parts(c)[1], n_interior, t) for t, c in enumerate(truth)])
     fr_split = [_split_parts(c) for c in full_recon]
@@ -233,8 +235,6 @@ def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
 def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=None) -> dict:
     """The metrics from clouds: truth / hulls / recon / unc: T clouds (P, 3) each; comps: T lists of clouds;
     full_recon (optional): T clouds decoded from the true cars' own tokens (the decoder's limit line)."""
-    from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
-    from fullformer.metrics.generation import coverage, mmd
 
     T, n_completions = len(truth), len(comps[0])
     split = _split_parts
@@ -344,16 +344,6 @@ def main(argv=None) -> int:
     if a.only_decoder_limit and not (a.work and (a.work / "results.json").is_file()):
         ap.error("--only-decoder-limit adds to an earlier evaluation: give its --work (WORK/results.json)")
 
-    import logging
-
-    from fullformer.device import select_device
-    from fullformer.encode import encode_cache
-    from fullformer.data.hulls import add_hull_inputs, interior_faces_fn
-    from fullformer.fileio import write_json_atomic
-    from fullformer.geometry.interior import InteriorParams
-    from fullformer.train.completion_task import train_completion
-    from fullformer.train.transformer_task import train_transformer
-    from fullformer.train.vqudf_task import train_vqudf
 
     logging.basicConfig(level=logging.WARNING)
     t0 = time.time()
@@ -430,7 +420,6 @@ def main(argv=None) -> int:
                                                              max_hulls=a.test_hulls, vqudf_run=vq_run)))
     res.update(empty_clouds=len(EMPTY_CLOUDS), cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
                work=str(work), device=str(dev))
-    from fullformer.checkpoint import load_checkpoint
 
     res["vqudf_run"], res["vqudf_step"] = str(vq_run), int(load_checkpoint(vq_run, kind="vqudf")["step"])
     for run, folder in (("vqudf", Path(vq_run)), ("completion", work / "completion"), ("gpt", work / "gpt")):

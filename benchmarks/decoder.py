@@ -2,14 +2,14 @@
 
     python benchmarks/decoder.py --work runs/quality                          # lines at 4096 and 20000 points
     python benchmarks/decoder.py --work runs/quality --vqudf runs/quality/runs/vqudf --vqudf-label cpu-small
-    python benchmarks/decoder.py --work runs/quality --vqudf-config cpu-cabin --vqudf-minutes 60
+    python benchmarks/decoder.py --work runs/quality --vqudf-config cpu-small --vqudf-steps 5352 --only-decoder
     python benchmarks/decoder.py --quick                                      # a tiny smoke run
 
 It reads ``benchmarks/quality.py``'s work folder and data (synth -> Blender filter -> split -> prep; build them
-with ``python benchmarks/quality.py --until prep``), and scores, for the same 64 training cars against the 64 test cars (MMD / COV / 1-NNA-CD,
-JSD, interior fraction; 2048-point farthest-point subsets, as the quality benchmark) and per shape (Chamfer,
-F-score at 1% of the diagonal, recall of interior parts, interior fraction -- from the synthetic cars' exact
-per-face truth, :mod:`fullformer.lines`):
+with ``python benchmarks/quality.py --until prep``), and scores, for the same 64 training cars against the 64
+test cars (MMD / COV / 1-NNA-CD, JSD, interior fraction; 2048-point farthest-point subsets, as the quality
+benchmark) and per shape (Chamfer, F-score at 1% of the diagonal, recall of interior parts, interior
+fraction -- from the synthetic cars' exact per-face truth, :mod:`fullformer.lines`):
 
 - ``data``: the training cars' dense surface samples (the data's own line);
 - ``uniform``: ground truth at the cloud size (area-uniform samples of each mesh);
@@ -37,7 +37,7 @@ import numpy as np
 from tqdm import tqdm
 
 from fullformer.data.cache import entry_path, load_entry, read_splits
-from fullformer.decode import read_record, shape_done, write_shape
+from fullformer.decode import DenseCloud, read_record, shape_done, write_shape
 from fullformer.demo import DemoPaths
 from fullformer.fileio import write_json_atomic, write_text_atomic
 from fullformer.lines import decoder_cloud, extraction_cloud, score_cloud, uniform_cloud
@@ -151,6 +151,24 @@ def run_decoder_benchmark(args) -> dict:
                                                        True, args.progress)
                 lines[f"decoder-{label}-test"] = score_line(out / f"decoder-{label}-{method}-test@{size}", test,
                                                             paths, make, False, args.progress)
+    return write_report(out, result)
+
+
+def collect_lines(out: Path) -> dict:
+    """Every finished line under ``out`` (``<line>@<points>/line.json``, from this run or earlier ones):
+    {points: {line: scores}}, in the order data, uniform, extraction-*, decoder-*."""
+    order = {"data": 0, "uniform": 1, "extraction": 2, "decoder": 3}
+    found: dict = {}
+    for path in sorted(out.glob("*@*/line.json"), key=lambda p: (order.get(p.parent.name.split("-")[0].split("@")[0], 9),
+                                                               p.parent.name)):
+        name, size = path.parent.name.rsplit("@", 1)
+        found.setdefault(size, {})[name] = json.loads(path.read_text())
+    return dict(sorted(found.items(), key=lambda kv: int(kv[0])))
+
+
+def write_report(out: Path, result: dict) -> dict:
+    """decoder.json + REPORT.md with every line found under ``out`` -> the result with all lines."""
+    result = {**result, "lines": collect_lines(out)}
     write_json_atomic(out / "decoder.json", provenance(None, decoder=result))
     write_text_atomic(out / "REPORT.md", format_report(result) + "\n")
     return result
@@ -158,7 +176,6 @@ def run_decoder_benchmark(args) -> dict:
 
 def _cached_surface(entry, size: int):
     """The data line: the cache's own dense surface samples (all of them; the metrics take 2048 by FPS)."""
-    from fullformer.decode import DenseCloud
 
     return DenseCloud(np.asarray(entry.surface_points, np.float32))
 
@@ -201,6 +218,7 @@ def main(argv=None) -> None:
     ap.add_argument("--vqudf-steps", type=int, default=None)
     ap.add_argument("--set", action="append", help="override of the trained VQUDF's config (repeatable)")
     ap.add_argument("--only-decoder", action="store_true", help="only the decoder line (the others: earlier runs)")
+    ap.add_argument("--report-only", action="store_true", help="only rewrite REPORT.md from the lines on disk")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run: the quick quality data, 8 shapes")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     args = ap.parse_args(argv)
@@ -208,7 +226,12 @@ def main(argv=None) -> None:
     if args.quick:
         args.work = "runs/quality-quick" if args.work == "runs/quality" else args.work
         args.n_shapes, args.points = args.n_shapes or 8, [2048]
-    result = run_decoder_benchmark(args)
+    if args.report_only:
+        out = Path(args.work) / "decoder"
+        cache = DemoPaths(Path(args.work)).cache
+        result = write_report(out, {"n_test": len(test_ids(cache)), "n_train": len(test_ids(cache))})
+    else:
+        result = run_decoder_benchmark(args)
     print(format_report(result))
 
 

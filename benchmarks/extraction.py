@@ -13,15 +13,25 @@ farthest-point subsets, toolkit frame), points the guard dropped, rounds and sec
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from fullformer.data.cache import list_entries, load_entry
+from fullformer.extract import ExtractionGuard, dense_point_cloud, vqudf_udf_fn
+from fullformer.frame import normalize_mesh
+from fullformer.geometry.sampling import SurfaceSampler, farthest_point_sample
+from fullformer.geometry.udf import MeshDistance, mesh_udf_fn
+from fullformer.geometry.voxel import voxelize_points
+from fullformer.meshio import load_mesh
+from fullformer.metrics.chamfer import chamfer_distance
+from fullformer.runs import load_run
+
 
 def _fps(points: np.ndarray, k: int = 2048) -> np.ndarray:
-    from fullformer.geometry.sampling import farthest_point_sample
 
     return points if len(points) <= k else points[farthest_point_sample(points, k, start_index=0)]
 
@@ -35,13 +45,7 @@ def _torus_udf(x, big=0.35, small=0.1):
 
 def exact_fields(quick: bool):
     """(name, udf_fn, truth (N, 3) -> (N,), surface points, occupancy) in the toolkit frame."""
-    import importlib.util
 
-    from fullformer.frame import normalize_mesh
-    from fullformer.geometry.sampling import SurfaceSampler
-    from fullformer.geometry.udf import MeshDistance, mesh_udf_fn
-    from fullformer.geometry.voxel import voxelize_points
-    from fullformer.meshio import load_mesh
 
     rng = np.random.default_rng(0)
     u, w = rng.uniform(0, 2 * np.pi, (2, 20000))
@@ -58,12 +62,6 @@ def exact_fields(quick: bool):
 
 
 def model_fields(run: str, cache: str, n_shapes: int):
-    from fullformer.data.cache import list_entries, load_entry
-    from fullformer.extract import vqudf_udf_fn
-    from fullformer.frame import normalize_mesh
-    from fullformer.geometry.udf import MeshDistance
-    from fullformer.meshio import load_mesh
-    from fullformer.runs import load_run
 
     model = load_run(run, "vqudf").model
     for path in list_entries(cache)[:n_shapes]:
@@ -77,8 +75,6 @@ def model_fields(run: str, cache: str, n_shapes: int):
 
 
 def measure(name, udf_fn, truth, surface, occ, method: str, n_points: int, n_seeds: int | None) -> dict:
-    from fullformer.extract import ExtractionGuard, dense_point_cloud
-    from fullformer.metrics.chamfer import chamfer_distance
 
     stats: dict = {}
     t = time.perf_counter()

@@ -28,6 +28,17 @@ import sys
 import time
 from pathlib import Path
 
+import torch
+
+from curation.split import split_ids
+from fullformer.checkpoint import step_checkpoint_path
+from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
+from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
+from fullformer.meshio import file_sha256
+from fullformer.reconstruct import reconstruct
+from fullformer.synth import write_synthetic_shapenet
+from fullformer.train.vqudf_task import train_vqudf
+
 # Run as a script, this folder is sys.path[0], and benchmarks/curation.py would shadow the curation package.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
@@ -52,11 +63,6 @@ CD_LIMIT = 1.5e-3     # acceptance: reconstruction Chamfer on test cars (frame u
 def build_cache(root: Path, n_cars: int, seed: int, progress: bool, reuse: bool = False,
                 prep_overrides=None) -> dict:
     """Synthetic cars -> interior cars -> split -> cpu-small cache under ``root``; returns the split ids."""
-    from curation.split import split_ids
-    from fullformer.data.cache import entry_path, entry_status, save_entry, write_splits
-    from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
-    from fullformer.meshio import file_sha256
-    from fullformer.synth import write_synthetic_shapenet
 
     shapes = root / "shapenet"
     labels = shapes / "synth_labels.csv"
@@ -105,9 +111,6 @@ def run_candidate(name: str, cache: Path, out: Path, steps: int, val_every: int,
     """Train one candidate to ``steps`` and judge it at ``steps`` and at every step of ``judge_at`` (kept
     checkpoints of the same run: the learning rate is constant, so the first half of a 2x run *is* the 1x
     run) -> one row per judged step."""
-    from fullformer.reconstruct import reconstruct
-    from fullformer.checkpoint import step_checkpoint_path
-    from fullformer.train.vqudf_task import train_vqudf
 
     run_dir = out / "runs" / name
     judge = sorted({int(s) for s in judge_at if 0 < int(s) < steps} | {steps})
@@ -196,7 +199,6 @@ def main():
         args.extra = args.extra + ["data.val_far_points=4000", "train.batch_size=2"]
         if args.out == "runs/farfield":
             args.out = "runs/farfield/quick"
-    import torch
 
     torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.WARNING)

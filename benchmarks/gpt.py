@@ -33,6 +33,17 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np
 import torch
 
+from curation.prep import run_sample_udf
+from fullformer.checkpoint import last_checkpoint_path, save_checkpoint
+from fullformer.config import config_to_dict, load_config
+from fullformer.device import amp_dtype, autocast, select_device
+from fullformer.generate import generate
+from fullformer.models.gpt import GPT
+from fullformer.runs import GPTConfig, VQUDFConfig, fill_from_tokens, load_run
+from fullformer.sample import sample_shapes
+from fullformer.synth import write_synthetic_shapenet
+from fullformer.train.vqudf_task import train_vqudf
+
 
 def _sync(device):
     if device.type == "cuda":
@@ -40,9 +51,6 @@ def _sync(device):
 
 
 def _gpt_at_4096(preset: str, device, grid_size: int = 16):
-    from fullformer.config import load_config
-    from fullformer.models.gpt import GPT
-    from fullformer.runs import GPTConfig, VQUDFConfig, fill_from_tokens
 
     # the token set of the same-named VQUDF preset declares the codebook; K = 16 -> 4096 tokens
     codebook = load_config(VQUDFConfig, preset).model.quantizer.codebook_size
@@ -67,8 +75,6 @@ def uncached_step_seconds(model, length: int, batch: int, device, repeats: int =
 
 
 def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp, grid_size: int = 16) -> dict:
-    from fullformer.device import autocast
-    from fullformer.generate import generate
 
     model, cfg = _gpt_at_4096(preset, device, grid_size)
     n_tok = cfg.model.sequence_length
@@ -111,8 +117,6 @@ def bench_tokens(preset: str, device, batch: int, full_uncached: bool, amp, grid
 def _write_box_cache(root: Path, n: int = 4, resolution: int = 32, n_query: int = 2048) -> None:
     """A small real cache: ``n`` synthetic cars through the toolkit's own preprocessing (``cpu-small`` preset,
     ``resolution``^3 voxels, ``n_query`` queries per sigma) -- enough to give a VQUDF a surface to decode."""
-    from curation.prep import run_sample_udf
-    from fullformer.synth import write_synthetic_shapenet
 
     write_synthetic_shapenet(root.parent / "synth", n_cars=n, seed=0, progress=False)
     run_sample_udf(root.parent / "synth", root, preset="cpu-small", progress=False,
@@ -122,11 +126,6 @@ def _write_box_cache(root: Path, n: int = 4, resolution: int = 32, n_query: int 
 def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
     """A VQUDF trained ``vqudf_steps`` steps on a box cache (so the UDF has a surface) + a randomly
     initialised GPT of ``preset`` matching its K and codebook (token timing does not depend on training)."""
-    from fullformer.config import config_to_dict, load_config
-    from fullformer.models.gpt import GPT
-    from fullformer.runs import GPTConfig, fill_from_tokens, load_run
-    from fullformer.checkpoint import last_checkpoint_path, save_checkpoint
-    from fullformer.train.vqudf_task import train_vqudf
 
     _write_box_cache(root / "cache")
     train_vqudf("cpu-small", root / "cache", root / "vqudf", max_steps=vqudf_steps,
@@ -142,7 +141,6 @@ def _quick_runs(root: Path, preset: str, vqudf_steps: int) -> tuple[Path, Path]:
 
 
 def bench_end_to_end(args, device) -> dict:
-    from fullformer.sample import sample_shapes
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -185,7 +183,6 @@ def main():
     grid_size = 16
     if args.quick:
         grid_size, args.batch, args.shapes, args.points, args.vqudf_steps = 8, 2, 1, 1000, 3
-    from fullformer.device import amp_dtype, select_device
 
     device = select_device(args.device)
     results = {}

@@ -317,7 +317,7 @@ def torchrun_child(device: str, quick: bool) -> None:
         from fullformer.device import init_distributed, select_device
         from fullformer.models.gpt import GPT, GPTModelConfig, sequence_loss
 
-        dist = init_distributed()
+        dist = init_distributed(device)
         dev = select_device(device)
         model = GPT(GPTModelConfig(codebook_size=16, grid_size=2, n_layer=1, n_head=2, n_embd=16,
                                    block_size=10)).to(dev)

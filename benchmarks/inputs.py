@@ -26,6 +26,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from curation.prep import run_sample_udf
+from fullformer.data.cache import entry_path, load_entry, write_splits
+from fullformer.geometry.sampling import fps_subset, sample_surface
+from fullformer.meshio import load_mesh, read_points
+from fullformer.metrics.chamfer import chamfer_distance
+from fullformer.reconstruct import reconstruct
+from fullformer.synth import write_synthetic_shapenet
+from fullformer.train.vqudf_task import train_vqudf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -45,18 +55,8 @@ def main(argv=None):
     steps = args.steps or (8 if args.quick else 300)
     n_extract = args.points or (2000 if args.quick else 20000)
 
-    import torch
 
     torch.set_num_threads(2)
-    from curation.prep import run_sample_udf
-    from fullformer.data.cache import entry_path, load_entry, write_splits
-    from fullformer.geometry.sampling import sample_surface
-    from fullformer.meshio import load_mesh, read_points
-    from fullformer.metrics.chamfer import chamfer_distance
-    from fullformer.geometry.sampling import fps_subset
-    from fullformer.reconstruct import reconstruct
-    from fullformer.synth import write_synthetic_shapenet
-    from fullformer.train.vqudf_task import train_vqudf
 
     t0 = time.perf_counter()
     work = Path(args.work or tempfile.mkdtemp(prefix="bench-inputs-"))

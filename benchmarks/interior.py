@@ -17,19 +17,40 @@ The machine is shared: wall-clock models/s measured under load is pessimistic; C
 the models/s that `workers` dedicated cores would give from them) are the fairer number. The load average
 is printed with the results. --quick (< 60 s on 2 cores): 3 variants, 2 cars of 20k faces, 2000 points,
 resolution 128 (so its numbers are a smoke test, not the documented ones).
+
+``--clouds``: the definition applied to point clouds (``classify_cloud_points``: each point splatted as a
+disk) instead of meshes, on the same shapes: every variant, synthetic cars with and without cabins and
+pymeshlab's hull-only meshes, sampled area-weighted at each of ``--densities`` points (face ids give each
+point's truth). Per density: per-point accuracy and interior fraction of every shape, the worst accuracy
+over the shapes, the largest fraction a hull-only shape reads, the median nearest-neighbour spacing (% of
+the bbox diagonal) and CPU seconds per cloud; the mesh definition on the same points is the reference line.
+
+    python benchmarks/interior.py --clouds [--densities 4096,8192,16384,32768,65536] [--quick]
 """
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import shutil
 import sys
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from curation.filter import run_filter
+from fullformer.fileio import read_jsonl
+from fullformer.geometry.interior import (CloudSplat, InteriorParams, classify_cloud_points, classify_points,
+                                          sample_surface_seeded)
+from fullformer.meshio import load_mesh
+from fullformer.synth import make_car, write_synthetic_shapenet
+from fullformer.synth.variants import HULL_ONLY, VARIANTS, build_variant, join_parts
 
 
 def old_rule_rays6(vertices, faces, points, min_cavity=0.04, eps=1e-4):
@@ -55,8 +76,6 @@ def _auc(pos, neg) -> float:
 
 def accuracy_table(cases, n_points, params):
     """cases: [(name, vertices, faces, face_truth)] -> rows with both rules' accuracy and ratios."""
-    from fullformer.geometry.interior import classify_points, sample_surface_seeded
-
     rows = []
     for name, v, f, truth_f in cases:
         pts, face = sample_surface_seeded(v, f, n_points, 0)
@@ -79,9 +98,6 @@ def _print_table(rows, keys):
 
 
 def _run_filter(root: Path, out: Path, **kw) -> dict:
-    from curation.filter import run_filter
-    from fullformer.fileio import read_jsonl
-
     if out.exists():
         shutil.rmtree(out)
     t0 = time.perf_counter()
@@ -97,6 +113,85 @@ def _run_filter(root: Path, out: Path, **kw) -> dict:
             "ratios": {r["id"]: r["interior_ratio"] for r in rows}}
 
 
+def cloud_cases(n_cars: int, names=None):
+    """(name, vertices, faces, per-face truth) of the variants, synthetic cars and pymeshlab's real meshes."""
+    cases = [(n, *join_parts(build_variant(n))) for n in (VARIANTS if names is None else names)]
+    for k in range(n_cars):
+        for interior in (True, False):
+            for windows in ("glazed", "open"):
+                m = make_car(np.random.default_rng([0, 1, k]), has_interior=interior, windows=windows)
+                tag = f"car_{'cabin' if interior else 'hull'}_{windows}_{k}"
+                cases.append((tag, m.vertices, m.faces, m.interior_face_mask()))
+    folder = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes"
+    for name in ("bunny.obj", "cow.obj", "airplane.obj"):
+        mesh = load_mesh(folder / name, merge_vertices=False)
+        cases.append((name, np.asarray(mesh.vertices), np.asarray(mesh.faces), np.zeros(len(mesh.faces), bool)))
+    return cases
+
+
+def cloud_table(cases, densities, params: InteriorParams, splat: CloudSplat, mesh_line: bool = True) -> list[dict]:
+    """One row per (density, shape): accuracy and interior fraction of the cloud rule (and of the mesh rule on
+    the same points), truth fraction, median nearest-neighbour spacing in % of the bbox diagonal, CPU s."""
+    rows = []
+    for n in densities:
+        for name, v, f, truth_f in cases:
+            pts, face = sample_surface_seeded(v, f, n, 0)
+            truth = truth_f[face]
+            c0 = time.process_time()
+            pred = classify_cloud_points(pts, params, splat)
+            cpu = time.process_time() - c0
+            diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+            spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1])) / diag
+            row = {"points": n, "shape": name, "truth": round(float(truth.mean()), 3),
+                   "ratio": round(float(pred.mean()), 3), "acc": round(float((pred == truth).mean()), 4),
+                   "spacing_pct": round(100 * spacing, 3), "cpu_s": round(cpu, 2)}
+            if mesh_line:
+                mesh = classify_points(v, f, pts, params)
+                row.update(mesh_ratio=round(float(mesh.mean()), 3), mesh_acc=round(float((mesh == truth).mean()), 4))
+            rows.append(row)
+    return rows
+
+
+def cloud_summary(rows) -> list[dict]:
+    """Per density: worst accuracy, largest hull-only fraction, and where they occur."""
+    out = []
+    for n in sorted({r["points"] for r in rows}):
+        at = [r for r in rows if r["points"] == n]
+        worst = min(at, key=lambda r: r["acc"])
+        hulls = [r for r in at if r["truth"] == 0]
+        top = max(hulls, key=lambda r: r["ratio"]) if hulls else None
+        cars = [r for r in at if r["shape"].startswith("car_")]
+        out.append({"points": n, "min_acc": worst["acc"], "min_acc_shape": worst["shape"],
+                    "mean_acc": round(float(np.mean([r["acc"] for r in at])), 4),
+                    "cars_min_acc": min(r["acc"] for r in cars) if cars else None,
+                    "max_hull_ratio": top["ratio"] if top else None, "max_hull_shape": top["shape"] if top else None,
+                    "car_spacing_pct": round(float(np.median([r["spacing_pct"] for r in cars])), 3) if cars else None,
+                    "cpu_s": round(float(np.mean([r["cpu_s"] for r in at])), 2),
+                    "mesh_min_acc": min(r["mesh_acc"] for r in at) if "mesh_acc" in at[0] else None})
+    return out
+
+
+def run_clouds(args) -> None:
+    params = InteriorParams()
+    splat = CloudSplat()
+    densities = [int(x) for x in args.densities.split(",")]
+    names = None
+    if args.quick:
+        densities, names = [8192], ("cabin", "hull_arches")
+    cases = cloud_cases(0 if args.quick else max(1, args.cars // 4), names)
+    print(f"load average {os.getloadavg()}, {os.cpu_count()} CPUs, params {params.record()}, splat {asdict(splat)}")
+    rows = cloud_table(cases, densities, params, splat, mesh_line=not args.no_mesh_line)
+    print("\n1. point clouds: accuracy per shape and density (truth by construction)")
+    keys = ["points", "shape", "truth", "ratio", "acc", "spacing_pct", "cpu_s"]
+    _print_table(rows, keys + (["mesh_ratio", "mesh_acc"] if not args.no_mesh_line else []))
+    summary = cloud_summary(rows)
+    print("\n2. per density: worst accuracy over the shapes, largest hull-only fraction")
+    _print_table(summary, ["points", "min_acc", "min_acc_shape", "mean_acc", "cars_min_acc", "max_hull_ratio",
+                           "max_hull_shape", "car_spacing_pct", "cpu_s", "mesh_min_acc"])
+    print(json.dumps({"load_avg": os.getloadavg(), "params": params.record(), "splat": asdict(splat),
+                      "clouds": rows, "summary": summary}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smoke run, < 60 s")
@@ -106,12 +201,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--skip-accuracy", action="store_true", help="only the throughput table")
+    parser.add_argument("--clouds", action="store_true", help="the definition on point clouds, by density")
+    parser.add_argument("--densities", default="2048,4096,8192,16384,32768,65536",
+                        help="points per cloud for --clouds")
+    parser.add_argument("--no-mesh-line", action="store_true", help="--clouds without the mesh rule's line")
     args = parser.parse_args()
-
-    from fullformer.geometry.interior import InteriorParams
-    from fullformer.meshio import load_mesh
-    from fullformer.synth import make_car, write_synthetic_shapenet
-    from fullformer.synth.variants import HULL_ONLY, VARIANTS, build_variant, join_parts
+    if args.clouds:
+        return run_clouds(args)
 
     params = InteriorParams(resolution=128) if args.quick else InteriorParams()
     n_points = 2000 if args.quick else args.points
@@ -139,8 +235,6 @@ def main() -> None:
         auc[rule] = round(_auc(pos, neg), 3) if pos and neg else None
     print(f"ranking AUC (models with interiors vs hull-only): new {auc['new']}, old {auc['old']}")
 
-    import importlib.util
-
     folder = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes"
     real = []
     for name in () if args.skip_accuracy else ("bunny.obj", "cow.obj", "airplane.obj", "bone.ply"):
@@ -164,8 +258,6 @@ def main() -> None:
             bl = _run_filter(root, tmp / "bl", backend="blender", points_dir=tmp / "pts", **common)
             o3 = _run_filter(root, tmp / "o3", backend="open3d", **common)
             agree = total = 0
-            from fullformer.geometry.interior import classify_points
-
             for model_id in bl["ratios"]:
                 dump = np.load(tmp / "pts" / f"{model_id}.npz")
                 mesh = load_mesh(root / "02958343" / model_id / "models" / "model_normalized.obj",

@@ -29,13 +29,26 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+import torch
+import trimesh
+
+from fullformer.checkpoint import load_checkpoint
+from fullformer.data.cache import entry_path, save_entry, write_splits
+from fullformer.data.preprocess import load_prep_config, preprocess_mesh
+from fullformer.device import select_device
+from fullformer.extract import dense_point_cloud, vqudf_udf_fn
+from fullformer.frame import normalize_mesh
+from fullformer.geometry.sampling import sample_surface
+from fullformer.geometry.udf import mesh_udf_fn
+from fullformer.mesh import NoSurfaceError, estimate_udf_offset, mesh_from_cloud, mesh_from_udf
+from fullformer.metrics.mesh_quality import mesh_quality
+from fullformer.runs import load_run
+from fullformer.synth import make_car
 
 
 def _cars(n: int, target_faces: int, work: Path):
     """n synthetic cars with interiors -> [(obj path, SynthModel)]."""
-    import trimesh
 
-    from fullformer.synth import make_car
 
     out = []
     for i in range(n):
@@ -58,7 +71,6 @@ def _timed(fn):
 
 
 def _row(setting, car, method, res, mesh, gt, labels, seconds, peak, n_samples):
-    from fullformer.metrics.mesh_quality import mesh_quality
 
     q = mesh_quality(mesh, gt, n_samples, gt_face_labels=labels)
     return {"setting": setting, "car": car, "method": method, "res": res, "cd": q["chamfer_l2"],
@@ -76,7 +88,6 @@ def _failed(setting, car, method, res, exc, seconds):
 
 def bench_setting(setting, shapes, resolutions, depths, cloud_fn, udf_fn_of, n_samples, udf_kwargs_of,
                   methods=("udf", "bpa", "poisson")):
-    from fullformer.mesh import NoSurfaceError, mesh_from_cloud, mesh_from_udf
 
     rows = []
     for c, (gt, labels, key) in enumerate(shapes):
@@ -143,11 +154,6 @@ def main():
         args.cloud, args.samples = 30_000, 20_000
         args.no_pipeline = args.no_pipeline or args.vqudf is None
 
-    import torch
-    import trimesh
-
-    from fullformer.geometry.sampling import sample_surface
-    from fullformer.geometry.udf import mesh_udf_fn
 
     torch.set_grad_enabled(True)
     print(f"meshing benchmark: {args.cars} car(s), torch threads {torch.get_num_threads()}, "
@@ -157,7 +163,6 @@ def main():
     cars = _cars(args.cars, args.faces, work)
 
     # --- exact UDF ---------------------------------------------------------------------------------------
-    from fullformer.frame import normalize_mesh
 
     shapes = []
     for path, model in cars:
@@ -180,15 +185,7 @@ def main():
 
 
 def bench_pipeline(args, cars, work: Path):
-    import torch
-    import trimesh
 
-    from fullformer.data.cache import entry_path, save_entry, write_splits
-    from fullformer.data.preprocess import load_prep_config, preprocess_mesh
-    from fullformer.extract import dense_point_cloud, vqudf_udf_fn
-    from fullformer.mesh import estimate_udf_offset
-    from fullformer.runs import load_run
-    from fullformer.checkpoint import load_checkpoint
 
     run = args.vqudf
     prep = None
@@ -208,7 +205,6 @@ def bench_pipeline(args, cars, work: Path):
                     overrides=["train.progress=false", "train.val_every=0", "train.log_every=50"])
         run = work / "vqudf"
         print(f"  trained cpu-small VQUDF for {args.steps} steps in {time.perf_counter() - t:.0f} s", flush=True)
-    from fullformer.device import select_device
 
     dev = select_device(args.device)
     model = load_run(run, "vqudf", dev).model

@@ -28,6 +28,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from fullformer.synth import make_car
+from fullformer.synth.writer import obj_text
+
 # Run as a script, benchmarks/ is sys.path[0]: drop it so no file here can shadow a project package.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
@@ -96,10 +101,7 @@ def _run_child(code: str, *args) -> dict:
 
 
 def write_benchmark_car(path: Path, faces: int, seed: int = 0) -> int:
-    import numpy as np
 
-    from fullformer.synth import make_car
-    from fullformer.synth.writer import obj_text
 
     model = make_car(np.random.default_rng(seed), target_faces=faces)
     path.write_text(obj_text(model))

@@ -38,18 +38,32 @@ from pathlib import Path
 if __name__ == "__main__" and sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
     sys.path.pop(0)  # benchmarks/ must not shadow the project's packages
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
-from fullformer.data.cache import entry_path, load_entry
+from fullformer.config import load_config
+from fullformer.data.cache import entry_path, load_entry, read_splits
 from fullformer.data.tokens import load_tokens
 from fullformer.decode import decode_codes, read_record, shape_done, write_shape
+from fullformer.demo import DemoConfig, DemoPaths, pipeline_stages, run_stages
+from fullformer.fileio import write_json_atomic, write_text_atomic
 from fullformer.lines import decoder_cloud, score_cloud, unigram_sequences
+from fullformer.meshio import read_points
+from fullformer.metrics.cloudsets import load_cloud_set
+from fullformer.metrics.evaluate import evaluate
+from fullformer.provenance import provenance
+from fullformer.render import render_side_by_side
 from fullformer.runs import load_run
+from fullformer.sample import sample_shapes
 from fullformer.synth.truth import SynthTruth, synth_obj_path
+from fullformer.train.transformer_task import train_transformer
 
 logger = logging.getLogger("quality")
 
 SYNSET = "02958343"
+# reconstructions are scored per shape at 20000 points: 4096 cap even a perfect sample at F@1% 0.73 (20000: 0.98)
+DENSE_POINTS = 20_000
 SAMPLING_SEEDS = (0, 1, 2)
 # EMD on a subset: the exact assignment costs ~4-8 s per pair of 2048-point clouds on CPU, so the full
 # 64 x 64 blocks would take hours; 16 shapes per side at 512 points is ~500 pairs of ~0.1 s
@@ -58,8 +72,6 @@ EMD_SHAPES, EMD_POINTS = 16, 512
 
 def quality_config(minutes: float, cars: int, seed: int, quick: bool):
     """The demo config sized for the benchmark (about ``minutes`` of training on 2 cores, 2/3 VQUDF)."""
-    from fullformer.config import load_config
-    from fullformer.demo import DemoConfig
 
     cfg = load_config(DemoConfig, "default")
     # clouds of 2x the 2048-point evaluation subset: extraction costs ~9 s per 10k-point cloud on 2 cores and
@@ -83,7 +95,6 @@ def _write_clouds(folder: Path, clouds: list[np.ndarray]) -> None:
 
 
 def _score(generated: Path, cache: Path, out: Path, n_points: int) -> dict:
-    from fullformer.metrics.evaluate import evaluate
 
     res = evaluate(generated, cache, out, frame="none", n_points=n_points, split="test", progress=False)
     return {k: float(v) for k, v in res["metrics"].items() if isinstance(v, (int, float))}
@@ -94,8 +105,6 @@ def score_emd_subset(generated: Path, reference: Path, out: Path, split: str | N
     """MMD / COV / 1-NNA with the exact EMD on the first ``n_shapes`` generated clouds against the first
     ``n_shapes`` reference shapes (of ``split`` when ``reference`` is a cache), each resampled to ``n_points``
     -> {"MMD-EMD", ...} + the sizes."""
-    from fullformer.metrics.cloudsets import load_cloud_set
-    from fullformer.metrics.evaluate import evaluate
 
     out.mkdir(parents=True, exist_ok=True)
     sets, sizes = {}, {}
@@ -112,13 +121,11 @@ def score_emd_subset(generated: Path, reference: Path, out: Path, split: str | N
 # --- stages -------------------------------------------------------------------------------------------------
 
 def _test_ids(cache: Path) -> list[str]:
-    from fullformer.data.cache import read_splits
 
     return read_splits(cache)["test"]
 
 
 def _train_ids(cache: Path, n: int, seed: int) -> list[str]:
-    from fullformer.data.cache import read_splits
 
     train = sorted(read_splits(cache)["train"])
     return [train[i] for i in np.random.default_rng(seed).permutation(len(train))[:n]]
@@ -126,9 +133,6 @@ def _train_ids(cache: Path, n: int, seed: int) -> list[str]:
 
 def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
     """Transformer training in segments, sampling + scoring after each (the learning curve)."""
-    from fullformer.fileio import write_json_atomic
-    from fullformer.sample import sample_shapes
-    from fullformer.train.transformer_task import train_transformer
 
     n_test = len(_test_ids(paths.cache))
     rows = []
@@ -161,7 +165,6 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
 def stage_generation(cfg, paths, q: Path, n_points_eval: int, seed0_samples: Path | None = None) -> dict:
     """Samples for 3 seeds, each scored against the test split. ``seed0_samples``: the last curve segment's
     samples (the final checkpoint, seed 0: the same shapes this stage would draw), reused instead of redrawn."""
-    from fullformer.sample import sample_shapes
 
     n_test = len(_test_ids(paths.cache))
     per_seed, folders = {}, {}
@@ -182,9 +185,9 @@ def stage_generation(cfg, paths, q: Path, n_points_eval: int, seed0_samples: Pat
 
 
 def stage_reconstruction(cfg, paths, q: Path) -> dict:
-    """VQUDF reconstruction of the test split (:func:`fullformer.lines.decoder_cloud`, the reconstruction's
-    guard) scored against each car's exact ground truth (:func:`fullformer.lines.score_cloud`): Chamfer,
-    F-score at 1% of the diagonal, recall of interior parts and interior fraction from the per-face truth."""
+    """VQUDF reconstruction of the test split at :data:`DENSE_POINTS` (:func:`fullformer.lines.decoder_cloud`,
+    the reconstruction's guard) scored against each car's exact ground truth
+    (:func:`fullformer.lines.score_cloud`): Chamfer, F-score at 1% of the diagonal, recall of interior parts and interior fraction from the per-face truth."""
     model = load_run(paths.vqudf, "vqudf").model
     folder = q / "reconstruction"
     rows = []
@@ -193,7 +196,7 @@ def stage_reconstruction(cfg, paths, q: Path) -> dict:
         if not shape_done(folder, name):
             entry = load_entry(entry_path(paths.cache, model_id))
             truth = SynthTruth(synth_obj_path(paths.shapenet, SYNSET, model_id), entry.transform)
-            cloud = decoder_cloud(model, entry.voxels(), cfg.sample_points, cfg.seed, i,
+            cloud = decoder_cloud(model, entry.voxels(), DENSE_POINTS, cfg.seed, i,
                                   options={"max_rounds": cfg.extract_max_rounds})
             write_shape(folder, name, cloud.points, record={"id": model_id, **score_cloud(cloud.points, truth)})
         rows.append(read_record(folder, name))
@@ -236,13 +239,9 @@ def stage_reference_lines(cfg, paths, q: Path, n_points_eval: int) -> dict:
 
 def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
     """quality.json + REPORT.md + learning-curve PNG under ``q``."""
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from fullformer.fileio import write_json_atomic, write_text_atomic
-    from fullformer.provenance import provenance
 
     gen = summaries.get("generation", {})
     lines = summaries.get("reference_lines", {}).get("lines", {})
@@ -338,8 +337,6 @@ def quality_goals(generated: dict, data_line: dict) -> list[str]:
 def write_sample_grid(q: Path, samples_dir: Path, n_samples: int = 4, n_data: int = 2) -> Path | None:
     """``q/samples.png``: the first samples of ``samples_dir`` and training shapes (the data line's clouds), one
     row each, iso / side / cut-away (the interior) -> the path, or None before any sample exists."""
-    from fullformer.meshio import read_points
-    from fullformer.render import render_side_by_side
 
     samples = sorted(Path(samples_dir).glob("sample_[0-9][0-9][0-9].ply"))[:n_samples]
     data = sorted((q / "lines" / "data" / "clouds").glob("shape_*.npz"))[:n_data]
@@ -378,7 +375,6 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
     box and leaves training for later) -> the report's path, or None when stopped early. vqudf_config /
     gpt_config: the presets trained (default the demo's cpu-small); vqudf_steps / gpt_steps: step caps
     (the minutes stay a cap too); data: another work folder whose data stages are used (:func:`link_data`)."""
-    from fullformer.demo import DemoPaths, pipeline_stages, run_stages
 
     t0 = time.time()
     out = Path(out)

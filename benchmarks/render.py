@@ -21,13 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
+from fullformer.geometry.sampling import sample_surface
+from fullformer.render_blender import render_blender
+from fullformer.synth.car import make_car
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 def car(n_points: int, seed: int = 0):
     """(points (n, 3), vertices, faces) of one synthetic car with seats, ShapeNet frame."""
-    from fullformer.geometry.sampling import sample_surface
-    from fullformer.synth.car import make_car
 
     model = make_car(np.random.default_rng(seed), has_interior=True, windows="open")
     pts = sample_surface(model.vertices, model.faces, n_points, np.random.default_rng(seed + 1))
@@ -49,7 +51,6 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="keep the PNGs here (default: a temporary folder)")
     args = ap.parse_args(argv)
-    from fullformer.render_blender import render_blender
 
     n = args.points or (20_000 if args.quick else 100_000)
     w = args.width or (320 if args.quick else 1024)

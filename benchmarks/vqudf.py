@@ -20,12 +20,15 @@ import time
 import numpy as np
 import torch
 
+from fullformer.config import load_config
+from fullformer.data.cache import load_entry
+from fullformer.device import amp_dtype, autocast, peak_memory_mb, select_device
+from fullformer.extract import dense_point_cloud, vqudf_udf_fn
+from fullformer.models.vqudf import VQUDF, udf_loss
+from fullformer.runs import VQUDFConfig, load_run
+
 
 def bench_train(preset: str, device: torch.device, batch: int, steps: int, warmup: int, overrides: list[str]):
-    from fullformer.config import load_config
-    from fullformer.device import amp_dtype, autocast, peak_memory_mb
-    from fullformer.models.vqudf import VQUDF, udf_loss
-    from fullformer.runs import VQUDFConfig
 
     cfg = load_config(VQUDFConfig, preset, overrides)
     torch.manual_seed(0)
@@ -68,14 +71,11 @@ def bench_train(preset: str, device: torch.device, batch: int, steps: int, warmu
 
 
 def bench_extract(run: str | None, input_path: str | None, device: torch.device, n_points: int, batch_size: int):
-    from fullformer.data.cache import load_entry
-    from fullformer.extract import dense_point_cloud, vqudf_udf_fn
-    from fullformer.runs import load_run
 
     if run is None:
         return {"extract": "skipped (pass --run RUN for a trained field)"}
     loaded = load_run(run, "vqudf", device)
-    model, cfg = loaded.model, loaded.config
+    model = loaded.model
     r = model.input_resolution
     if input_path:
         vox = torch.from_numpy(load_entry(input_path).voxels().astype(np.float32))[None].to(device)
@@ -111,10 +111,7 @@ def main():
         args.steps, args.warmup, args.extract_points = 4, 1, min(args.extract_points, 10_000)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from fullformer.config import load_config
-    from fullformer.runs import VQUDFConfig
 
-    from fullformer.device import select_device
 
     device = select_device(args.device)
     batch = args.batch or load_config(VQUDFConfig, args.preset, args.overrides).train.batch_size

@@ -44,7 +44,6 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from fullformer import extract
 from fullformer.data.cache import entry_path, load_entry, read_splits
 from fullformer.extract import ExtractionGuard, dense_point_cloud, vqudf_udf_fn
 from fullformer.farfield import evaluate_far_field
@@ -58,6 +57,7 @@ from fullformer.train.vqudf_task import train_vqudf
 
 F_SCORE_FRACTION = 0.01      # F-score threshold: this fraction of the shape's bbox diagonal
 FAR_RATE_LIMIT = 0.003       # the far field's bar: false-surface rate at every validation after 10%
+SAVED_CLOUDS = 4             # clouds of the first test cars kept per variant (clouds/<id>.npy)
 
 # name -> (preset, overrides). Levers on top of cpu-small; the token layout (K = 8, 512 tokens) is kept.
 VARIANTS: dict[str, tuple[str, list[str]]] = {
@@ -67,14 +67,18 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
                           "model.quantizer.codebook_size=1000"]),
     "cos512": ("cpu-small", ["model.quantizer.codebook_size=512", "model.quantizer.code_dim=8",
                              "model.quantizer.l2_normalize=true", "model.quantizer.buffer_size=8192"]),
-    "points": ("cpu-small", ["model.encoder.input=both", "model.encoder.point_channels=8"]),
+    "points": ("cpu-small", ["model.encoder.input=points"]),
+    "points-both": ("cpu-small", ["model.encoder.input=both", "model.encoder.point_channels=8"]),
     "up": ("cpu-small", ["model.decoder.upsample_channels=[32]"]),
     "wide": ("cpu-small", ["model.decoder.hidden=[256,256,256]"]),
     "queries": ("cpu-small", ["data.n_points=4096"]),
     "l1": ("cpu-small", ["loss.kind=l1"]),
+    # finer latent grids (not the GPT's layout today): what a sparse K = 16 layout would hold
+    "k16": ("cpu-small", ["model.grid_size=16"]),
+    "k16-fsq": ("cpu-small", ["model.grid_size=16", "model.quantizer.kind=fsq", "model.quantizer.levels=[8,5,5,5]",
+                              "model.quantizer.codebook_size=1000"]),
     "fine": ("cpu-small", ["data.sigma_fractions=[0.01,0.29,0.7]"]),
-    "points-continuous": ("cpu-small", ["model.encoder.input=both", "model.encoder.point_channels=8",
-                                        "model.quantizer.kind=none"]),
+    "points-continuous": ("cpu-small", ["model.encoder.input=points", "model.quantizer.kind=none"]),
     "up-continuous": ("cpu-small", ["model.decoder.upsample_channels=[32]", "model.quantizer.kind=none"]),
     "up-fsq": ("cpu-small", ["model.decoder.upsample_channels=[32]", "model.quantizer.kind=fsq",
                              "model.quantizer.levels=[8,5,5,5]", "model.quantizer.codebook_size=1000"]),
@@ -88,9 +92,22 @@ def variant_overrides(name: str, extra: list[str]) -> tuple[str, list[str]]:
     return preset, list(ov) + list(extra)
 
 
+_FINGERPRINT: list[str] = []
+
+
 def extraction_fingerprint() -> str:
-    """Hash of the extraction code: scores made with other extraction code are redone."""
-    return hashlib.sha256(Path(extract.__file__).read_bytes()).hexdigest()[:12]
+    """What the extraction does, as a hash: the cloud it extracts (seeded) from a fixed field (a sphere and
+    a plate inside it, as UDFs). Scores made by an extraction that behaves otherwise are redone; an edit that
+    changes nothing it does keeps them."""
+    if not _FINGERPRINT:
+        def udf(x):
+            sphere = (x.norm(dim=-1) - 0.4).abs()
+            plate = torch.maximum((x[:, 2] - 0.05).abs(), (x[:, :2].abs() - 0.2).clamp_min(0).norm(dim=-1))
+            return torch.minimum(sphere, plate)
+
+        pts = dense_point_cloud(udf, n_points=2000, seed=0, device="cpu")
+        _FINGERPRINT.append(hashlib.sha256(np.round(pts.astype(np.float64), 5).tobytes()).hexdigest()[:12])
+    return _FINGERPRINT[0]
 
 
 # --- ground truth ---------------------------------------------------------------------------------------
@@ -218,6 +235,9 @@ def stage_score(name: str, args) -> list[dict]:
                "n_points": int(len(cloud)), "far_false_rate": info["far_false_rate"],
                "codes_used": info["codes_used"], "seconds": round(time.time() - t0, 2),
                "extraction_code": fp, "checkpoint_sha256": sha}
+        if i < SAVED_CLOUDS:  # a few clouds kept for looking at (pictures, error maps)
+            (folder / "clouds").mkdir(exist_ok=True)
+            np.save(folder / "clouds" / f"{model_id}.npy", cloud)
         append_jsonl(score_path, row)
         done[model_id] = row
         print(f"  {name} {i + 1}/{args.n_test} {model_id[:8]} F {row['f_score']:.3f} int "

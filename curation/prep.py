@@ -47,7 +47,7 @@ from fullformer.data.preprocess import (PrepConfig, load_prep_config, preprocess
                                         shapenet_ids_from_path)
 from fullformer.fileio import (append_jsonl, check_writable_space, read_jsonl, stop_with_parent, write_json_atomic,
                               write_text_atomic)
-from fullformer.meshio import file_sha256, load_mesh
+from fullformer.meshio import SUPPORTED_SUFFIXES, check_mesh_content, file_sha256, load_mesh
 from fullformer.provenance import provenance
 
 from .cluster import TaskLost, open_runner, parse_scheduler
@@ -286,6 +286,9 @@ def _prep_one(job: dict, cfg: PrepConfig, seed: int, n_threads: int, owner_pid: 
     try:
         if not path.is_file():
             load_mesh(path)  # raises MeshError naming the problem (missing, a directory, a pipe, ...)
+        size = path.stat().st_size
+        if size and path.suffix.lower() in SUPPORTED_SUFFIXES:  # a padded file: refused before it is hashed
+            check_mesh_content(path, path.suffix.lower(), size)  # (load_mesh's own first check, same message)
         sha = file_sha256(path)
         expected = job.get("sha256")
         if expected and sha != expected:

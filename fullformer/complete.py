@@ -80,7 +80,8 @@ def hull_input(hull_path, resolution: int, n_input_points: int, seed: int = 0):
     """A hull file -> (voxels (R, R, R) bool, hull surface samples (N_EVAL, 3) frame units or None).
 
     ``.npz``: a cache entry (its stored hull input, else its voxel input; surface samples: none for a stored
-    hull, else its ``surface_fps``). A mesh (any format :func:`fullformer.meshio.load_mesh` reads): every face is hull."""
+    hull, else its ``surface_fps``). A mesh (any format :func:`fullformer.meshio.load_mesh` reads): every face is
+    hull."""
     path = Path(hull_path)
     if path.suffix.lower() == ".npz":
         try:

@@ -45,6 +45,7 @@ from .extract import DEFAULT_METHOD, ExtractionGuard, dense_point_cloud, vqudf_u
 from .fileio import write_json_atomic
 from .frame import inside_frame
 from .geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
+from .limits import check_grid_resolution
 from .mesh import NoSurfaceError, default_resolution, estimate_udf_offset, mesh_to_file
 from .meshio import write_ply_points
 from .render_blender import PREVIEW_RESOLUTION, PREVIEW_VIEWS, load_geometry, render_previews
@@ -194,8 +195,11 @@ def write_shape(out_dir, name: str, points: np.ndarray, arrays: dict | None = No
 
 
 def mesh_resolution_for(mesh: str | None, resolution: int | None, device) -> int | None:
-    """The grid nodes per axis a ``udf`` mesh uses (None for the cloud methods)."""
-    return int(resolution or default_resolution(device)) if mesh == "udf" else None
+    """The grid nodes per axis a ``udf`` mesh uses (None for the cloud methods); a size that cannot fit in
+    memory is refused before any work (ValueError naming ``--mesh-resolution``)."""
+    if mesh != "udf":
+        return None
+    return check_grid_resolution(resolution) if resolution else int(default_resolution(device))
 
 
 def mesh_shape(out_dir: Path, name: str, method: str, udf_fn, points: np.ndarray, resolution, device) -> dict:

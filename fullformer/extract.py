@@ -65,6 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from . import frame
 
@@ -106,8 +107,6 @@ class ExtractionGuard:
     def __post_init__(self):
         self._tree = None
         if self.occupancy is not None:
-            from scipy.spatial import cKDTree
-
             occ = np.asarray(self.occupancy, dtype=bool)
             if occ.ndim != 3 or len(set(occ.shape)) != 1:
                 raise ValueError(f"ExtractionGuard: occupancy must be (R, R, R), got {occ.shape}")
@@ -143,6 +142,19 @@ class ExtractionGuard:
             sub[keep] = ~flat
             keep = sub
         return keep, dropped
+
+
+def _guarded(guard, udf_fn, x: torch.Tensor, f: torch.Tensor, good: torch.Tensor, dropped: dict) -> torch.Tensor:
+    """``good`` (M,) bool narrowed by the guard's checks of the good points (None: unchanged); the drops are
+    added to ``dropped`` per reason."""
+    if guard is None or not bool(good.any()):
+        return good
+    ok, why = guard.keep_mask(udf_fn, x[good], f[good])
+    for key, v in why.items():
+        dropped[key] += v
+    narrowed = good.clone()
+    narrowed[good] = ok
+    return narrowed
 
 
 def _descend(udf_fn, x: torch.Tensor, steps: int, clamp: float, step_scale: float,
@@ -237,8 +249,6 @@ def thin_evenly(points: np.ndarray, n: int, rng: np.random.Generator, k: int = E
     point's share of the surface (squared distance to its k-th neighbour; a pile of points on an edge or in a
     clump shares little area), capped at 10x the median so a stray point cannot dominate -> (n,) int64,
     sorted. Weighted draw by exponential keys (Efraimidis-Spirakis)."""
-    from scipy.spatial import cKDTree
-
     m = len(points)
     if n >= m:
         return np.arange(m)
@@ -262,9 +272,10 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
     P == n_points unless the field has too little surface within ``max_rounds`` rounds (then a warning).
 
     udf_fn: (M, 3) float tensor on ``device`` (frame units) -> (M,) distances (frame units), differentiable.
-    band: width of the seed band above the field's surface level (frame units); floor: that level (None: measured,
-    :func:`_surface_level`; a true UDF has 0, a trained decoder stays a little above 0 on its surface); levels: candidate-cell refinement (cells per axis);
-    project_steps: descent steps from the band to the surface; oversample: points made per point returned
+    band: width of the seed band above the field's surface level (frame units); floor: that level (None:
+    measured, :func:`_surface_level`; a true UDF has 0, a trained decoder stays a little above 0 on its
+    surface); levels: candidate-cell refinement (cells per axis); project_steps: descent steps from the band
+    to the surface; oversample: points made per point returned
     (>= 1; the excess is thinned, :func:`thin_evenly`). Seeded: the same seed gives the same cloud."""
     if oversample < 1:
         raise ValueError(f"oversample must be >= 1, got {oversample}")
@@ -294,14 +305,7 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
         got = 0
         for i in range(0, len(in_band), batch_size):
             x, f = _descend(udf_fn, in_band[i:i + batch_size].clone(), project_steps, clamp, 1.0, level=level)
-            good = f < keep_below
-            if guard is not None and bool(good.any()):
-                ok, why = guard.keep_mask(udf_fn, x[good], f[good])
-                for key, v in why.items():
-                    dropped[key] += v
-                sub = good.clone()
-                sub[good] = ok
-                good = sub
+            good = _guarded(guard, udf_fn, x, f, f < keep_below, dropped)
             kept.append(x[good])
             got += int(good.sum())
         n_kept += got
@@ -318,8 +322,8 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
                         np.sort(rng.choice(len(points), n_points, replace=False))]
     if stats is not None:
         stats.update({"method": "even", "rounds": rnd + 1, "kept": int(len(points)), "dropped": dropped,
-                      "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge, "seeds_evaluated": n_evaluated,
-                      "guard": _guard_stats(guard)})
+                      "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge,
+                      "seeds_evaluated": n_evaluated, "guard": _guard_stats(guard)})
     if len(points) == 0:
         warnings.warn(f"dense_point_cloud: no point reached f < {keep_below} (the field may have no surface); "
                       "returning an empty cloud", RuntimeWarning, stacklevel=3)
@@ -379,18 +383,9 @@ def resample_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_point
         new_pool = []
         for i in range(0, n_seeds, batch_size):
             x, f = _descend(udf_fn, seeds[i:i + batch_size].clone(), steps, clamp, step_scale)
-            good = f < keep_below
-            if guard is not None and bool(good.any()):
-                ok, why = guard.keep_mask(udf_fn, x[good], f[good])
-                for k, v in why.items():
-                    dropped[k] += v
-                sub = good.clone()
-                sub[good] = ok
-                good = sub
-                # resample only around points that survive the guard (or are still on their way down)
-                pool_mask = (f < resample_below) & ~((f < keep_below) & ~good)
-            else:
-                pool_mask = f < resample_below
+            good = _guarded(guard, udf_fn, x, f, f < keep_below, dropped)
+            # resample only around points that survive the guard (or are still on their way down)
+            pool_mask = (f < resample_below) & ~((f < keep_below) & ~good)
             if good.any():
                 kept.append(x[good])
                 n_kept += int(good.sum())

@@ -15,8 +15,11 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from tqdm import tqdm
 
+from .device import autocast
 from .models.gpt import GPT
 
 logger = logging.getLogger(__name__)
@@ -63,8 +66,6 @@ def _draw(probs: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
 
 def sample_uniforms(n_tokens: int, seed: int, indices, device) -> torch.Tensor:
     """(B, n_tokens) uniforms in [0, 1); row j from ``default_rng([seed, indices[j]])`` (same on every device)."""
-    import numpy as np
-
     rows = np.stack([np.random.default_rng([int(seed), int(i)]).random(n_tokens) for i in indices])
     return torch.from_numpy(rows).to(device)
 
@@ -79,10 +80,6 @@ def generate(model: GPT, n: int, seed: int = 0, settings: SamplingSettings | Non
     random stream ``(seed, i)``. With ``return_stats`` also returns {"end_prob": (n,) P([END] | all codes)}.
     amp: an autocast dtype (``fullformer.device.amp_dtype``) for the forward passes on CUDA, or None (fp32).
     """
-    from .device import autocast
-
-    from tqdm import tqdm
-
     settings = settings or SamplingSettings()
     settings.check()
     cfg = model.cfg

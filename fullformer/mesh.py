@@ -37,11 +37,19 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Callable
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
+import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from skimage.measure import marching_cubes
 import torch
+
+from .fileio import atomic_path
+from .render import render_mesh_views
 
 from . import frame
 
@@ -140,9 +148,6 @@ def mesh_from_udf(udf_fn: Callable[[torch.Tensor], torch.Tensor], resolution: in
     Raises :class:`NoSurfaceError` when no cell has a zero crossing or every face is removed.
     With ``return_stats`` returns ``(mesh, stats)``: nodes evaluated, cells, faces removed, seconds.
     """
-    import trimesh
-    from skimage.measure import marching_cubes
-
     if resolution < 3:
         raise ValueError(f"resolution must be >= 3 grid nodes per axis, got {resolution}")
     t0 = time.time()
@@ -247,9 +252,6 @@ def _weld(origin: np.ndarray, local: np.ndarray, faces: np.ndarray, resolution: 
 
 def _drop_small_components(mesh, min_faces: int):
     """Remove connected components (shared edges) with fewer than ``min_faces`` faces, and degenerate faces."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     mesh.update_faces(mesh.nondegenerate_faces())
     if min_faces <= 1 or len(mesh.faces) == 0:
         return mesh
@@ -273,8 +275,6 @@ def mesh_from_cloud(points: np.ndarray, method: str = "bpa", normals: np.ndarray
     method returns no face.
     """
     import pymeshlab
-    import trimesh
-
     if method not in ("bpa", "poisson"):
         raise ValueError(f"mesh_from_cloud: method must be 'bpa' or 'poisson', got {method!r}")
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -290,8 +290,6 @@ def mesh_from_cloud(points: np.ndarray, method: str = "bpa", normals: np.ndarray
         if ball_radius is None:
             # Why not pymeshlab's automatic radius: it is bbox-based and took minutes on 10^5 points; twice
             # the mean spacing of the cloud pivots over the sampling gaps and runs in seconds.
-            from scipy.spatial import cKDTree
-
             ball_radius = BPA_RADIUS_SPACINGS * float(cKDTree(pts).query(pts, k=7)[0][:, 1:].mean())
         ms.generate_surface_reconstruction_ball_pivoting(ballradius=pymeshlab.PureValue(float(ball_radius)))
     else:
@@ -307,10 +305,6 @@ def mesh_from_cloud(points: np.ndarray, method: str = "bpa", normals: np.ndarray
 
 def write_mesh(mesh, path) -> "Path":
     """Write ``mesh`` atomically as PLY (binary) or OBJ, by the suffix of ``path``. Refuses an empty mesh."""
-    from pathlib import Path
-
-    from .fileio import atomic_path
-
     path = Path(path)
     if len(mesh.faces) == 0:
         raise NoSurfaceError(f"{path}: refusing to write a mesh without faces")
@@ -333,8 +327,6 @@ def mesh_to_file(out_path, method: str = "udf", udf_fn=None, points: np.ndarray 
     transform: a :class:`fullformer.frame.FrameTransform` to write the mesh in source units (the preview
     stays in the frame). kwargs go to the mesher. Raises NoSurfaceError (and writes nothing) when no surface.
     """
-    from pathlib import Path
-
     t0 = time.time()
     stats = {}
     if method == "udf":
@@ -353,8 +345,6 @@ def mesh_to_file(out_path, method: str = "udf", udf_fn=None, points: np.ndarray 
     out_path = Path(out_path)
     png = None
     if preview:
-        from .render import render_mesh_views
-
         png = render_mesh_views(mesh, _preview_path(out_path), title=title or f"{out_path.name} ({method})")
     written = mesh
     if transform is not None:

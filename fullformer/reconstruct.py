@@ -26,7 +26,7 @@ from .cloudio import cloud_to_entry, is_cloud_file, load_cloud
 from .config import load_config
 from .data.cache import load_entry
 from .data.preprocess import PrepConfig, preprocess_mesh
-from .decode import dense_cloud, udf_of_voxels
+from .decode import dense_cloud, mesh_resolution_for, udf_of_voxels
 from .device import select_device
 from .extract import DEFAULT_METHOD, NDF_KEEP_BELOW, ExtractionGuard
 from .farfield import evaluate_far_field
@@ -102,6 +102,7 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
     n_points, seed = check_point_count(n_points), check_seed(seed)
     t0 = time.time()
     dev = select_device(device)
+    mesh_resolution = mesh_resolution_for(mesh, mesh_resolution, dev) if mesh else None
     run = load_run(run_dir, "vqudf", dev)
     model = run.model
     entry, is_mesh = load_input(input_path, run.task_state.get("prep_config"), model.input_resolution, seed,

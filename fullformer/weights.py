@@ -94,7 +94,8 @@ def make_release(name: str, runs: dict, manifest=None, notes: str = "", root: Pa
     write_json_atomic(folder / RELEASE_FILE, record)
     lines = [f"# Release weights: `{name}`", "", notes.strip(), "",
              "| file | kind | step | bytes | sha256 |", "|---|---|---|---|---|"]
-    lines += [f"| `{f['file']}` | {k} | {f['step']} | {f['bytes']} | `{f['sha256'][:16]}...` |" for k, f in files.items()]
+    lines += [f"| `{f['file']}` | {k} | {f['step']} | {f['bytes']} | `{f['sha256'][:16]}...` |"
+              for k, f in files.items()]
     lines += ["", f"Made at commit `{record['commit']}` from the runs named in `{RELEASE_FILE}` (configs, task states, "
               f"data manifest and its sha256). Licence: {LICENCE}.", "",
               f"Use: `fullformer sample --vqudf {name} --transformer {name} --n 4 --out samples` or "

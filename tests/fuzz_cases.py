@@ -1067,7 +1067,7 @@ def _kill_train(after_rows: int):
         import torch
 
         settings = sum((["--set", o] for o in TINY_VQUDF + ["train.checkpoint_every=1"]), [])
-        args = ["train", "vqudf", "--cache", res.cache, "--max-steps", "5", "--config", "cpu-small", *settings, "--out"]
+        args = ["train", "vqudf", "--cache", res.cache, "--max-steps", "4", "--config", "cpu-small", *settings, "--out"]
         ref = _reference(res, "train", "fullformer", args, res.root / "train-reference")
         run = work / "run"
         proc = popen(CLI_CODE["fullformer"], *args, run)
@@ -1093,12 +1093,12 @@ def _kill_train(after_rows: int):
     return fn
 
 
-add("kill", "encode_at_start", "ok", _kill_encode("lock"), slow=True)
+# The "lock" trigger (a kill right after the lock is taken, before any output) works too; it is left out of
+# the catalogue to spare the suite two subprocess runs that add nothing the midway kills do not test.
 add("kill", "encode_after_the_train_split", "ok", _kill_encode("train_split"), slow=True)
-add("kill", "publish_at_start", "ok", _kill_publish("lock"), slow=True)
 add("kill", "publish_while_staging", "ok", _kill_publish("staging"), slow=True)
 add("kill", "republish_over_a_complete_dataset", "ok", _kill_publish("republish"), slow=True)
-add("kill", "train_after_3_steps", "ok", _kill_train(3), slow=True)
+add("kill", "train_after_2_steps", "ok", _kill_train(2), slow=True)
 
 
 # --- a newcomer's frictions -----------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from typing import Callable
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from fullformer.config import load_config
@@ -155,28 +156,31 @@ def check_vqudf(out: str, work: Path) -> None:
     assert res["extract"].startswith("skipped")  # no --run: no trained field to time
 
 
-def check_gpt(out: str, work: Path) -> None:
-    """Cached sampling gives the uncached tokens and is faster; the rates follow from the times."""
-    objects = json_objects(out)
-    tokens = objects[0]
+def check_gpt_tokens(tokens: dict, n_tokens: int, min_speedup: float = 1.0) -> None:
+    """The token table: cached sampling gives the uncached tokens (and is faster, at 512 tokens six-fold); the
+    rates follow from the times (printed rounded: seconds to 3 decimals)."""
     model = load_config(GPTConfig, "cpu-small").model
     assert tokens["first_64_tokens_equal"] is True  # the KV cache changes speed, never the samples
-    assert (tokens["tokens"], tokens["n_layer"], tokens["n_embd"]) == (512, model.n_layer, model.n_embd)
+    assert (tokens["tokens"], tokens["n_layer"], tokens["n_embd"]) == (n_tokens, model.n_layer, model.n_embd)
     for b in ("b1", "b2"):
         s = tokens[f"cached_{b}_s_per_sequence"]
         finite_positive(s)
-        assert tokens[f"cached_{b}_tokens_per_s"] == pytest.approx(512 / s, rel=0.05)
-    assert [int(k) for k in tokens["uncached_step_s_at"]] == [1, 64, 128, 192, 256, 320, 384, 448, 512]
+        assert tokens[f"cached_{b}_tokens_per_s"] * s == pytest.approx(n_tokens, rel=0.05 + 0.0005 / s)
+    assert [int(k) for k in tokens["uncached_step_s_at"]] == [1] + [n_tokens // 8 * i for i in range(1, 9)]
     finite_positive(*tokens["uncached_step_s_at"].values(), tokens["uncached_b1_s_per_sequence"])
-    assert tokens["speedup_cached_vs_uncached_b1"] > 1
+    assert tokens["speedup_cached_vs_uncached_b1"] >= min_speedup
     assert tokens["speedup_cached_vs_uncached_b1"] == pytest.approx(
-        tokens["uncached_b1_s_per_sequence"] / tokens["cached_b1_s_per_sequence"], rel=0.05)
-    if len(objects) > 1:  # the end-to-end table (not with --shapes 0)
-        e2e = objects[1]
-        assert e2e["shapes"] == 1 and e2e["tokens_per_shape"] == 512 and e2e["points_per_shape"] == 1000
-        assert all(0 < n <= 1000 for n in e2e["points_found"]), e2e
-        finite_positive(e2e["s_per_shape_end_to_end"], e2e["s_per_shape_tokens"])
-        assert e2e["s_per_shape_end_to_end"] >= e2e["s_per_shape_tokens"]
+        tokens["uncached_b1_s_per_sequence"] / tokens["cached_b1_s_per_sequence"], rel=0.05, abs=0.1)
+
+
+def check_gpt(out: str, work: Path) -> None:
+    """--quick: the token table at K = 8 (512 tokens) and one shape sampled end to end."""
+    tokens, e2e = json_objects(out)
+    check_gpt_tokens(tokens, 512)
+    assert e2e["shapes"] == 1 and e2e["tokens_per_shape"] == 512 and e2e["points_per_shape"] == 1000
+    assert all(0 < n <= 1000 for n in e2e["points_found"]), e2e
+    finite_positive(e2e["s_per_shape_end_to_end"], e2e["s_per_shape_tokens"])
+    assert e2e["s_per_shape_end_to_end"] >= e2e["s_per_shape_tokens"]
 
 
 def check_prep(out: str, work: Path) -> None:
@@ -198,7 +202,7 @@ def check_prep(out: str, work: Path) -> None:
 def check_meshing(out: str, work: Path) -> None:
     """One car's exact UDF meshed three ways: close to the truth, and Poisson loses the thin interior parts."""
     rows = {c[0]: c[1:] for c in rows_starting(out, "exact")["exact"]}
-    assert set(rows) == {"udf", "bpa", "poisson"}, rows
+    assert {"udf", "bpa"} <= set(rows) and set(rows) <= {"udf", "bpa", "poisson"}, rows
     scores = {}
     for method, cells in rows.items():
         res, chamfer, nc, f05, f1, interior, non_manifold, comps, faces, s, cpu, peak = cells
@@ -208,7 +212,8 @@ def check_meshing(out: str, work: Path) -> None:
         finite_positive(num(s), num(peak))
         scores[method] = (num(chamfer), num(f1), num(interior))
     assert scores["udf"][1] > 0.9 and scores["bpa"][1] > 0.99         # both close to the true surface
-    assert scores["poisson"][2] < scores["bpa"][2]                     # Poisson closes thin parts into blobs
+    if "poisson" in scores:
+        assert scores["poisson"][2] < scores["bpa"][2]                 # Poisson closes thin parts into blobs
 
 
 def check_interior(out: str, work: Path) -> None:
@@ -223,7 +228,9 @@ def check_interior(out: str, work: Path) -> None:
     assert res["auc"]["new"] == 1.0 and res["auc"]["new"] >= res["auc"]["old"]
     real = {r["mesh"]: r for r in res["real"]}
     assert {"bunny.obj", "cow.obj"} <= set(real) and all(r["new_ratio"] <= 0.03 for r in real.values())
-    thr = res["throughput"]
+    thr = res.get("throughput")
+    if thr is None:  # --skip-throughput
+        return
     for backend in ("blender", "open3d"):
         assert thr[backend]["models"] == 2 and thr[backend]["errors"] == 0, thr
         finite_positive(thr[backend]["wall_s"], thr[backend]["cpu_s_per_model"])
@@ -249,25 +256,29 @@ GPU_CHECK_SECTIONS = {"VQUDF train": 6, "GPT train": 2, "GPT sample": 1, "extrac
 
 def check_gpu_check(out: str, work: Path) -> None:
     """Every section of the GPU table ran (on CPU here) and measured something."""
-    rows = [ln.strip("|").split("|") for ln in out.splitlines() if ln.startswith("| ") and "---" not in ln]
-    body = [[c.strip() for c in r] for r in rows if r[0].strip() != "section"]
-    counts = {s: sum(r[0] == s for r in body) for s in GPU_CHECK_SECTIONS}
-    assert counts == GPU_CHECK_SECTIONS, body
-    for section, setting, result, peak, status in body:
-        assert status == "ok", (section, setting, result)
-        finite_positive(num(result.split()[0]))
-        if peak:
-            assert 10 < num(peak) < 100_000
+    table = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in out.splitlines()
+             if ln.startswith("| ") and "---" not in ln]
+    head, body = table[0], table[1:]
+    col = {name: head.index(name) for name in ("section", "setting", "result", "status")}
+    peak_col = next(i for i, name in enumerate(head) if name.startswith("peak memory"))
+    counts = {s: sum(r[col["section"]] == s for r in body) for s in GPU_CHECK_SECTIONS}
+    assert all(counts[s] >= n for s, n in GPU_CHECK_SECTIONS.items()), (counts, body)  # more sections may come
+    for r in body:
+        assert r[col["status"]] == "ok", r
+        finite_positive(num(r[col["result"]].split()[0]))
+        if r[peak_col]:
+            assert 10 < num(r[peak_col]) < 100_000, r
     saved = json.loads((work / "gpu_check.json").read_text())
     assert len(saved["rows"] if isinstance(saved, dict) else saved) == len(body)
 
 
 @dataclass
 class Quick:
-    """One script's run in the suite: the arguments after the script name ({work}: a temporary folder) and the
-    check of what it printed."""
+    """One script: its --quick arguments ({work}: a temporary folder), the check of what it printed, and the
+    smaller run the suite makes instead when ``suite`` is given (None: the --quick run is the suite's run)."""
     args: list[str]
     check: Callable[[str, Path], None]
+    suite: list[str] | None = None
     needs: tuple[str, ...] = field(default=())  # modules without which the script measures nothing
 
 
@@ -275,28 +286,37 @@ QUICK = {
     "extraction": Quick(["--quick"], check_extraction),
     "metrics": Quick(["--quick", "--json", "{work}/metrics.json"], check_metrics),
     "vqudf": Quick(["--quick"], check_vqudf),
-    "gpt": Quick(["--quick", "--shapes", "0"], check_gpt),  # the end-to-end shape: ALL (and test_gpt.py)
+    # the suite times the token table at K = 4 (64 tokens) in process instead (test_gpt_token_table_...): the
+    # 512-token table and the end-to-end shape (a VQUDF trained for it, Blender previews) cost a minute of CPU
+    "gpt": Quick(["--quick"], check_gpt, suite=[]),
     "prep": Quick(["--quick"], check_prep),
-    "meshing": Quick(["--quick"], check_meshing),
-    "interior": Quick(["--quick"], check_interior, needs=("bpy",)),
+    # the suite leaves out Poisson (10 of its 20 CPU seconds; tests/test_meshing.py runs it)
+    "meshing": Quick(["--quick"], check_meshing, suite=["--quick", "--methods", "udf", "bpa"]),
+    # the suite leaves out the Blender throughput (two Blender workers; tests/test_interior.py checks that both
+    # backends agree)
+    "interior": Quick(["--quick"], check_interior, suite=["--quick", "--skip-throughput"], needs=("bpy",)),
     "render": Quick(["--quick", "--out", "{work}/render"], check_render, needs=("bpy",)),
-    "gpu_check": Quick(["--quick", "--json", "{work}/gpu_check.json"], check_gpu_check),
 }
-
-
-def _run_and_check(name: str, spec: Quick, tmp_path: Path) -> None:
-    for module in spec.needs:
-        if importlib.util.find_spec(module) is None:
-            pytest.skip(f"{module} is not installed: {name} has nothing to measure")
-    args = [a.format(work=tmp_path) for a in spec.args]
-    spec.check(run_script(name, args, tmp_path), tmp_path)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(QUICK))
 def test_quick_benchmark_prints_its_numbers(name, tmp_path):
-    _run_and_check(name, QUICK[name], tmp_path)
+    spec = QUICK[name]
+    args = spec.args if ALL_QUICK or spec.suite is None else spec.suite
+    if not args:
+        pytest.skip(f"{name}: set FULLFORMER_ALL_BENCHMARKS=1 for its --quick (the suite checks its functions)")
+    if any(importlib.util.find_spec(m) is None for m in spec.needs) and (ALL_QUICK or spec.suite is None):
+        pytest.skip(f"{', '.join(spec.needs)} not installed: {name} has nothing to measure")
+    spec.check(run_script(name, [a.format(work=tmp_path) for a in args], tmp_path), tmp_path)
 
+
+def test_gpt_token_table_at_64_tokens():
+    """The GPT benchmark's token table, computed by its own function at K = 4: the same checks as --quick's."""
+    gpt = _benchmark_module("gpt")
+    # at 64 tokens the cache saves little: its speed-up is not asserted here (the 512-token --quick run does)
+    check_gpt_tokens(gpt.bench_tokens("cpu-small", torch.device("cpu"), 2, False, None, grid_size=4), 64,
+                     min_speedup=0.0)
 
 
 def test_no_benchmark_shadows_a_project_package():
@@ -416,11 +436,13 @@ SLOW = {
     "inputs": Slow(["--quick", "--work", "{work}/inputs"], check_inputs,
                    "tests/test_inputs.py::test_reconstruct_takes_a_cloud_and_says_how_it_was_voxelized"),
     "completion": Slow(["--quick", "--work", "{work}/completion"], check_completion,
-                       "test_completion_table_prints_every_line_with_its_numbers"),
+                       "test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself"),
     "quality": Slow(["--quick", "--out", "{work}/quality"], check_quality,
                     "test_quality_report_writes_tables_and_pictures (+ --until, EMD subset, unigram floor)"),
     "decoder": Slow(["--quick", "--work", "{work}/quality"], check_decoder,
                     "test_decoder_report_prints_every_line_in_range (runs after quality in the ALL test)"),
+    "gpu_check": Slow(["--quick", "--device", "cpu", "--json", "{work}/gpu_check.json"], check_gpu_check,
+                      "tests/test_gpu_check.py and tests/test_presets.py run its sections on CPU"),
     "vqudf_levers": Slow(["--quick", "--out", "{work}/levers"], lambda out, work: None,
                          "none yet: the script has no --quick"),
 }
@@ -428,7 +450,7 @@ SLOW = {
 
 @pytest.mark.slow
 @pytest.mark.skipif(not ALL_QUICK, reason="set FULLFORMER_ALL_BENCHMARKS=1 (make bench runs these too)")
-@pytest.mark.parametrize("name", ["farfield", "inputs", "completion", "quality+decoder", "vqudf_levers"])
+@pytest.mark.parametrize("name", ["farfield", "inputs", "completion", "quality+decoder", "gpu_check", "vqudf_levers"])
 def test_pipeline_benchmark_prints_its_numbers(name, tmp_path):
     for part in name.split("+"):
         spec = SLOW[part]
@@ -458,27 +480,6 @@ def test_farfield_candidates_load_and_the_table_follows_the_acceptance_rule(tmp_
                                                      "steps": 30, "val_every": 10})
     with pytest.raises(AssertionError):  # a pass above the far-field limit is caught
         check_farfield(capsys.readouterr().out, tmp_path, candidates=("uniform10",))
-
-
-def test_completion_table_prints_every_line_with_its_numbers(tmp_path):
-    """format_table of the scores of trimesh-built cars (a box shell with a seat inside) passes the check of the
-    real run: all rows, values in range."""
-    completion = _benchmark_module("completion")
-    cars = []
-    for k in range(3):
-        shell, seat = trimesh.creation.box(extents=(0.9, 0.5, 0.4)), trimesh.creation.box(extents=(0.15, 0.15, 0.1))
-        seat.apply_translation((-0.2 + 0.2 * k, 0.0, -0.05))
-        cars.append(np.concatenate([shell.sample(1600, seed=k), seat.sample(448, seed=10 + k)]).astype(np.float32))
-    rng = np.random.default_rng(0)
-    hulls = [c[:1600] for c in cars]
-    comps = [[c + rng.normal(0, 0.01, c.shape).astype(np.float32) for _ in range(2)] for c in cars]
-    r = completion.score(cars, hulls, [h + np.float32([0.01, 0, 0]) for h in hulls], comps, cars, n_interior=128,
-                         full_recon=cars)
-    (tmp_path / "completion").mkdir()
-    (tmp_path / "completion" / "results.json").write_text(json.dumps({"n_test_hulls": 3, "quick": True}))
-    goals = (f"goals: hull CD within 1.5x VQUDF's: {r['goal_hull_within_1.5x']}; interior MMD below both lines: "
-             f"{r['goal_interior_mmd_below_both_lines']}")
-    check_completion(completion.format_table(r) + "\n" + goals, tmp_path)
 
 
 def test_decoder_report_prints_every_line_in_range():
@@ -558,7 +559,7 @@ def test_every_project_name_a_benchmark_imports_exists():
     assert not missing, missing
 
 
-def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself():
+def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself(tmp_path):
     """The decoder-limit line scores decoded true cars like completions: handed the true clouds themselves it
     is 0 (MMD and paired CD), and a shifted copy scores above 0. Clouds: a box shell with a small box inside
     (made here with trimesh), so every car has interior points."""
@@ -576,7 +577,9 @@ def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself():
     recon = [h + np.float32([0.01, 0.0, 0.0]) for h in hulls]
     r = completion.score(cars, hulls, recon, comps, cars, n_interior=128, full_recon=cars)
     assert r["interior_fraction_true"] > 0.05
-    assert r["interior_mmd_vqudf_recon_full"] == 0.0 and r["interior_paired_cd_vqudf_recon_full"] == 0.0
+    # 0 up to float32 rounding of the squared distances (|x|^2 + |y|^2 - 2xy at |x|^2 ~ 0.1)
+    assert r["interior_mmd_vqudf_recon_full"] == pytest.approx(0.0, abs=1e-8)
+    assert r["interior_paired_cd_vqudf_recon_full"] == pytest.approx(0.0, abs=1e-8)
     # leave-one-out through the decoder: each car's nearest OTHER decoded car, here the other true cars
     assert r["interior_mmd_other_cars_decoded"] == pytest.approx(r["interior_mmd_other_cars"])
     assert r["interior_mmd_other_cars_decoded"] > 0.0
@@ -584,6 +587,12 @@ def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself():
     r2 = completion.score(cars, hulls, recon, comps, cars, n_interior=128, full_recon=shifted)
     assert r2["interior_paired_cd_vqudf_recon_full"] > 0.0
     assert "decoder limit" in completion.format_table(r2)
+    # the printed table passes the check of the real --quick run
+    (tmp_path / "completion").mkdir()
+    (tmp_path / "completion" / "results.json").write_text(json.dumps({"n_test_hulls": 3, "quick": True}))
+    goals = (f"goals: hull CD within 1.5x VQUDF's: {r['goal_hull_within_1.5x']}; interior MMD below both lines: "
+             f"{r['goal_interior_mmd_below_both_lines']}")
+    check_completion(completion.format_table(r) + "\n" + goals, tmp_path)
 
 
 def test_quality_emd_subset_scores_the_first_shapes_exactly(tmp_path):

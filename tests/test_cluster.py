@@ -31,6 +31,8 @@ from fullformer.data.hulls import HULL_KEY, add_hull_inputs, interior_faces_fn
 from fullformer.fileio import read_jsonl
 from fullformer.geometry.interior import InteriorParams
 
+pytestmark = pytest.mark.slow  # real processes: a few seconds each on idle cores
+
 CAR = "02958343"
 N_CARS = 6
 SMALL = ["n_input_points=1000", "voxel_resolution=16", "n_boundary_per_sigma=1500", "n_uniform=2000",
@@ -381,8 +383,9 @@ def test_filter_with_blender_on_dask_workers_matches_a_local_run(cluster, tmp_pa
 
     killer = threading.Thread(target=kill_a_worker_running_blender, daemon=True)
     killer.start()
+    # two batches of two: one per worker, so one Blender child is running when its worker is killed
     summary = run_filter(root, tmp_path / "dask", backend="blender", n_points=600, interior=FAST, progress=False,
-                         batch_size=1, scheduler=lc.scheduler_address)
+                         batch_size=2, scheduler=lc.scheduler_address)
     killer.join(timeout=5)
     assert killed and summary["n_scored"] == 4 and summary["n_errors"] == 0 and summary["n_lost"] == 0, summary
     rows = read_jsonl(tmp_path / "dask" / "scores.jsonl")

@@ -4,10 +4,11 @@ GPT through the command line, and the 2-process run follows a 1-process run of t
 Tolerance (stated, measured): the first step's loss -- the same weights on the same global batch, split over
 two ranks with batch norm synchronised -- agrees to 1e-6 relative; every later training and validation loss
 to 1e-3 relative over the first 4 steps (measured: <= 1.2e-4; the runs drift apart slowly after that,
-6e-3 by step 6). A resumed 2-process run matches the uninterrupted one bit for bit. Parameters are not compared one by one: the two runs
-differ in float32 summation order only, but Adam's first steps move a parameter by +-lr whatever the size of
-its gradient, so the sign of a near-zero gradient (rounding noise) decides a full step (measured: conv biases
-up to 4e-3 apart while the losses agree to 1e-4). Tiny configs, 4-6 steps, one thread per process.
+6e-3 by step 6). A resumed 2-process run matches the uninterrupted one bit for bit. Parameters are not
+compared one by one: the two runs differ in float32 summation order only, but Adam's first steps move a
+parameter by +-lr whatever the size of its gradient, so the sign of a near-zero gradient (rounding noise)
+decides a full step (measured: conv biases up to 4e-3 apart while the losses agree to 1e-4). Tiny configs,
+4-6 steps, one thread per process.
 """
 from __future__ import annotations
 
@@ -29,6 +30,8 @@ from fullformer.data.cache import write_splits
 from fullformer.data.tokens import TokenSet, save_token_set, split_path
 from fullformer.train.transformer_task import train_transformer
 from fullformer.train.vqudf_task import train_vqudf
+
+pytestmark = pytest.mark.slow  # real processes: a few seconds each on idle cores
 
 CAR = "02958343"
 REPO = Path(__file__).resolve().parents[1]

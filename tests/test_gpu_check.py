@@ -24,21 +24,26 @@ def _rows(out: Path) -> dict:
     return {r["name"]: r for r in record["rows"]}
 
 
-def test_a_hanging_section_times_out_and_the_rest_runs_including_the_training_loop(tmp_path):
+def test_a_hanging_section_times_out_and_the_next_one_still_runs(tmp_path):
     out = tmp_path / "check"
-    proc = _run(["--hang-first", "--only", "hang", "extraction", "train loop", "--train-seconds", "3",
-                 "--section-limit", "20", "--out", str(out)])
+    proc = _run(["--hang-first", "--only", "hang", "extraction", "--section-limit", "15", "--out", str(out)])
     assert proc.returncode == 1, proc.stderr[-3000:]  # not every section ok: the TIMEOUT row
     rows = _rows(out)
-    assert list(rows) == ["hang", "extraction", "train loop cpu-small"]
-    assert rows["hang"]["status"].startswith("TIMEOUT: stopped after") and "limit 20 s" in rows["hang"]["status"]
+    assert list(rows) == ["hang", "extraction"]
+    assert rows["hang"]["status"].startswith("TIMEOUT: stopped after") and "limit 15 s" in rows["hang"]["status"]
     assert rows["extraction"]["status"] == "ok" and rows["extraction"]["value"] > 0
-    train = rows["train loop cpu-small"]
+    table = (out / "gpu_check.md").read_text()
+    assert "| hang | hang |" in table and "TIMEOUT" in table and "| ok |" in table
+    assert table.strip() in proc.stdout
+
+
+def test_the_training_loop_section_trains_the_preset_for_the_given_seconds(tmp_path):
+    out = tmp_path / "check"
+    proc = _run(["--only", "train loop", "--train-seconds", "3", "--vqudf-preset", "cpu-small", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    train = _rows(out)["train loop cpu-small"]
     assert train["status"] == "ok" and train["value"] > 0 and train["unit"] == "steps/s", train
     assert "cpu-small, 16^3" in train["setting"] and "steps in" in train["setting"]
-    table = (out / "gpu_check.md").read_text()
-    assert "| hang | hang |" in table and "TIMEOUT" in table and "steps/s" in table
-    assert table.strip() in proc.stdout
 
 
 def test_the_total_limit_skips_what_it_leaves_no_time_for(tmp_path):

@@ -2,13 +2,16 @@
 
 Truth comes from construction: every test shape is built here with trimesh from parts whose role
 (interior / exterior) is known, and a sample's truth is its face's part. Targets: per-point
-accuracy >= 0.97, |interior_ratio - truth| <= 0.03, hull-only shapes <= 0.03, twin agreement >= 99.5%.
+accuracy >= 0.97, |interior_ratio - truth| <= 0.03, hull-only shapes <= 0.03, twin agreement >= 99.5%;
+for dense point clouds of the same shapes (the definition on a disk splat): accuracy >= 0.95, hull-only
+shapes <= 0.02.
 """
 from __future__ import annotations
 
 import ast
 import inspect
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -296,3 +299,100 @@ def test_blender_and_open3d_backends_agree_on_the_same_points(tmp_path, pymeshla
     assert rows["hull"]["interior_ratio"] <= 0.03 and rows["cow"]["interior_ratio"] <= 0.03
     assert rows["cabin"]["interior_ratio"] >= 0.1
     json.dumps(rows)  # rows are plain JSON
+
+
+# ----------------------------------------------------------------------------- point clouds
+# The same definition on clouds: each point splatted as a disk (CloudSplat). Clouds are area-weighted samples
+# with their face ids, so each point's truth is its face's part.
+CLOUD_N = 32768
+
+
+def _cloud_score(v, f, truth_faces, n=CLOUD_N, seed=0, splat=None):
+    pts, face = sample_surface_seeded(v, f, n, seed)
+    pred = gi.classify_cloud_points(pts, splat=splat)
+    truth = truth_faces[face]
+    return float(np.mean(pred == truth)), float(pred.mean()), float(truth.mean())
+
+
+def test_sampled_plane_splats_without_a_hole():
+    """Disks of a random sample of a square close it at voxel level: a 6-connected fill from one side of the
+    square never reaches the other side (points alone leave holes everywhere)."""
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.random((6000, 2)), np.full(6000, 0.5)]  # the plane z = 0.5 inside the unit cube
+    pts = np.r_[pts, [[0, 0, 0], [1, 1, 1]]]  # bbox corners: a cube grid
+    origin, h, shape, _ = gi.grid_frame(pts, 96, 0.02)
+    disks = gi.splat_disks(pts[:-2], *gi.surfel_disks(pts[:-2], gi.CloudSplat()), origin, h, shape)
+    dots = np.zeros(shape, dtype=bool)
+    idx = np.floor((pts[:-2] - origin) / h).astype(int)
+    dots[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    inside = np.zeros(shape, dtype=bool)  # the column over the square, away from its edges
+    lo, hi = np.floor((np.array([0.05, 0.05, 0.0]) - origin) / h).astype(int), \
+        np.floor((np.array([0.95, 0.95, 1.0]) - origin) / h).astype(int)
+    inside[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
+    top, bottom = inside.copy(), inside.copy()
+    top[:, :, :hi[2] - 1], bottom[:, :, lo[2] + 1:] = False, False
+    for splat, leaks in ((disks, False), (dots, True)):
+        reached = gi.connected_to(inside & ~splat, top)
+        assert bool((reached & bottom).any()) == leaks
+    assert disks.sum() < 3 * (shape[0] * shape[1])  # about one voxel thick, not a slab
+
+
+def test_cloud_of_closed_box_with_plate_inside():
+    """Built here with trimesh: a closed 2 x 1 x 1 box with a thin plate floating inside; the plate is interior,
+    the box exterior (and the cloud rule agrees with the mesh rule on the same points)."""
+    shell = trimesh.creation.box((2.0, 1.0, 1.0))
+    plate = trimesh.creation.box((1.2, 0.02, 0.6))
+    plate.apply_translation((0.1, -0.15, 0.05))
+    v, f, t = join_parts([(shell, False), (plate, True)])
+    pts, face = sample_surface_seeded(v, f, CLOUD_N, 0)
+    pred = gi.classify_cloud_points(pts)
+    truth = t[face]
+    # the shell's misreads sit within ~2 % of the box's edges (disks there are tilted): 1.4 % at 20k points
+    assert pred[truth].mean() >= 0.97 and pred[~truth].mean() <= 0.01, (pred[truth].mean(), pred[~truth].mean())
+    assert np.mean(pred == classify_points(v, f, pts)) >= 0.98
+
+
+def test_cloud_of_open_shell_holds_no_interior():
+    """Built here: the same box without its top (an open crate) and the plate inside: in plain view, so
+    nothing is interior; and a bare open shell (one face of a box missing) reads as exterior too."""
+    crate = _room((2.0, 1.0, 1.0), 0.1, [((0.0, 0.5, 0.0), (0.95, 0.05, 0.45))])
+    plate = trimesh.creation.box((1.2, 0.02, 0.6))
+    plate.apply_translation((0.1, -0.15, 0.05))
+    v, f, _ = join_parts([(crate, False), (plate, True)])
+    assert _cloud_score(v, f, np.zeros(len(f), bool), n=20000)[1] <= 0.02
+    v, f, _ = join_parts([(crate, False)])
+    assert _cloud_score(v, f, np.zeros(len(f), bool), n=20000)[1] <= 0.02
+
+
+@pytest.mark.parametrize("name", ["cabin", "open_windows", "floating", "hull_arches", "hull_touching"])
+def test_cloud_variants_dense(name):
+    """Variants as dense clouds: per-point accuracy >= 0.95 against truth, hull-only <= 0.02."""
+    v, f, t = join_parts(build_variant(name))
+    acc, ratio, true_ratio = _cloud_score(v, f, t)
+    assert acc >= 0.95, (acc, ratio, true_ratio)
+    if name in HULL_ONLY:
+        assert ratio <= 0.02, ratio
+
+
+@pytest.mark.parametrize("name", ["bunny.obj", "cow.obj"])
+def test_pymeshlab_real_meshes_as_clouds_are_hull_only(pymeshlab_meshes, name):
+    from fullformer.meshio import load_mesh
+
+    mesh = load_mesh(pymeshlab_meshes / name, merge_vertices=False)
+    assert _cloud_score(mesh.vertices, mesh.faces, np.zeros(len(mesh.faces), bool), n=20000)[1] <= 0.02
+
+
+def test_cloud_splat_settings_and_bad_input():
+    assert asdict(gi.CloudSplat()) == {"neighbours": 5, "radius_scale": 1.0, "max_radius_ratio": 3.0}
+    with pytest.raises(ValueError, match="neighbours"):
+        gi.CloudSplat(neighbours=2)
+    with pytest.raises(ValueError, match="radius_scale"):
+        gi.CloudSplat(radius_scale=0.0)
+    pts = np.random.default_rng(0).random((50, 3))
+    with pytest.raises(ValueError, match="too small to splat"):
+        gi.classify_cloud_points(pts[:8])
+    pts[4, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        gi.classify_cloud_points(pts)
+    with pytest.raises(ValueError, match="degenerate bbox"):
+        gi.classify_cloud_points(np.ones((20, 3)))

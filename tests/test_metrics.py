@@ -212,33 +212,41 @@ def test_frames_bbox_pm1_is_twice_bbox_unit_and_mmd_4x():
 # --- interior split on synthetic cars with known interiors ----------------------------------------------
 
 def _labelled_car_cloud(seed, n=2048, **overrides):
-    import trimesh
-
+    """n area-weighted points of a synthetic car, their per-face truth and the car's interior area share."""
+    from fullformer.geometry.interior import sample_surface_seeded
     from fullformer.synth import make_car
 
     car = make_car(np.random.default_rng([seed, 3]), **overrides)
-    mesh = trimesh.Trimesh(car.vertices, car.faces, process=False)
-    pts, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    return pts, car.interior_face_mask()[face], car.interior_area_fraction()
+    pts, face = sample_surface_seeded(car.vertices, car.faces, n, seed)
+    return pts.astype(np.float32), car.interior_face_mask()[face], car.interior_area_fraction()
 
 
 @pytest.mark.parametrize("windows", ["glazed", "open"])
-def test_interior_split_on_synthetic_cars_with_interiors(windows):
-    for seed in (0, 1):
-        pts, labels, area_fraction = _labelled_car_cloud(seed, has_interior=True, windows=windows)
-        pred = interior_mask(pts)
-        accuracy = (pred == labels).mean()
-        assert accuracy >= 0.8, (windows, seed, accuracy)
-        # per-cloud interior fraction close to the generator's label (area-weighted samples)
-        assert abs(pred.mean() - area_fraction) <= 0.1, (windows, seed, pred.mean(), area_fraction)
-        # seats / dashboard / steering are found; open windows let some rays out (measured recall 0.6-0.8)
-        assert pred[labels].mean() >= (0.75 if windows == "glazed" else 0.55), (windows, seed, pred[labels].mean())
+def test_interior_split_of_car_clouds_through_their_dense_cloud(windows):
+    """THE interior definition on clouds: a 2048-point cloud split through a dense cloud of the same car
+    (labels by nearest dense point) is right point by point, and close to the car's interior area share."""
+    from fullformer.metrics.interior import RELIABLE_POINTS
+
+    pts, labels, area_fraction = _labelled_car_cloud(0, has_interior=True, windows=windows)
+    dense, dense_labels, _ = _labelled_car_cloud(0, RELIABLE_POINTS, has_interior=True, windows=windows)
+    on_dense = interior_mask(dense)
+    assert (on_dense == dense_labels).mean() >= 0.95, (on_dense == dense_labels).mean()
+    pred = interior_mask(pts, dense=dense)
+    assert (pred == labels).mean() >= 0.93 and pred[labels].mean() >= 0.85, ((pred == labels).mean(),
+                                                                           pred[labels].mean())
+    assert abs(pred.mean() - area_fraction) <= 0.05, (pred.mean(), area_fraction)
 
 
-def test_interior_split_on_hull_only_car_finds_little():
-    pts, labels, area_fraction = _labelled_car_cloud(2, has_interior=False, windows="glazed")
+def test_interior_split_of_hull_only_car_and_degenerate_clouds():
+    dense, labels, area_fraction = _labelled_car_cloud(2, 32768, has_interior=False, windows="glazed")
     assert area_fraction == 0 and not labels.any()
-    assert interior_mask(pts).mean() <= 0.15  # residual: wheels in deep arches
+    assert interior_mask(dense).mean() <= 0.02  # wheels in their arches stay exterior
+    assert interior_mask(np.zeros((5, 3))).tolist() == [False] * 5  # too few points / no extent: nothing inside
+    assert interior_mask(np.ones((100, 3))).sum() == 0 and interior_mask(np.zeros((0, 3))).shape == (0,)
+    bad = dense[:100].copy()
+    bad[3, 1] = np.inf
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        interior_mask(bad)
 
 
 # --- evaluate (library and CLI) --------------------------------------------------------------------------
@@ -329,9 +337,19 @@ def test_cli_evaluate_with_interior_on_synthetic_cars(tmp_path):
 
     from fullformer.cli import main
 
-    gen = np.stack([_labelled_car_cloud(s, has_interior=s % 2 == 0)[0] for s in range(3)])
-    ref = np.stack([_labelled_car_cloud(s + 10, has_interior=s % 2 == 0)[0] for s in range(3)])
-    _write_set(tmp_path / "g", gen, "npz")
+    # generated: npz with a dense cloud and its 2048-point subset (the layout `fullformer sample` writes);
+    # reference: dense .ply files (resampled to 2048 for the metrics): the split runs on the dense clouds
+    (tmp_path / "g").mkdir()
+    truth = {"g": [], "r": []}
+    for s in range(3):
+        dense, _, share = _labelled_car_cloud(s, 16384, has_interior=s % 2 == 0)
+        np.savez(tmp_path / "g" / f"sample_{s:03d}.npz", points=dense, points_2048=dense[:2048])
+        truth["g"].append(share)
+    ref = []
+    for s in range(3):
+        dense, _, share = _labelled_car_cloud(s + 10, 16384, has_interior=s % 2 == 0)
+        ref.append(dense)
+        truth["r"].append(share)
     _write_set(tmp_path / "r", ref, "ply")
     out = tmp_path / "report"
     result = CliRunner().invoke(main, ["evaluate", "--generated", str(tmp_path / "g"), "--reference",
@@ -342,7 +360,12 @@ def test_cli_evaluate_with_interior_on_synthetic_cars(tmp_path):
     m = res["metrics"]
     assert res["frame"] == "bbox_pm1" and 0 <= m["COV-CD"] <= 1 and 0 <= m["1-NNA-CD"] <= 1
     assert m["n_reference_with_interior"] >= 2 and m["MMD-CD-interior"] > 0
-    assert 0.05 < m["interior_fraction_generated"] < 0.4 and 0.05 < m["interior_fraction_reference"] < 0.4
+    # 2 of 3 cars per set have cabins (14-25 % of their area), the third is hull-only; 16384 dense points
+    # are half the density the split is measured right at, hence the tolerance
+    assert m["interior_fraction_generated"] == pytest.approx(np.mean(truth["g"]), abs=0.05)
+    assert m["interior_fraction_reference"] == pytest.approx(np.mean(truth["r"]), abs=0.05)
+    assert res["interior_split_points"] == {"generated": 16384, "reference": 16384}
+    assert res["interior_settings"]["method"] == "closing" and not res["interior_failures"]
     bad = CliRunner().invoke(main, ["evaluate", "-g", str(tmp_path), "-r", str(tmp_path / "r"),
                                     "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "no usable point clouds" in bad.output
@@ -355,12 +378,14 @@ def test_paper_table_rows():
 
 
 def test_interior_method_string_is_built_from_the_constants_in_use():
+    from fullformer.geometry.interior import CloudSplat, InteriorParams
     from fullformer.metrics import interior
+    from fullformer.metrics.evaluate import EvaluateConfig
     from fullformer.metrics.scores import MIN_INTERIOR_POINTS, interior_method
 
     text = interior_method(300)
-    assert f"({interior.auto_resolution(interior.SPLAT_POINTS)}^3 at {interior.SPLAT_POINTS} points)" in text
-    assert f"{interior.DEFAULT_DIRECTIONS} ray directions" in text and "no ray escapes" in text
+    assert f"{InteriorParams().resolution} voxels" in text and "disk splat" in text
+    assert f"subsampled to {interior.RELIABLE_POINTS} points" in text
     assert "resampled to 300 points" in text and f"< {MIN_INTERIOR_POINTS} interior points" in text
-    # the rule follows the threshold the mask applies: 2 escaping rays of 10 pass at threshold 0.25
-    assert "at most 2 of 10 rays escape" in interior.method_description(n_directions=10, escape_threshold=0.25)
+    assert "distance to the 7th neighbour" in interior.method_description(splat=CloudSplat(neighbours=7))
+    assert EvaluateConfig().interior_points == interior.RELIABLE_POINTS  # one number, written twice

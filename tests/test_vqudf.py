@@ -471,3 +471,18 @@ def test_lever_variants_train_resume_and_load(cache, tmp_path, one_thread):
     cont = train_vqudf("cpu-small", cache, tmp_path / "cont", max_steps=2, overrides=FAST + [
         "model.quantizer.kind=none", "data.n_points=256", "train.batch_size=2"])
     assert cont["steps"] == 2 and not load_run(tmp_path / "cont", "vqudf").model.is_quantized
+
+
+def test_point_features_can_stand_in_for_the_first_conv():
+    from fullformer.geometry.voxel import voxelize_points
+
+    cfg = load_config(VQUDFConfig, "cpu-small", ["model.encoder.input=points"])
+    torch.manual_seed(0)
+    model = VQUDF(cfg.model).eval()
+    assert not hasattr(model.encoder, "conv_in") and model.point_encoder.channels == cfg.model.encoder.channels[0]
+    pts = torch.rand(2, 500, 3) - 0.5
+    vox = torch.from_numpy(np.stack([voxelize_points(p.numpy(), 32) for p in pts]).astype(np.float32))
+    with torch.no_grad():
+        z_e = model.encode(vox, pts)
+        moved = model.encode(vox, pts + 0.3 / 31 * (torch.rand_like(pts) - 0.5))  # points moved < 0.15 voxel
+    assert z_e.shape == (2, 32, 8, 8, 8) and float((z_e - moved).abs().max()) > 1e-4

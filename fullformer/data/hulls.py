@@ -20,7 +20,12 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from ..geometry.interior import interior_face_mask
+from ..geometry.sampling import SurfaceSampler
+from ..geometry.voxel import voxelize_points
+from ..meshio import MeshError, file_sha256, load_mesh
 from .cache import CacheError, entry_path, list_entries, load_entry, pack_voxels, save_entry
 from .npzfile import NPZ_READ_ERRORS
 
@@ -46,9 +51,6 @@ def hull_voxels(vertices: np.ndarray, faces: np.ndarray, interior: np.ndarray, n
 
     vertices (V, 3) in the toolkit frame, faces (F, 3), interior (F,) bool -> (ceil(R^3 / 8),) uint8.
     Raises ValueError when every face is interior (no hull)."""
-    from ..geometry.sampling import SurfaceSampler
-    from ..geometry.voxel import voxelize_points
-
     faces = np.asarray(faces)
     interior = np.asarray(interior, dtype=bool)
     if interior.shape != (len(faces),):
@@ -62,8 +64,6 @@ def hull_voxels(vertices: np.ndarray, faces: np.ndarray, interior: np.ndarray, n
 
 def interior_faces_fn(params=None):
     """THE interior definition as ``mask_fn(vertices, faces) -> (F,) bool`` (``params``: InteriorParams)."""
-    from ..geometry.interior import interior_face_mask
-
     return lambda vertices, faces: interior_face_mask(vertices, faces, params)
 
 
@@ -72,8 +72,6 @@ def hull_input(path, mask_fn=None, overwrite: bool = False) -> dict:
     "no_interior" | "failed", "hull": packed voxels (with "added"), "error" (with "failed")}. Reads the entry
     and its source mesh (``meta.source_path``; its sha256 must still match) and writes nothing, so a batch
     worker can run it; :func:`add_hull_inputs` stores the result. mask_fn: as there."""
-    from ..meshio import MeshError, file_sha256, load_mesh
-
     path = Path(path)
     mid = path.stem
     try:
@@ -111,8 +109,6 @@ def add_hull_inputs(cache_dir, ids=None, mask_fn=None, overwrite: bool = False, 
     or why a task did not come back. Default: one by one in this process. Only this function writes.
     Returns {"added": [ids], "kept": [ids], "no_interior": [ids], "failures": [{"id", "error"}]} (ids sorted).
     """
-    from tqdm import tqdm
-
     mask_fn = mask_fn or interior_faces_fn()
     paths = [entry_path(cache_dir, i) for i in ids] if ids is not None else list_entries(cache_dir)
     out = {"added": [], "kept": [], "no_interior": [], "failures": []}

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checkpoint import checkpoint_sha256
 from .npzfile import read_npz, write_npz
 
 logger = logging.getLogger(__name__)
@@ -181,8 +182,6 @@ def check_fresh(ts: TokenSet, current_vqudf_sha256: str, what: str = "the VQUDF 
 
 def check_recorded_checkpoint(ts: TokenSet) -> None:
     """If the VQUDF checkpoint file recorded in ``ts`` still exists, check it is the one that made ``ts``."""
-    from ..checkpoint import checkpoint_sha256
-
     ckpt = Path(ts.vqudf_checkpoint) if ts.vqudf_checkpoint else None
     if ckpt is None or not ckpt.is_file():
         logger.warning("%s: recorded VQUDF checkpoint %s not found; cannot check the token set is fresh",

@@ -35,7 +35,7 @@ rod in a closed cabin is as interior as a seat. Limits, by construction: a part 
 ``2 * window_radius`` (a convertible with its top down, a car body without a floor) is in plain view from
 outside and reads as exterior.
 
-Defaults (:class:`InteriorParams`): 256 voxels along the longest side, r = 2% of D (1% let the balls in
+Defaults (:class:`InteriorParams`): 192 voxels along the longest side, r = 2% of D (1% let the balls in
 through the 10-15 cm missing faces of coarse synthetic hulls), pocket depth 3% of D, cavity ball 3% of D,
 margin 1.75 voxels, window ball 8% of D (a real car's side window is about 4.5% of D tall, a windscreen
 7-8%, a sunroof 5% wide; 8% closes all of them but not the open top of a crate or a convertible), all 13
@@ -50,12 +50,22 @@ reference: change the algorithm here and re-copy the twin.
 
 Public API::
 
-    InteriorParams(resolution=256, closing_radius=0.02, min_cavity_radius=0.03, pocket_depth=0.03, margin=1.75,
+    InteriorParams(resolution=192, closing_radius=0.02, min_cavity_radius=0.03, pocket_depth=0.03, margin=1.75,
                    window_radius=0.08, min_enclosed_lines=13)
     classify_points(vertices (V,3), faces (F,3), points (N,3), params=None) -> (N,) bool, True = interior
     interior_face_mask(vertices, faces, params=None) -> (F,) bool
     sample_surface_seeded(vertices, faces, n, seed) -> (points (n,3), face index (n,))  (the scorers' sampler)
     classify_points_detail(...) -> {"interior", "exterior", "near_cavity"} (N,) bool each
+    CloudSplat(neighbours=5, radius_scale=1.0, max_radius_ratio=3.0)
+    classify_cloud_points(points (N,3), params=None, splat=None) -> (N,) bool, True = interior (a cloud)
+
+**Point clouds.** A cloud has no triangles to splat in step 2, so each point is splatted as a small flat
+disk (a surfel, :class:`CloudSplat`): in the plane of its nearest points, of about the local point spacing in
+radius. Overlapping disks close the splat wherever the cloud is dense and keep it as thin as a triangle
+splat; steps 1 and 3-5 are the same (the grid is the cloud's own bbox). Where the cloud is too sparse the
+disks leave holes a ball can pass, and parts closer to the shell than about the point spacing merge with it:
+accuracy against per-face truth by density is measured in ``benchmarks/interior.py --clouds`` and tabled in
+docs/metrics.md.
 """
 from __future__ import annotations
 
@@ -63,10 +73,15 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
 
 __all__ = [
     "METHOD",
+    "CloudSplat",
     "InteriorParams",
+    "classify_cloud_points",
+    "classify_cloud_points_detail",
     "classify_on_grid",
     "classify_points",
     "classify_points_detail",
@@ -77,6 +92,7 @@ __all__ = [
     "interior_face_mask",
     "near_any",
     "sample_surface_seeded",
+    "splat_disks",
     "splat_triangles",
     "squared_distance_truncated",
     "surface_grid",
@@ -96,7 +112,7 @@ SPLAT_SPACING = 0.5  # lattice spacing in voxels: <= 1/2 leaves no voxel gap a 6
 class InteriorParams:
     """Parameters of the interior definition (recorded with every score: ``asdict(params)``).
 
-    resolution: voxels along the bbox's longest side (>= 32; 256 default).
+    resolution: voxels along the bbox's longest side (>= 32; 192 default).
     closing_radius: ball radius r as a fraction of the bbox diagonal (0.02 default): openings narrower than
         2 r do not expose what is behind them.
     min_cavity_radius: an enclosed cavity counts only when a ball of this radius (fraction of the bbox
@@ -448,8 +464,6 @@ def classify_on_grid(surface: np.ndarray, per_diag: float, closing_radius: float
 
 def connected_to(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     """Voxels of ``mask`` 6-connected (inside ``mask``) to a True voxel of ``seeds & mask``. (shape) bool."""
-    from scipy import ndimage
-
     labels, n = ndimage.label(mask)  # default structure: 6-connectivity
     keep = np.zeros(n + 1, dtype=bool)
     keep[labels[seeds & mask]] = True
@@ -480,6 +494,109 @@ def classify_points_detail(vertices, faces, points, params: InteriorParams | Non
         surface, per_diag, params.closing_radius, params.pocket_depth, params.min_cavity_radius,
         params.margin, (points - origin) / h, connected_to, params.window_radius, params.min_enclosed_lines)
     return {"interior": interior, "exterior": exterior, "near_cavity": near_cavity}
+
+
+# ----------------------------------------------------------------------------- point clouds
+@dataclass(frozen=True)
+class CloudSplat:
+    """How a point cloud is splatted in place of triangles (recorded with every cloud score: ``asdict``).
+
+    Each point stands for a flat disk of the surface around it (a surfel): centred on the point, in the
+    plane of its ``neighbours`` nearest points (the two main axes of their covariance), of radius
+    ``radius_scale`` x the distance to the ``neighbours``-th of them (capped at ``max_radius_ratio`` x the
+    cloud's median of that distance, so a stray point does not splat a large disk). Disks of neighbouring
+    points overlap, so the splat is closed wherever the cloud is dense, and it is as thin as a triangle
+    splat, so walls keep their thickness and gaps their width.
+    """
+
+    neighbours: int = 5
+    radius_scale: float = 1.0
+    max_radius_ratio: float = 3.0
+
+    def __post_init__(self):
+        if not 3 <= int(self.neighbours) <= 64:
+            raise ValueError(f"CloudSplat.neighbours must be in [3, 64], got {self.neighbours}")
+        if not 0.0 < float(self.radius_scale) <= 4.0:
+            raise ValueError(f"CloudSplat.radius_scale must be in (0, 4], got {self.radius_scale}")
+        if not float(self.max_radius_ratio) >= 1.0:
+            raise ValueError(f"CloudSplat.max_radius_ratio must be >= 1, got {self.max_radius_ratio}")
+
+
+def surfel_disks(points: np.ndarray, splat: CloudSplat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Disks of a cloud (N, 3) (N > ``splat.neighbours``) -> (first axis (N, 3), second axis (N, 3), radius (N,)),
+    axes unit length, radius in the points' units."""
+    k = int(splat.neighbours)
+    dist, nb = cKDTree(points).query(points, k=k + 1)  # the point itself comes first
+    near = points[nb]  # (N, k + 1, 3)
+    near = near - near.mean(axis=1, keepdims=True)
+    _, axes = np.linalg.eigh(np.einsum("nki,nkj->nij", near, near))  # ascending: the normal is axes[..., 0]
+    radius = dist[:, k] * float(splat.radius_scale)
+    radius = np.minimum(radius, float(splat.max_radius_ratio) * float(np.median(radius)))
+    return axes[:, :, 2], axes[:, :, 1], radius
+
+
+def splat_disks(points: np.ndarray, first: np.ndarray, second: np.ndarray, radius: np.ndarray,
+                origin: np.ndarray, h: float, shape: tuple) -> np.ndarray:
+    """(shape) bool grid, True in every voxel that holds a point of a square lattice on a disk.
+
+    Disk i: centre ``points[i]``, axes ``first[i]``, ``second[i]``, radius ``radius[i]`` (points' units). The
+    lattice spacing is <= SPLAT_SPACING voxels (as for triangles); disks are grouped by lattice size."""
+    grid = np.zeros(shape, dtype=bool)
+    flat = grid.reshape(-1)
+    hi = np.asarray(shape, dtype=np.int64) - 1
+    strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.int64)
+    p = ((points - origin) / h).astype(np.float32)  # voxel units from here on
+    u = (first * (radius / h)[:, None]).astype(np.float32)  # axes scaled to the radius
+    v = (second * (radius / h)[:, None]).astype(np.float32)
+    n_sub = np.maximum(1, np.ceil(radius / (SPLAT_SPACING * h)).astype(np.int64))
+    for n in np.unique(n_sub):
+        sel = np.nonzero(n_sub == n)[0]
+        i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
+        keep = i * i + j * j <= n * n
+        wi = (i[keep] / n).astype(np.float32)[None, :, None]
+        wj = (j[keep] / n).astype(np.float32)[None, :, None]
+        step = max(1, int(2_000_000 // wi.shape[1]))  # bounds the (disks x samples x 3) temporary
+        for s in range(0, len(sel), step):
+            d = sel[s:s + step]
+            pts = p[d][:, None] + wi * u[d][:, None] + wj * v[d][:, None]
+            idx = np.floor(pts.reshape(-1, 3)).astype(np.int64)
+            np.clip(idx, 0, hi, out=idx)
+            flat[idx @ strides] = True
+    return grid
+
+
+def cloud_surface_grid(points, params: InteriorParams, splat: CloudSplat):
+    """Disk splat of a cloud on its interior grid -> (surface bool grid, origin (3,), h, voxels per diagonal)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) <= int(splat.neighbours):
+        raise ValueError(f"a cloud of {len(points)} points is too small to splat: needs more than "
+                         f"{splat.neighbours} (CloudSplat.neighbours)")
+    if not np.all(np.isfinite(points)):
+        raise ValueError("NaN or infinite point coordinates")
+    origin, h, shape, per_diag = grid_frame(points, params.resolution, params.closing_radius)
+    return splat_disks(points, *surfel_disks(points, splat), origin, h, shape), origin, h, per_diag
+
+
+def classify_cloud_points_detail(points, params: InteriorParams | None = None,
+                                 splat: CloudSplat | None = None) -> dict:
+    """:func:`classify_cloud_points` with the intermediate flags: {"interior", "exterior", "near_cavity"} (N,)."""
+    params, splat = params or InteriorParams(), splat or CloudSplat()
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    surface, origin, h, per_diag = cloud_surface_grid(points, params, splat)
+    interior, exterior, near_cavity = classify_on_grid(
+        surface, per_diag, params.closing_radius, params.pocket_depth, params.min_cavity_radius,
+        params.margin, (points - origin) / h, connected_to, params.window_radius, params.min_enclosed_lines)
+    return {"interior": interior, "exterior": exterior, "near_cavity": near_cavity}
+
+
+def classify_cloud_points(points, params: InteriorParams | None = None, splat: CloudSplat | None = None) -> np.ndarray:
+    """(N,) bool, True = interior, for the points (N, 3) of a cloud sampled from a surface: the definition
+    above with the cloud's disks (:class:`CloudSplat`) splatted in place of triangles (steps 1, 3-5 as for
+    meshes, in the cloud's own bbox). Meant for dense clouds; how accuracy falls with density is measured in
+    ``benchmarks/interior.py --clouds`` (docs/metrics.md). Raises ValueError for non-finite points, a cloud
+    of at most ``splat.neighbours`` points or a degenerate bbox.
+    """
+    return classify_cloud_points_detail(points, params, splat)["interior"]
 
 
 def classify_points(vertices, faces, points, params: InteriorParams | None = None) -> np.ndarray:

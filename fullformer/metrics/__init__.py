@@ -1,12 +1,12 @@
 """Evaluation metrics for generated point clouds (PointFlow-compatible semantics: docs/reference.md,
 "Generation metrics").
 
-chamfer     CD (squared distances, sum of the two means); chunked torch pairwise matrices (CPU / CUDA)
-emd         EMD: exact assignment, and an approximate (Sinkhorn, upper bound) batched version
+chamfer     CD (squared distances, sum of the two means); pairwise matrices by faiss (CPU) or torch (CUDA)
+emd         EMD: exact (POT's network simplex), and an approximate (Sinkhorn, upper bound) batched version
 generation  MMD, COV, 1-NNA (+ per-set accuracies) from distance matrices
 jsd         JSD on the 28^3 grid inside the radius-0.5 sphere (base 2)
 frames      normalisation frames none / bbox_unit / bbox_pm1
-interior    exterior / interior split of a cloud (visibility on a voxel splat)
+interior    exterior / interior split of a cloud by THE interior definition (disk splat of the cloud)
 evaluate    `fullformer evaluate`: its settings (EvaluateConfig) and the job; loading the two sets in
             cloudsets, computing in scores, the Markdown table in report
 paper       the paper's published table

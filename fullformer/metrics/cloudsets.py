@@ -65,13 +65,14 @@ def _load_array_set(path: Path, n_points: int, seed: int, key: str | None) -> di
         arr = np.stack([resample_cloud(c, n_points, np.random.default_rng([seed, i])) for i, c in enumerate(arr)])
     return {"names": [f"{path.stem}[{i}]" for i in range(len(arr))], "clouds": arr.astype(np.float32),
             "source": str(path) + (f":{key}" if key else ""), "kind": "array", "resampled": resampled,
-            "failures": []}
+            "failures": [], "files": [None] * len(arr)}
 
 
 def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split: str | None = None,
                    key: str | None = None) -> dict:
     """Load a set of clouds. Returns {"names": [..], "clouds": (B, n_points, 3) float32, "source": str,
-    "kind": "folder"|"cache"|"array", "resampled": int, "failures": [{"file", "error"}]}.
+    "kind": "folder"|"cache"|"array", "resampled": int, "failures": [{"file", "error"}], "files": [path of
+    each cloud, None for array files]}.
 
     ``path`` may also be one array file (B, P, 3) (``.npy``, ``.npz``, ``.h5``; ``key``: npz array or HDF5
     dataset, see :func:`fullformer.cloudio.load_cloud_array`). Raises ValueError naming the folder or file
@@ -120,8 +121,9 @@ def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split
                 if p.stem not in by_stem or p.suffix.lower() == ".npz":
                     by_stem[p.stem] = p
         files = [by_stem[k] for k in sorted(by_stem)]
-    names, clouds, failures, resampled = [], [], [], 0
-    for index, f in enumerate(files):
+    names, clouds, failures, resampled, loaded = [], [], [], 0, files
+    files = []  # of the clouds loaded (for load_dense_cloud)
+    for index, f in enumerate(loaded):
         try:
             if kind == "cache":
                 pts = load_entry(f, keys=("surface_fps",))["surface_fps"]
@@ -148,8 +150,36 @@ def load_cloud_set(path, n_points: int = EVAL_CLOUD_POINTS, seed: int = 0, split
             pts = resample_cloud(pts, n_points, np.random.default_rng([seed, index]))
         names.append(f.stem)
         clouds.append(pts)
+        files.append(str(f))
     if not clouds:
         raise ValueError(f"{folder}: no usable point clouds (.ply / .npz{' cache entries' if kind == 'cache' else ''}"
                          f"{' in split ' + split if split else ''}; {len(failures)} failed)")
     return {"names": names, "clouds": np.stack(clouds), "source": str(folder), "kind": kind,
-            "resampled": resampled, "failures": failures}
+            "resampled": resampled, "failures": failures, "files": files}
+
+
+def load_dense_cloud(file: str | None, kind: str, max_points: int, seed: int = 0) -> np.ndarray | None:
+    """The densest cloud a set's file holds, (M, 3) float32 with M <= ``max_points`` (a seeded random subset
+    when it holds more), or None when it holds nothing denser than the evaluated cloud (array files).
+
+    Cache entries: ``surface_points``; sample .npz: ``points`` (the dense cloud next to ``points_2048``);
+    .ply: the file's points. ``file`` and ``kind`` as :func:`load_cloud_set` returns them ("files", "kind")."""
+    from ..data.cache import load_entry
+    from ..meshio import read_points
+
+    if file is None or kind == "array":
+        return None
+    f = Path(file)
+    if kind == "cache":
+        pts = load_entry(f, keys=("surface_points",))["surface_points"]
+    elif f.suffix.lower() == ".npz":
+        with np.load(f) as data:
+            pts = data["points"] if "points" in data.files else None
+        if pts is None:
+            return None
+    else:
+        pts = read_points(f)
+    pts = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+    if len(pts) > max_points:
+        pts = pts[np.sort(np.random.default_rng([seed, len(pts)]).choice(len(pts), max_points, replace=False))]
+    return pts

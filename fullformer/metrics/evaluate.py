@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
 from ..fileio import check_writable_space, write_json_atomic, write_text_atomic
 from ..geometry.sampling import EVAL_CLOUD_POINTS, resample_cloud  # noqa: F401  resample_cloud: re-exported for callers
 from ..limits import check_point_count, check_seed
@@ -49,6 +51,8 @@ class EvaluateConfig:
     device: str = "auto"            # auto | cpu | cuda | cuda:N
     interior: bool = True           # the interior split and interior metrics
     n_interior: int = 512           # points each interior part is resampled to
+    interior_points: int = 32768    # the split runs on each cloud's dense cloud subsampled to this many points
+    #                                 (interior.RELIABLE_POINTS: where the split is measured to be right)
     split: Optional[str] = None     # cache split(s) to use, e.g. "test" or "test+val"
     cache_dir: Optional[str] = None  # reference-block cache; None: out_dir/../.metric_cache; False disables
     seed: int = 0                   # seed of the resampling and of the subsets
@@ -63,17 +67,18 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
              emd: bool = _D.emd, seeds=_D.seeds, device=_D.device, interior: bool = _D.interior,
              split: str | None = _D.split, cache_dir=_D.cache_dir, seed: int = _D.seed,
              emd_method: str = _D.emd_method, emd_workers: int = _D.emd_workers, n_interior: int = _D.n_interior,
-             chunk: int | None = _D.chunk, backend: str = _D.backend, progress: bool = True,
-             generated_key: str | None = None, reference_key: str | None = None) -> dict:
+             interior_points: int = _D.interior_points, chunk: int | None = _D.chunk, backend: str = _D.backend,
+             progress: bool = True, generated_key: str | None = None, reference_key: str | None = None) -> dict:
     """Evaluate ``generated`` against ``reference`` (folders, caches or array files, see :mod:`.cloudsets`).
 
     frame: "none" | "bbox_unit" | "bbox_pm1" (applied to both sets). seeds: None, K, or a list of seeds for
     K generated subsets of the reference size. split: cache split of the reference (and of the generated set
     when it is a cache too). cache_dir: where reference-reference blocks are cached (default
     ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact on CPU, the APPROXIMATE
-    Sinkhorn on CUDA), "exact" or "sinkhorn"; emd_workers: processes of the exact EMD. backend: Chamfer
-    backend ("auto": faiss on CPU, torch on CUDA; see :mod:`.chamfer`). Returns the dict written to
-    ``out_dir/metrics.json``.
+    Sinkhorn on CUDA), "exact" or "sinkhorn"; emd_workers: processes of the exact EMD. interior_points: the
+    interior split runs on the dense cloud each file holds (sample ``points``, cache ``surface_points``),
+    subsampled to this many points (see :mod:`.interior`). backend: Chamfer backend ("auto": faiss on CPU,
+    torch on CUDA; see :mod:`.chamfer`). Returns the dict written to ``out_dir/metrics.json``.
 
     Either set may be one array file (N, P, 3) as other methods write their samples (``generated_key`` /
     ``reference_key`` pick the npz array or HDF5 dataset). Such a file carries no frame, so ``frame=None``
@@ -97,6 +102,8 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
     if frame not in FRAMES:
         raise ValueError(f"unknown frame {frame!r}; choose one of {FRAMES}")
     check_point_count(n_points, "--points")  # before any cloud is loaded
+    if interior and int(interior_points) < 1:
+        raise ValueError(f"interior_points must be >= 1, got {interior_points}")
     check_seed(seed, "--seed")
     t0 = time.time()
     out_dir = Path(out_dir)
@@ -124,7 +131,14 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
     cd_kw = dict(device=dev, chunk=chunk, progress=progress, backend=backend)
     blocks, cd_cache, emd_label = scores.distance_blocks(gen, ref, frame, cache_dir, cd_kw, emd, emd_method, dev,
                                                          progress, emd_workers)
-    interior_data = scores.interior_blocks(gen, ref, n_interior, seed, cd_kw, progress) if interior else None
+    interior_data, interior_failures, split_points = None, [], None
+    if interior:
+        # split on the loaded clouds (their files' dense clouds are in the same coordinates), before framing
+        masks_g, count_g, fail_g = scores.interior_masks(gen_set, interior_points, seed, progress, "interior (gen)")
+        masks_r, count_r, fail_r = scores.interior_masks(ref_set, interior_points, seed, progress, "interior (ref)")
+        interior_data = scores.interior_blocks(gen, ref, masks_g, masks_r, n_interior, seed, cd_kw)
+        interior_failures = fail_g + fail_r
+        split_points = {"generated": int(np.median(count_g)), "reference": int(np.median(count_r))}
     subsets = scores.generated_subsets(G, R, seed, seed_list)
     per_seed = [scores.subset_metrics(sel, gen, ref, blocks, interior_data) for sel in subsets]
     metrics, metrics_std = scores.aggregate(per_seed)
@@ -142,6 +156,9 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
                        "nearest grid point, counts pooled per set",
         "one_nna_tie_rule": "self excluded; ties between sets count as misclassified (gen == ref -> 0)",
         "interior_method": scores.interior_method(n_interior) if interior else None,
+        "interior_settings": scores.interior_settings() if interior else None,
+        "interior_split_points": split_points,  # median points per cloud the split ran on
+        "interior_failures": interior_failures,
         "n_points": n_points,
         "n_generated": G,
         "n_reference": R,

@@ -1,118 +1,70 @@
-"""Split a point cloud into exterior and interior points ("interior" = not visible from outside).
+"""Split a point cloud into exterior and interior points by THE interior definition.
 
-Method (visibility on a splat of the cloud; no mesh needed):
+The rule is :func:`fullformer.geometry.interior.classify_cloud_points`: the definition that decides datasets
+(outer shell by a closing of the free space and a flood fill, cavities, rooms behind windows), applied to the
+cloud with each point splatted as a small disk in place of triangles, in the cloud's own bbox (so the split
+does not depend on the frame the metrics use). Every cloud is judged by the same rule as every mesh.
 
-1. The cloud is put into its own bbox frame (longest side 1, :func:`fullformer.frame.frame_transform_for`)
-   and splatted into a ``resolution``^3 occupancy grid (default 48^3 for 2048 points, scaled with the
-   square root of the point count); the grid is dilated by ``dilate`` voxels so the gaps
-   between sparse samples do not let rays through.
-2. From the centre of every occupied voxel that holds a point, rays are marched (1-voxel steps) along
-   ``n_directions`` directions spread evenly over the sphere (Fibonacci lattice), starting ``dilate + 1.5``
-   voxels away so a point's own (dilated) surface does not block it. A ray *escapes* when it leaves the grid
-   without meeting an occupied voxel.
-3. A point is **interior** when the fraction of escaping rays from its voxel is at most ``escape_threshold``.
-
-Why visibility and not the mesh definition (:mod:`fullformer.geometry.interior`, closing + flood fill):
-a generated cloud has no surface, only ~2048 samples, so its splat must be dilated to be closed at all
-and a closing of that splat would swallow thin cabin parts. The fraction of escaping directions stays
-small for cabin parts behind window openings (they subtend a small solid angle) and is large for
-outer-shell points. The two algorithms differ, so they share no code beyond the frame convention;
-the mesh definition is the one that decides datasets, this one only compares clouds.
-
-Measured on the mesh definition's variants (fullformer/synth/variants.py) and synthetic cars, 2048
-area-weighted samples, defaults (48^3, dilate 1, 64 directions, interior = no ray escapes), per-point
-accuracy / interior fraction vs truth (2026-12-16): closed skin with 250 thin rods 0.994 (0.430 vs 0.436),
-floating parts 0.998, cabin in an arch body 0.911 (0.215 vs 0.206), thin rods in a box 0.891 (0.227 vs
-0.336), holed / slit shells 0.94, bulky solids near walls 0.946, parts within 1% of the shell 0.78 (0.22
-vs 0.39), double-walled shell 0.59 (the inner wall, 1.5% inside, reads as shell), hull with wheels in
-deep arches 0.939 (0.061 vs 0), wheels touching 0.979 (0.021); synthetic cars: glazed cabins 0.93-0.94
-(fraction within 0.05), open windows 0.86-0.87, hull-only 0.92-0.94 (0.06-0.08). So it under-counts
-interiors that hug the shell and over-counts hulls by ~0.07: compare interior fractions between sets
-rather than reading them as absolute.
+Density. The definition needs a splat without holes wider than its closing ball, and it cannot separate a
+part from the shell when they are closer than about the point spacing. Measured on the interior variants,
+synthetic cars and pymeshlab's hull-only meshes (``benchmarks/interior.py --clouds``, docs/metrics.md): it is
+right (per-point accuracy >= 0.95 on every shape, hull-only shapes <= 0.02) from about
+:data:`RELIABLE_POINTS` area-weighted points over a car-sized shape, and degrades below. So a sparse cloud
+should be split through a denser cloud of the same surface: ``interior_mask(points, dense=...)`` classifies
+the dense cloud and gives each point the label of its nearest dense point (`fullformer evaluate` does this
+with the dense clouds that samples and caches hold, see :func:`.cloudsets.load_dense_cloud`).
 """
 from __future__ import annotations
 
-from functools import lru_cache
+from dataclasses import asdict
 
 import numpy as np
-from scipy import ndimage
+from scipy.spatial import cKDTree
 
-from ..frame import frame_transform_for
+from ..geometry.interior import CloudSplat, InteriorParams, classify_cloud_points
 
-SPLAT_RESOLUTION, SPLAT_POINTS = 48, 2048  # 48^3 voxels for 2048 points: the splat density auto_resolution keeps
-DEFAULT_RESOLUTION = None  # None: auto_resolution(N), 48 at 2048 points, scaled with sqrt(N / 2048), in [16, 64]
-DEFAULT_DIRECTIONS = 64
-DEFAULT_ESCAPE_THRESHOLD = 0.01  # with 64 directions: no ray escapes
-
-
-@lru_cache(maxsize=8)
-def fibonacci_directions(n: int) -> np.ndarray:
-    """(n, 3) unit vectors spread evenly over the sphere."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+# Points over a car-sized shape from which the split is right (measured: docs/metrics.md); evaluate splits
+# through dense clouds subsampled to this many points.
+RELIABLE_POINTS = 32768
 
 
-def auto_resolution(n_points: int) -> int:
-    """Grid resolution that keeps the splat about as dense as 2048 points at 48^3 (surface ~ res^2)."""
-    return int(np.clip(round(SPLAT_RESOLUTION * np.sqrt(n_points / SPLAT_POINTS)), 16, 64))
+def interior_mask(points, dense=None, params: InteriorParams | None = None,
+                  splat: CloudSplat | None = None) -> np.ndarray:
+    """(N,) bool, True for the interior points of a cloud (N, 3).
 
-
-def escape_fractions(points: np.ndarray, resolution: int = DEFAULT_RESOLUTION,
-                     n_directions: int = DEFAULT_DIRECTIONS, dilate: int = 1,
-                     stop_after: int | None = None) -> np.ndarray:
-    """(N,) fraction in [0, 1] of ray directions that escape the splat of the cloud from each point.
-
-    stop_after: stop tracing a voxel once more than this many of its rays escaped (its fraction is then only
-    a lower bound, which is enough to decide a threshold); None traces every ray."""
+    dense: optional denser cloud (M, 3) of the same surface in the same coordinates; it is classified
+    instead and each of ``points`` takes the label of its nearest dense point. A cloud too small to splat
+    (at most ``splat.neighbours`` points) or without extent (all points in one place) encloses nothing:
+    all False.
+    Raises ValueError for non-finite coordinates.
+    """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    src = pts if dense is None else np.asarray(dense, dtype=np.float64).reshape(-1, 3)
+    if not (np.all(np.isfinite(pts)) and np.all(np.isfinite(src))):
+        raise ValueError("interior split: point cloud contains NaN or infinite coordinates")
+    splat = splat or CloudSplat()
     if len(pts) == 0:
-        return np.zeros(0)
-    try:
-        unit = frame_transform_for(pts).to_frame(pts)
-    except ValueError:  # a single point or a degenerate cloud: nothing encloses anything
-        return np.ones(len(pts))
-    res = int(resolution) if resolution else auto_resolution(len(pts))
-    vox = np.clip(np.floor((unit + 0.5) * res).astype(np.int64), 0, res - 1)  # (N, 3)
-    occ = np.zeros((res, res, res), dtype=bool)
-    occ[vox[:, 0], vox[:, 1], vox[:, 2]] = True
-    if dilate > 0:
-        occ = ndimage.binary_dilation(occ, structure=ndimage.generate_binary_structure(3, 3), iterations=dilate)
-    uniq, inverse = np.unique(vox, axis=0, return_inverse=True)  # rays once per occupied voxel
-    dirs = fibonacci_directions(int(n_directions))  # (D, 3)
-    t = np.arange(dilate + 1.5, res * np.sqrt(3.0) + 1.0, 1.0, dtype=np.float32)  # (S,) voxel units
-    centres = (uniq + 0.5).astype(np.float32)  # (U, 3) voxel-unit coordinates of voxel centres
-    n_escaped = np.zeros(len(uniq), dtype=np.int64)
-    active = np.arange(len(uniq))
-    # Directions in a scrambled order so early ones cover the sphere; voxels that already escaped more often
-    # than ``stop_after`` are settled and dropped (only their count's side of the threshold matters then).
-    order = np.random.default_rng(0).permutation(len(dirs))
-    for k in order:  # D iterations, vectorised over the still-active voxels and the steps
-        if len(active) == 0:
-            break
-        p = np.floor(centres[active, None, :] + t[None, :, None] * dirs[k].astype(np.float32)).astype(np.int32)
-        inside = np.all((p >= 0) & (p < res), axis=-1)  # (A, S)
-        np.clip(p, 0, res - 1, out=p)
-        hit = occ[p[..., 0], p[..., 1], p[..., 2]] & inside
-        n_escaped[active] += ~hit.any(axis=1)
-        if stop_after is not None:
-            active = active[n_escaped[active] <= stop_after]
-    return (n_escaped / len(dirs))[inverse.reshape(-1)]
+        return np.zeros(0, dtype=bool)
+    if len(src) <= splat.neighbours or np.ptp(src, axis=0).max() <= 0:
+        return np.zeros(len(pts), dtype=bool)
+    labels = classify_cloud_points(src, params, splat)
+    if dense is None:
+        return labels
+    _, nearest = cKDTree(src).query(pts, k=1)
+    return labels[nearest]
 
 
-def interior_mask(points: np.ndarray, resolution: int = DEFAULT_RESOLUTION, n_directions: int = DEFAULT_DIRECTIONS,
-                  escape_threshold: float = DEFAULT_ESCAPE_THRESHOLD, dilate: int = 1) -> np.ndarray:
-    """(N,) bool: True for interior points (escape fraction <= ``escape_threshold``)."""
-    stop = int(np.floor(escape_threshold * n_directions))
-    return escape_fractions(points, resolution, n_directions, dilate, stop_after=stop) <= escape_threshold
-
-
-def method_description(n_directions: int = DEFAULT_DIRECTIONS,
-                       escape_threshold: float = DEFAULT_ESCAPE_THRESHOLD) -> str:
+def method_description(params: InteriorParams | None = None, splat: CloudSplat | None = None) -> str:
     """How :func:`interior_mask` decides, in words, built from its settings (the defaults unless given)."""
-    escapes = int(np.floor(escape_threshold * n_directions))  # most escaping rays an interior point may have
-    rule = "no ray escapes" if escapes == 0 else f"at most {escapes} of {n_directions} rays escape"
-    return (f"visibility on a splat ({SPLAT_RESOLUTION}^3 at {SPLAT_POINTS} points), {n_directions} ray "
-            f"directions, interior = {rule}")
+    params, splat = params or InteriorParams(), splat or CloudSplat()
+    p = params.record()
+    return (f"the interior definition (closing r = {p['closing_radius']:g} x bbox diagonal, "
+            f"{p['resolution']} voxels) on a disk splat of the cloud (radius {splat.radius_scale:g} x the "
+            f"distance to the {splat.neighbours}th neighbour); sparse clouds through their dense cloud, "
+            f"subsampled to {RELIABLE_POINTS} points")
+
+
+def method_record(params: InteriorParams | None = None, splat: CloudSplat | None = None) -> dict:
+    """The settings of the split, for metrics.json: {"method", ... InteriorParams ..., "splat": {...}}."""
+    params, splat = params or InteriorParams(), splat or CloudSplat()
+    return {**params.record(), "splat": asdict(splat), "reliable_points": RELIABLE_POINTS}

@@ -4,10 +4,11 @@ Distance blocks gen x ref, gen x gen, ref x ref (the last cached on disk by a ha
 reference set) -> per generated subset MMD / COV / 1-NNA / JSD (+ EMD, + interior metrics) -> mean and
 standard deviation over the subsets.
 
-Interior metrics: every cloud is split with :func:`.interior.interior_mask`; the interior parts are
-resampled to ``n_interior`` points (seeded) and compared with Chamfer distance: ``MMD-CD-interior`` and
-``COV-CD-interior`` over the clouds with at least :data:`MIN_INTERIOR_POINTS` interior points (those counts
-are recorded), plus the mean interior fraction of each set.
+Interior metrics: every cloud is split with :func:`.interior.interior_mask` (THE interior definition),
+through the dense cloud its file holds when there is one (:func:`interior_masks`); the interior parts of the
+evaluated clouds are resampled to ``n_interior`` points (seeded) and compared with Chamfer distance:
+``MMD-CD-interior`` and ``COV-CD-interior`` over the clouds with at least :data:`MIN_INTERIOR_POINTS`
+interior points (those counts are recorded), plus the mean interior fraction of each set.
 """
 from __future__ import annotations
 
@@ -16,10 +17,14 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ..geometry.sampling import resample_cloud
 from .chamfer import CD_VARIANT, pairwise_chamfer, self_pairwise_chamfer
+from .cloudsets import load_dense_cloud
+from .emd import emd_variant, pairwise_emd
 from .generation import coverage, mmd, one_nna
+from .interior import interior_mask, method_description, method_record
 from .jsd import jsd_between_sets
 
 logger = logging.getLogger(__name__)
@@ -83,18 +88,34 @@ def subset_metrics(sel: np.ndarray, gen: np.ndarray, ref: np.ndarray, blocks: di
     return out
 
 
-def interior_parts(clouds: np.ndarray, n_interior: int, seed: int, tag: int, progress: bool):
-    """-> (fractions (B,), indices of clouds with enough interior points, their resampled interiors)."""
-    from .interior import interior_mask
+def interior_masks(cloud_set: dict, dense_points: int, seed: int, progress: bool, desc: str):
+    """The interior split of every cloud of a loaded set (:func:`.cloudsets.load_cloud_set`) -> (masks: list
+    of (P,) bool, points each split ran on (B,) int, failures [{"file", "error"}]).
 
-    it = range(len(clouds))
-    if progress:
-        from tqdm import tqdm
+    Each cloud is split through the densest cloud its file holds (:func:`.cloudsets.load_dense_cloud`,
+    subsampled to ``dense_points``) when there is one, else on its own points; a dense cloud that cannot be
+    read is recorded and the cloud's own points are used."""
+    masks, counts, failures = [], np.zeros(len(cloud_set["clouds"]), dtype=np.int64), []
+    pairs = list(zip(cloud_set["clouds"], cloud_set["files"]))
+    for i, (pts, file) in enumerate(tqdm(pairs, desc=desc, unit="cloud", leave=False) if progress else pairs):
+        try:
+            dense = load_dense_cloud(file, cloud_set["kind"], dense_points, seed)
+        except (OSError, ValueError, KeyError) as exc:  # CacheError is a ValueError
+            logger.warning("interior split of %s on its evaluated points: dense cloud unreadable (%s)", file, exc)
+            failures.append({"file": str(file), "error": f"dense cloud: {exc}"})
+            dense = None
+        if dense is not None and len(dense) <= len(pts):
+            dense = None  # nothing denser than the evaluated cloud
+        masks.append(interior_mask(pts, dense))
+        counts[i] = len(pts) if dense is None else len(dense)
+    return masks, counts, failures
 
-        it = tqdm(it, desc="interior split", unit="cloud", leave=False)
+
+def interior_parts(clouds: np.ndarray, masks: list, n_interior: int, seed: int, tag: int):
+    """-> (fractions (B,), indices of clouds with enough interior points, their interiors resampled to
+    ``n_interior`` points (K, n_interior, 3))."""
     fracs, keep, parts = np.zeros(len(clouds)), [], []
-    for i in it:
-        mask = interior_mask(clouds[i])
+    for i, mask in enumerate(masks):
         fracs[i] = mask.mean()
         if mask.sum() >= MIN_INTERIOR_POINTS:
             keep.append(i)
@@ -102,14 +123,13 @@ def interior_parts(clouds: np.ndarray, n_interior: int, seed: int, tag: int, pro
     return fracs, np.asarray(keep, dtype=np.int64), (np.stack(parts) if parts else np.zeros((0, n_interior, 3),
                                                                                             np.float32))
 
+
 def distance_blocks(gen: np.ndarray, ref: np.ndarray, frame: str, cache_dir, cd_kw: dict, emd: bool,
                     emd_method: str, dev, progress: bool, emd_workers: int = 1) -> tuple[dict, str | None, str | None]:
     """-> (blocks {"cd_gr", "cd_gg", "cd_rr"[, "emd_gr", "emd_gg", "emd_rr"]}, path of the cached cd_rr block
     or None, EMD variant label or None). Each block is computed once and shared by MMD, COV and 1-NNA (and
     by every generated subset). cd_kw: keyword arguments of :func:`.chamfer.pairwise_chamfer`; emd_workers:
     worker processes of the exact EMD (:func:`.emd.pairwise_emd`)."""
-    from .emd import emd_variant, pairwise_emd
-
     blocks = {"cd_gr": pairwise_chamfer(gen, ref, **cd_kw), "cd_gg": self_pairwise_chamfer(gen, **cd_kw)}
     blocks["cd_rr"], cd_cache = cached_self_block("cd_rr", ref, cache_dir,
                                                   lambda: self_pairwise_chamfer(ref, **cd_kw), (frame, CD_VARIANT))
@@ -129,14 +149,14 @@ def distance_blocks(gen: np.ndarray, ref: np.ndarray, frame: str, cache_dir, cd_
     return blocks, cd_cache, emd_label
 
 
-def interior_blocks(gen: np.ndarray, ref: np.ndarray, n_interior: int, seed: int, cd_kw: dict,
-                    progress: bool) -> dict:
+def interior_blocks(gen: np.ndarray, ref: np.ndarray, masks_gen: list, masks_ref: list, n_interior: int,
+                    seed: int, cd_kw: dict) -> dict:
     """Interior fractions of both sets and the Chamfer matrix of their interior parts (those with enough
-    interior points): {"frac_gen", "frac_ref", "gen_index", "cd_gr"}."""
-    # The split is computed in each cloud's own bbox frame, so it does not depend on the evaluation frame;
-    # the interior parts are compared in that frame like everything else.
-    frac_g, keep_g, parts_g = interior_parts(gen, n_interior, seed, 1, progress)
-    frac_r, keep_r, parts_r = interior_parts(ref, n_interior, seed, 2, progress)
+    interior points): {"frac_gen", "frac_ref", "gen_index", "cd_gr"}. masks_*: :func:`interior_masks`."""
+    # The split ran in each cloud's own bbox, so it does not depend on the evaluation frame; the interior
+    # parts are compared in that frame like everything else.
+    frac_g, keep_g, parts_g = interior_parts(gen, masks_gen, n_interior, seed, 1)
+    frac_r, keep_r, parts_r = interior_parts(ref, masks_ref, n_interior, seed, 2)
     cd = (pairwise_chamfer(parts_g, parts_r, **cd_kw) if len(parts_g) and len(parts_r)
           else np.zeros((len(parts_g), len(parts_r))))
     return {"frac_gen": frac_g, "frac_ref": frac_r, "gen_index": keep_g, "cd_gr": cd}
@@ -145,10 +165,13 @@ def interior_blocks(gen: np.ndarray, ref: np.ndarray, n_interior: int, seed: int
 def interior_method(n_interior: int) -> str:
     """metrics.json's ``interior_method``: the split's rule (:func:`.interior.method_description`) and how the
     interior parts are compared, read from the constants in use."""
-    from .interior import method_description
-
     return (f"{method_description()}; interior parts resampled to {n_interior} points, clouds with < "
             f"{MIN_INTERIOR_POINTS} interior points left out")
+
+
+def interior_settings() -> dict:
+    """metrics.json's ``interior_settings``: the split's parameters (:func:`.interior.method_record`)."""
+    return method_record()
 
 
 def generated_subsets(n_generated: int, n_reference: int, seed: int, seeds: list[int] | None) -> list[np.ndarray]:

@@ -6,8 +6,10 @@ half the previous resolution (max-pool 2 before it). Every conv is followed by R
 BatchNorm (ReLU then BatchNorm, as NDF). With all 7 volumes kept: 1+16+32+64+128+128+128 = 497 channels.
 
 Volumes are laid out ``(B, C, X, Y, Z)`` (the frame's ``[ix, iy, iz]`` order, see :mod:`fullformer.frame`).
-The input may carry more than one channel (``in_channels``: e.g. the point encoder's feature volume, with or
-without the occupancy beside it); scale 0 then has that many channels.
+The input may carry more than one channel (``in_channels``: e.g. the point encoder's feature volume beside
+the occupancy); scale 0 then has that many channels. Without the stem (``stem=False``) the caller hands in
+the scale-1 volume itself (``first``: the point encoder's features, ``channels[0]`` of them at R^3) in place
+of ``conv_in``'s output, which saves the costliest convolution (the one at full resolution).
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ class IFNetEncoder(nn.Module):
     """
 
     def __init__(self, channels: Sequence[int] = NDF_CHANNELS, scales: Sequence[int] = ALL_SCALES,
-                 in_channels: int = 1):
+                 in_channels: int = 1, stem: bool = True):
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if len(channels) != 6:
@@ -41,8 +43,10 @@ class IFNetEncoder(nn.Module):
             raise ValueError(f"IF-Net scales must be a non-empty subset of 0..6, got {scales}")
         self.channels, self.scales, self.in_channels = channels, scales, int(in_channels)
         self.n_stages = max(scales) - 1  # stages actually needed (no compute past the last kept scale)
-        self.conv_in = nn.Conv3d(self.in_channels, channels[0], 3, padding=1)
-        self.bn_in = nn.BatchNorm3d(channels[0])
+        self.stem = bool(stem)
+        if self.stem:
+            self.conv_in = nn.Conv3d(self.in_channels, channels[0], 3, padding=1)
+            self.bn_in = nn.BatchNorm3d(channels[0])
         self.stages = nn.ModuleList()
         c_prev = channels[0]
         for c in channels[1:1 + max(self.n_stages, 0)]:
@@ -63,11 +67,19 @@ class IFNetEncoder(nn.Module):
     def out_channels(self) -> int:
         return sum(self.feature_channels)
 
-    def forward(self, voxels: torch.Tensor) -> list[torch.Tensor]:
+    def forward(self, voxels: torch.Tensor, first: torch.Tensor | None = None) -> list[torch.Tensor]:
+        """first: (B, channels[0], R, R, R), the scale-1 volume, required without the stem (else unused)."""
         x = voxels.unsqueeze(1) if voxels.dim() == 4 else voxels  # (B, 1, R, R, R)
         feats = {0: x}
         if max(self.scales) >= 1:
-            net = _batch_norm(self.bn_in, F.relu(self.conv_in(x)))
+            if self.stem:
+                net = _batch_norm(self.bn_in, F.relu(self.conv_in(x)))
+            elif first is None or first.shape[1] != self.channels[0] or first.shape[2:] != x.shape[2:]:
+                raise ValueError(f"an IF-Net without its stem needs the scale-1 volume (B, {self.channels[0]}, "
+                                 f"{', '.join(map(str, x.shape[2:]))}), got "
+                                 f"{None if first is None else tuple(first.shape)}")
+            else:
+                net = first
             feats[1] = net
             for i, stage in enumerate(self.stages):
                 if min(net.shape[-3:]) >= 2:

@@ -6,7 +6,10 @@ Shapes and units (frame units throughout, see :mod:`fullformer.frame`)::
     voxels   (B, R, R, R) float {0, 1}  input occupancy, indexed [ix, iy, iz]
     input_points (B, N, 3)              surface points of the input (cache ``input_points``); read only
                                         when ``encoder.input`` is points | both (:mod:`.pointnet`
-                                        scatters their features into the R^3 grid the IF-Net reads)
+                                        scatters their features into the R^3 grid): ``points`` puts them in
+                                        place of the IF-Net's first conv (its scale-1 volume, channels[0];
+                                        scale 0 stays the occupancy), ``both`` stacks them with the
+                                        occupancy as the IF-Net's input (point_channels + 1 channels)
     z_e      (B, C, K, K, K)            encoder output: the kept IF-Net volumes, each trilinearly resampled
                                         to the K^3 node grid (align_corners=True), concatenated, then a
                                         1x1x1 conv to the code dim C
@@ -49,7 +52,7 @@ class EncoderConfig:
     scales: list[int] = field(default_factory=lambda: list(ALL_SCALES))      # 0 = input ... 6 = last stage
     resample: str = "trilinear"  # trilinear (paper) | area (average-pool when shrinking: less aliasing)
     input: str = "voxels"        # voxels (paper) | points | both: what the IF-Net reads (see the docstring)
-    point_channels: int = 32     # point encoder: feature channels scattered into the R^3 grid
+    point_channels: int = 32     # point encoder channels with input both (points: channels[0], declared there)
     point_blocks: int = 3        # point encoder: residual blocks (local max-pooling between them)
 
     def __post_init__(self):
@@ -217,10 +220,11 @@ class VQUDF(nn.Module):
                              "(fullformer.runs.resolve_input_resolution) before building the model")
         self.cfg = cfg
         q, enc = cfg.quantizer, cfg.encoder
-        self.point_encoder = (LocalPoolPointNet(cfg.input_resolution, enc.point_channels, enc.point_blocks)
+        point_channels = enc.channels[0] if enc.input == "points" else enc.point_channels
+        self.point_encoder = (LocalPoolPointNet(cfg.input_resolution, point_channels, enc.point_blocks)
                               if enc.uses_points else None)
-        in_channels = {"voxels": 1, "points": enc.point_channels, "both": enc.point_channels + 1}[enc.input]
-        self.encoder = IFNetEncoder(enc.channels, enc.scales, in_channels=in_channels)
+        in_channels = enc.point_channels + 1 if enc.input == "both" else 1
+        self.encoder = IFNetEncoder(enc.channels, enc.scales, in_channels=in_channels, stem=enc.input != "points")
         self.project = nn.Conv3d(self.encoder.out_channels, q.code_dim, kernel_size=1)
         if q.kind == "fsq":
             self.quantizer = FiniteScalarQuantizer(q.levels, q.code_dim)
@@ -288,8 +292,12 @@ class VQUDF(nn.Module):
                 raise ValueError(f"input_points must have shape ({voxels.shape[0]}, N, 3), "
                                  f"got {tuple(input_points.shape)}")
             point_feats = self.point_encoder(input_points)              # (B, Cp, R, R, R)
-            x = point_feats if self.cfg.encoder.input == "points" else torch.cat([x, point_feats], dim=1)
-        feats = self.encoder(x)
+            if self.cfg.encoder.input == "points":   # the point features stand in for the IF-Net's first conv
+                return self._to_grid(self.encoder(x, first=point_feats))
+            x = torch.cat([x, point_feats], dim=1)
+        return self._to_grid(self.encoder(x))
+
+    def _to_grid(self, feats: list[torch.Tensor]) -> torch.Tensor:
         grid = torch.cat([self._resample(f) for f in feats], dim=1)   # (B, 497 with all NDF scales, K, K, K)
         return self.project(grid)
 

@@ -32,6 +32,10 @@ from __future__ import annotations
 import zlib
 
 import numpy as np
+import trimesh
+
+from .model import PartBuilder, finalize
+from .writer import label_row, write_labels_csv, write_model
 
 __all__ = [
     "VARIANTS",
@@ -60,8 +64,6 @@ def join_parts(parts):
 
 
 def box(extents, centre=(0, 0, 0)):
-    import trimesh
-
     m = trimesh.creation.box(extents)
     m.apply_translation(centre)
     return m
@@ -69,8 +71,6 @@ def box(extents, centre=(0, 0, 0)):
 
 def rod(p0, p1, radius, sections=10):
     """Closed cylinder from p0 to p1."""
-    import trimesh
-
     return trimesh.creation.cylinder(radius=radius, segment=np.array([p0, p1], dtype=float), sections=sections)
 
 
@@ -78,8 +78,6 @@ def grid_box_shell(size, cell, holes=()):
     """Closed axis-aligned box surface of quads with edge ~``cell``, minus the quads whose centres fall in
     ``holes`` (a list of (centre (3,), half-width) squares or (centre, half extents (3,)) boxes): a shell
     with holes of known width."""
-    import trimesh
-
     size = np.asarray(size, dtype=float)
     verts, faces = [], []
     for axis in range(3):
@@ -106,8 +104,6 @@ def grid_box_shell(size, cell, holes=()):
 def arch_body(length=4.0, width=1.8, y0=0.3, y1=1.2, arches=ARCHES, arch_top=0.7):
     """A closed car-like body (side profile extruded along x) with rectangular wheel-arch tunnels cut from
     below; the caps are triangulated as one rectangle per z band."""
-    import trimesh
-
     prof = [(0.0, y0)]
     for a, b in arches:
         prof += [(a, y0), (a, arch_top), (b, arch_top), (b, y0)]
@@ -180,8 +176,6 @@ def _rods(rng):
 
 
 def _skin_skeleton(rng):
-    import trimesh
-
     skin = trimesh.creation.capsule(height=2.0, radius=0.5, count=[24, 24])
     skin.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0)))
     parts = [(skin, False)]
@@ -254,9 +248,6 @@ HULL_ONLY = ("hull_arches", "hull_touching")
 def write_interior_variants(out_dir, seed: int = 0, names=VARIANTS, synset: str = "02958343") -> list[dict]:
     """Write the variants as ``out_dir/<synset>/<id>/models/model_normalized.obj`` (+ .truth.json, the
     per-face truth in OBJ face order) and ``out_dir/variant_labels.csv``; returns the label rows."""
-    from .model import PartBuilder, finalize
-    from .writer import label_row, write_labels_csv, write_model
-
     rows = []
     for name in names:
         pb = PartBuilder()
