@@ -1,4 +1,4 @@
-"""Dense extraction, the toolkit's default procedure (+ far-field guard) against NDF's exact one.
+"""Dense extraction: the even procedure (the default), the earlier resample procedure and NDF's exact one.
 
     python benchmarks/extraction.py --quick                       # < 60 s: the torus, 10k points
     python benchmarks/extraction.py                               # exact UDFs, 100k points
@@ -8,7 +8,9 @@ Fields: the analytic UDF of a torus, the exact UDF (``fullformer.geometry.udf.me
 pymeshlab's real bunny, and, with ``--run``, a trained VQUDF on cache entries (their source meshes give the
 truth). Per field and method the table prints: extracted points, the share within 0.009 of the true surface
 (exact distance of every extracted point), Chamfer to the ground truth (squared, sum of means, 2048-point
-farthest-point subsets, toolkit frame), points the guard dropped, rounds and seconds (single process).
+farthest-point subsets, toolkit frame), Chamfer to the resample procedure's cloud of the same field (the
+same surface, found another way), points the guard dropped, rounds and seconds (one process, ``--threads``
+torch threads).
 """
 from __future__ import annotations
 
@@ -20,8 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fullformer.data.cache import list_entries, load_entry
-from fullformer.extract import ExtractionGuard, dense_point_cloud, vqudf_udf_fn
+from fullformer.data.cache import entry_path, list_entries, load_entry, read_splits
+from fullformer.decode import udf_of_voxels
+from fullformer.extract import METHODS, NDF_SEEDS, ExtractionGuard, dense_point_cloud
 from fullformer.frame import normalize_mesh
 from fullformer.geometry.sampling import SurfaceSampler, farthest_point_sample
 from fullformer.geometry.udf import MeshDistance, mesh_udf_fn
@@ -62,58 +65,63 @@ def exact_fields(quick: bool):
 
 
 def model_fields(run: str, cache: str, n_shapes: int):
-
+    """(name, udf_fn, truth, surface points, occupancy) of the first ``n_shapes`` test entries decoded by a
+    trained VQUDF (truth: the exact distance to the entry's source mesh)."""
     model = load_run(run, "vqudf").model
-    for path in list_entries(cache)[:n_shapes]:
-        entry = load_entry(path)
+    ids = (read_splits(cache).get("test") or [p.stem for p in list_entries(cache)])[:n_shapes]
+    for model_id in ids:
+        entry = load_entry(entry_path(cache, model_id))
         m, _ = normalize_mesh(load_mesh(entry.meta["source_path"]))
-        vox = torch.from_numpy(entry.voxels().astype(np.float32))[None]
-        with torch.no_grad():
-            z_q = model.quantize(model.encode(vox))[0]
+        udf_fn, _ = udf_of_voxels(model, entry.voxels())
         truth = MeshDistance(np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64), n_threads=1)
-        yield f"vqudf:{path.stem[:8]}", vqudf_udf_fn(model, z_q), truth.distance, entry.surface_points, entry.voxels()
+        yield f"vqudf:{model_id[:8]}", udf_fn, truth.distance, entry.surface_points, entry.voxels()
 
 
 def measure(name, udf_fn, truth, surface, occ, method: str, n_points: int, n_seeds: int | None) -> dict:
-
+    """One extraction, timed -> its row (and the cloud, for comparisons between methods)."""
     stats: dict = {}
+    kw = {"guard": ExtractionGuard(occupancy=occ)} if method != "ndf" else {"n_seeds": n_seeds}
     t = time.perf_counter()
-    kw = {"guard": ExtractionGuard(occupancy=occ)} if method == "default" else {}
     pts = dense_point_cloud(udf_fn, n_points=n_points, batch_size=50_000, seed=0, method=method, stats=stats,
-                            n_seeds=n_seeds, max_rounds=20, **kw)
+                            max_rounds=20, **kw)
     seconds = time.perf_counter() - t
     d = truth(pts.astype(np.float64)) if len(pts) else np.zeros(0)
     return {"field": name, "method": method, "points": len(pts), "within_0.009": float(np.mean(d < 0.009)) if len(d) else 0.0,
             "chamfer": chamfer_distance(_fps(pts), _fps(surface)) if len(pts) else float("nan"),
-            "dropped": sum(stats.get("dropped", {}).values()), "rounds": stats.get("rounds"), "seconds": seconds}
+            "dropped": sum(stats.get("dropped", {}).values()), "rounds": stats.get("rounds"), "seconds": seconds,
+            "cloud": pts}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--run", default=None, help="trained VQUDF run (adds its fields)")
-    ap.add_argument("--cache", default=None, help="cache folder whose first --n-shapes entries are decoded")
+    ap.add_argument("--cache", default=None, help="cache folder whose first --n-shapes test entries are decoded")
     ap.add_argument("--n-shapes", type=int, default=2)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--quick", action="store_true", help="torus only, 10k points, NDF seeds 20k")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     n_points = 10_000 if args.quick else args.points
-    ndf_seeds = 20_000 if args.quick else None   # NDF's 200000 unless --quick
+    ndf_seeds = 20_000 if args.quick else NDF_SEEDS
     fields = list(exact_fields(args.quick))
     if args.run and not args.quick:
         if not args.cache:
             raise SystemExit("--run needs --cache (entries to decode)")
         fields += list(model_fields(args.run, args.cache, args.n_shapes))
-    print(f"# extraction: {n_points} points, torch threads {torch.get_num_threads()}, "
-          f"NDF seeds {ndf_seeds or 200000}")
-    print(f"{'field':<16} {'method':<8} {'points':>7} {'within':>7} {'chamfer':>10} {'dropped':>8} {'rounds':>6} "
-          f"{'seconds':>8}")
+    print(f"# extraction: {n_points} points, torch threads {torch.get_num_threads()}, NDF seeds {ndf_seeds}; "
+          "chamfer: to the ground truth; vs resample: Chamfer to the resample procedure's cloud of the same field "
+          "(2048-point farthest-point subsets, squared, frame units)")
+    print(f"{'field':<16} {'method':<9} {'points':>7} {'within':>7} {'chamfer':>10} {'vs resample':>11} {'dropped':>8} "
+          f"{'rounds':>6} {'seconds':>8}")
     for field in fields:
-        for method in ("default", "ndf"):
-            r = measure(*field, method=method, n_points=n_points, n_seeds=ndf_seeds if method == "ndf" else None)
-            print(f"{r['field']:<16} {r['method']:<8} {r['points']:>7} {r['within_0.009']:>7.2%} "
-                  f"{r['chamfer']:>10.3e} {r['dropped']:>8} {r['rounds']:>6} {r['seconds']:>8.1f}")
+        rows = [measure(*field, method=m, n_points=n_points, n_seeds=ndf_seeds) for m in args.methods]
+        ref = next((r["cloud"] for r in rows if r["method"] == "resample" and len(r["cloud"])), None)
+        for r in rows:
+            vs = chamfer_distance(_fps(r["cloud"]), _fps(ref)) if ref is not None and len(r["cloud"]) else float("nan")
+            print(f"{r['field']:<16} {r['method']:<9} {r['points']:>7} {r['within_0.009']:>7.2%} "
+                  f"{r['chamfer']:>10.3e} {vs:>11.3e} {r['dropped']:>8} {r['rounds']:>6} {r['seconds']:>8.2f}")
 
 
 if __name__ == "__main__":

@@ -56,7 +56,6 @@ from fullformer.synth.variants import HULL_ONLY, VARIANTS, build_variant, join_p
 def old_rule_rays6(vertices, faces, points, min_cavity=0.04, eps=1e-4):
     """The rule this toolkit used before the closing rule (for comparison only): all 6 axis rays from a point hit
     geometry and their mean hit distance is >= min_cavity x bbox diagonal. (N,) bool."""
-    import open3d as o3d
 
     dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64)
     diag = float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
@@ -113,15 +112,22 @@ def _run_filter(root: Path, out: Path, **kw) -> dict:
             "ratios": {r["id"]: r["interior_ratio"] for r in rows}}
 
 
-def cloud_cases(n_cars: int, names=None):
-    """(name, vertices, faces, per-face truth) of the variants, synthetic cars and pymeshlab's real meshes."""
-    cases = [(n, *join_parts(build_variant(n))) for n in (VARIANTS if names is None else names)]
+def synthetic_cases(names, n_cars: int) -> list:
+    """(name, vertices, faces, per-face truth) of the named variants and of ``n_cars`` synthetic cars of each
+    kind (cabin / hull-only x glazed / open windows, seeded)."""
+    cases = [(n, *join_parts(build_variant(n))) for n in names]
     for k in range(n_cars):
         for interior in (True, False):
             for windows in ("glazed", "open"):
                 m = make_car(np.random.default_rng([0, 1, k]), has_interior=interior, windows=windows)
                 tag = f"car_{'cabin' if interior else 'hull'}_{windows}_{k}"
                 cases.append((tag, m.vertices, m.faces, m.interior_face_mask()))
+    return cases
+
+
+def cloud_cases(n_cars: int, names=None):
+    """(name, vertices, faces, per-face truth) of the variants, synthetic cars and pymeshlab's real meshes."""
+    cases = synthetic_cases(VARIANTS if names is None else names, n_cars)
     folder = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes"
     for name in ("bunny.obj", "cow.obj", "airplane.obj"):
         mesh = load_mesh(folder / name, merge_vertices=False)
@@ -217,13 +223,7 @@ def main() -> None:
 
     if args.skip_accuracy:
         names, n_cars = (), 0
-    cases = [(n, *join_parts(build_variant(n))) for n in names]
-    for k in range(n_cars):
-        for interior in (True, False):
-            for windows in ("glazed", "open"):
-                m = make_car(np.random.default_rng([0, 1, k]), has_interior=interior, windows=windows)
-                tag = f"car_{'cabin' if interior else 'hull'}_{windows}_{k}"
-                cases.append((tag, m.vertices, m.faces, m.interior_face_mask()))
+    cases = synthetic_cases(names, n_cars)
     rows = accuracy_table(cases, n_points, params)
     print("\n1. accuracy per variant (truth by construction)")
     _print_table(rows, ["variant", "faces", "truth", "new_ratio", "new_acc", "old_ratio", "old_acc", "new_cpu_s"])

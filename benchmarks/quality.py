@@ -12,7 +12,7 @@ What it does (every stage resumes like the demo: re-run the same command after a
 2. transformer training in ``--curve-points`` segments; after each, ``n_test`` samples are drawn and scored
    (the learning curve: 1-NNA-CD and COV-CD against the test split);
 3. samples for 3 seeds (``n_test`` each), scored against the test split: MMD-CD, COV-CD, 1-NNA-CD, JSD
-   (+ EMD on a subset), mean and std over seeds; interior fraction of samples vs the data's;
+   (+ exact EMD on the first seed's samples, all 64 x 64 shapes at 512 points), mean and std over seeds; interior fraction of samples vs the data's;
 4. VQUDF reconstruction of the test split: Chamfer, F-score at 1% of the bbox diagonal, recall of interior parts;
 5. reference lines, scored the same way against the same test split:
    - ``data``: training shapes as if generated (what a perfect generator reaches),
@@ -64,20 +64,23 @@ logger = logging.getLogger("quality")
 SYNSET = "02958343"
 # reconstructions are scored per shape at 20000 points: 4096 cap even a perfect sample at F@1% 0.73 (20000: 0.98)
 DENSE_POINTS = 20_000
+SAMPLE_POINTS = 32_768   # the dense cloud of each sample (and decoded line), see quality_config
 SAMPLING_SEEDS = (0, 1, 2)
-# EMD on a subset: the exact assignment costs ~4-8 s per pair of 2048-point clouds on CPU, so the full
-# 64 x 64 blocks would take hours; 16 shapes per side at 512 points is ~500 pairs of ~0.1 s
-EMD_SHAPES, EMD_POINTS = 16, 512
+# Exact EMD (POT's network simplex) on all 64 x 64 shapes at 512 points: 8128 pairs of ~0.02 s, 1.4 min on
+# 2 cores; at 2048 points ~0.5 s a pair, 34 min (docs/metrics.md, "EMD")
+EMD_SHAPES, EMD_POINTS = 64, 512
 
 
 def quality_config(minutes: float, cars: int, seed: int, quick: bool):
     """The demo config sized for the benchmark (about ``minutes`` of training on 2 cores, 2/3 VQUDF)."""
 
     cfg = load_config(DemoConfig, "default")
-    # clouds of 2x the 2048-point evaluation subset: extraction costs ~9 s per 10k-point cloud on 2 cores and
-    # the report decodes ~450 of them (3 curve points + 2 more seeds + 64 reconstructions + 2 decoded lines)
+    # Samples of SAMPLE_POINTS: the interior split of a cloud (THE interior definition on a disk splat) is
+    # right from about 32k points over a car and not below 16k (docs/metrics.md), and every sample is split
+    # on its own dense cloud. The report decodes ~450 clouds (3 curve points + 2 more seeds + 64
+    # reconstructions + 2 decoded lines); `even` extraction: ~0.9 s fixed + ~38 us per point on 2 idle cores.
     cfg = replace(cfg, seed=seed, n_cars=cars, vqudf_minutes=minutes * 2 / 3, gpt_minutes=minutes / 3,
-                  n_reconstructions=0, n_samples=0, sample_points=4096, extract_max_rounds=20)
+                  n_reconstructions=0, n_samples=0, sample_points=SAMPLE_POINTS, extract_max_rounds=20)
     if quick:
         cfg = replace(cfg, filter_points=3000, vqudf_max_steps=60, gpt_max_steps=60, sample_points=3000,
                       extract_max_rounds=6)
@@ -272,8 +275,8 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
     ref_frac = m.get("interior_fraction_reference") if m else None
     goals = quality_goals(m, lines.get("data", {}))
     e = gen.get("per_seed", {}).get(str(SAMPLING_SEEDS[0]), {})
-    emd_line = (f"EMD on a subset (seed {SAMPLING_SEEDS[0]}, the first {e.get('emd_shapes')} samples vs the first "
-                f"{e.get('emd_shapes')} test shapes, {e.get('emd_points')} points, exact assignment): MMD-EMD "
+    emd_line = (f"EMD (seed {SAMPLING_SEEDS[0]}, the first {e.get('emd_shapes')} samples vs the first "
+                f"{e.get('emd_shapes')} test shapes, {e.get('emd_points')} points, exact, POT): MMD-EMD "
                 f"{fmt(e, 'MMD-EMD', 1e2, 3)} x10^-2, COV-EMD {fmt(e, 'COV-EMD', 100, 1)} %, 1-NNA-EMD "
                 f"{fmt(e, '1-NNA-EMD', 100, 1)} %." if "MMD-EMD" in e else "EMD: not measured.")
     seed0 = gen.get("folders", {}).get(str(SAMPLING_SEEDS[0]))

@@ -6,6 +6,7 @@ steps on the same cache, then scored on the same test cars.
     python benchmarks/vqudf_levers.py ... --speed --threads 2             # steps/s of each variant, short runs
     python benchmarks/vqudf_levers.py ... --table                          # print the table of what is done
     python benchmarks/vqudf_levers.py --list                               # the variants and their overrides
+    python benchmarks/vqudf_levers.py --quick --out /tmp/levers            # 8 synthetic cars, 2 variants, ~2 min
 
 Stages per variant (each re-run skips what is done; an interrupted training resumes from its checkpoint):
 
@@ -44,7 +45,8 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from fullformer.data.cache import entry_path, load_entry, read_splits
+from fullformer.data.cache import SPLITS_FILE, entry_path, load_entry, read_splits, save_entry, write_splits
+from fullformer.data.preprocess import load_prep_config, preprocess_mesh
 from fullformer.extract import ExtractionGuard, dense_point_cloud, vqudf_udf_fn
 from fullformer.farfield import evaluate_far_field
 from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
@@ -52,6 +54,7 @@ from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
 from fullformer.meshio import load_mesh
 from fullformer.metrics.chamfer import chamfer_distance
 from fullformer.runs import load_run
+from fullformer.synth import write_synthetic_shapenet
 from fullformer.synth.writer import read_face_truth
 from fullformer.train.vqudf_task import train_vqudf
 
@@ -310,8 +313,8 @@ def speed_of(args) -> dict:
 
 def table(args, names) -> str:
     speed = speed_of(args)
-    lines = [f"| variant | steps | train min (1 thread) | Chamfer x1e3 | F@1% | interior recall | test far rate | "
-             f"max val far rate after 10% | codes used | steps/s (2 threads) |",
+    lines = ["| variant | steps | train min (1 thread) | Chamfer x1e3 | F@1% | interior recall | test far rate | "
+             "max val far rate after 10% | codes used | steps/s (2 threads) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     results = {}
     for name in names:
@@ -341,6 +344,22 @@ def table(args, names) -> str:
     return text
 
 
+def quick_data(out: Path, seed: int = 0) -> tuple[Path, Path]:
+    """--quick: 8 synthetic cars (seeded) preprocessed with the cpu-small prep preset into ``out/cache`` (6
+    train, 2 test) -> (cache, shapenet_dir). Made once; a re-run reuses them."""
+    shapenet, cache = out / "shapenet", out / "cache"
+    if not (cache / SPLITS_FILE).is_file():
+        write_synthetic_shapenet(shapenet, n_cars=8, seed=seed, progress=False)
+        prep = load_prep_config("cpu-small")
+        ids = []
+        for obj in sorted(shapenet.glob("*/*/models/model_normalized.obj")):
+            entry = preprocess_mesh(obj, prep, seed=seed)
+            save_entry(entry_path(cache, entry.model_id), entry)
+            ids.append(entry.model_id)
+        write_splits(cache, {"train": ids[:6], "val": ids[6:], "test": ids[6:]})
+    return cache, shapenet
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -361,7 +380,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-score", action="store_true", help="train only")
     ap.add_argument("--table", action="store_true", help="only print the table of what is done")
     ap.add_argument("--list", action="store_true", help="list the variants")
+    ap.add_argument("--quick", action="store_true",
+                    help="8 synthetic cars in OUT, base + continuous, 60 steps, 2 test cars at 4000 points")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.cache, args.shapenet_dir = quick_data(args.out, args.seed)
+        args.steps, args.val_every, args.points, args.n_test = 60, 30, 4000, 2
     if args.list:
         for name, (preset, ov) in VARIANTS.items():
             print(f"{name:20s} {preset} {' '.join(ov)}")

@@ -58,7 +58,7 @@ from .render_blender import PREVIEW_ENGINES, PREVIEW_RESOLUTION, check_engine
 from .runlock import run_lock
 from .runs import load_run
 from .sample import check_compatible, check_settings
-from .sample_config import SampleConfig as _D  # the sampling defaults (shared with `fullformer sample`)
+from .sample_config import SampleConfig  # the sampling defaults (shared with `fullformer sample`)
 
 logger = logging.getLogger(__name__)
 
@@ -142,13 +142,14 @@ def hull_scores(points: np.ndarray, hull_points: np.ndarray | None, interior: np
     return out
 
 
-def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: int = _D.seed,
-                  n_points: int = _D.n_points, temperature: float = _D.temperature, top_k: int | None = _D.top_k,
-                  top_p: float | None = _D.top_p, batch_size: int = _D.batch_size, device: str = _D.device,
-                  amp: str = _D.amp, progress: bool = True, extraction: str = _D.extraction,
-                  extract_options: dict | None = None, mesh: str | None = _D.mesh,
-                  mesh_resolution: int | None = _D.mesh_resolution, preview_engine: str = _D.preview_engine,
-                  preview_resolution=PREVIEW_RESOLUTION) -> dict:
+def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: int = SampleConfig.seed,
+                  n_points: int = SampleConfig.n_points, temperature: float = SampleConfig.temperature,
+                  top_k: int | None = SampleConfig.top_k, top_p: float | None = SampleConfig.top_p,
+                  batch_size: int = SampleConfig.batch_size, device: str = SampleConfig.device,
+                  amp: str = SampleConfig.amp, progress: bool = True, extraction: str = SampleConfig.extraction,
+                  extract_options: dict | None = None, mesh: str | None = SampleConfig.mesh,
+                  mesh_resolution: int | None = SampleConfig.mesh_resolution,
+                  preview_engine: str = SampleConfig.preview_engine, preview_resolution=PREVIEW_RESOLUTION) -> dict:
     """Write ``n`` completions of the hull ``hull_path`` into ``out_dir`` (module docstring); returns the
     completion.json dict. Raises CompletionError / SampleError / CheckpointError / RunLockedError with the
     file named. Resumes like `sample`: a completion whose record and files exist is kept, a folder made with

@@ -84,7 +84,7 @@ DEFAULT_METHOD = "even"
 EVEN_BAND = 0.003                # f units: seeds are kept in the band f < surface level + 0.003
 EVEN_LEVELS = (16, 32, 64)       # candidate cells per axis, coarse to fine (64: cells of 0.0156 frame units)
 EVEN_SLACK = 1.5                 # candidate test: f(centre) < band + 1.5 x half-diagonal (trained fields)
-EVEN_PROJECT_STEPS = 2           # descent steps from the band onto the surface
+EVEN_PROJECT_STEPS = 1           # descent steps from the band onto the surface (2 cost 1.4x, same Chamfer)
 EVEN_OVERSAMPLE = 1.0            # points made per point returned; the excess is thinned to even density
 EVEN_THIN_K = 8                  # neighbour whose distance measures a point's share of the surface
 
@@ -315,15 +315,30 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
             break
         if got == 0 and rnd >= 2:
             break              # three rounds without a point: the field has no surface below keep_below
+        if rnd >= 3 and n_kept / (rnd + 1) * max_rounds < want:
+            break              # at this rate the rounds cannot fill the cloud: the resample top-up does (below)
     points = torch.cat(kept).cpu().numpy().astype(np.float32) if kept else np.zeros((0, 3), np.float32)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 17])
     if len(points) > n_points:   # thin the made excess to even density; a last round's overshoot: at random
         points = points[thin_evenly(points, n_points, rng, thin_k) if oversample > 1 else
                         np.sort(rng.choice(len(points), n_points, replace=False))]
+    topped_up = 0
+    if len(points) < n_points and len(cells):
+        # A field whose surface is a few small dips (an undertrained decoder) yields too few band seeds for
+        # the rounds: the rest comes from the resample procedure, which re-seeds around the points it finds
+        # (uneven, but a cloud; recorded in stats as topped_up_by_resample). No candidate cell: no surface.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            extra = resample_point_cloud(udf_fn, n_points - len(points), batch_size, int(seed) + 1, device,
+                                         clamp=clamp, keep_below=keep_below, max_rounds=max_rounds,
+                                         box_half_extent=box_half_extent, guard=guard)
+        topped_up = len(extra)
+        points = np.concatenate([points, extra]) if topped_up else points
     if stats is not None:
         stats.update({"method": "even", "rounds": rnd + 1, "kept": int(len(points)), "dropped": dropped,
                       "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge,
-                      "seeds_evaluated": n_evaluated, "guard": _guard_stats(guard)})
+                      "seeds_evaluated": n_evaluated, "topped_up_by_resample": int(topped_up),
+                      "guard": _guard_stats(guard)})
     if len(points) == 0:
         warnings.warn(f"dense_point_cloud: no point reached f < {keep_below} (the field may have no surface); "
                       "returning an empty cloud", RuntimeWarning, stacklevel=3)

@@ -164,11 +164,15 @@ def check_workers(n, option: str = "--workers") -> int:
     return n
 
 
+def _real(x, option: str, allowed: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
+        raise ValueError(f"{option}={x!r} is not a number (allowed: {allowed})")
+    return float(x)
+
+
 def check_finite_positive(x, option: str) -> float:
     """A real number, finite and > 0 (learning rates, time budgets, radii)."""
-    if isinstance(x, bool) or not isinstance(x, numbers.Real):
-        raise ValueError(f"{option}={x!r} is not a number (allowed: a finite number > 0)")
-    x = float(x)
+    x = _real(x, option, "a finite number > 0")
     if not math.isfinite(x) or x <= 0:
         raise ValueError(f"{option}={x!r} is out of range (allowed: a finite number > 0)")
     return x
@@ -176,9 +180,7 @@ def check_finite_positive(x, option: str) -> float:
 
 def check_finite(x, option: str) -> float:
     """A real number that is finite (no NaN, no inf)."""
-    if isinstance(x, bool) or not isinstance(x, numbers.Real):
-        raise ValueError(f"{option}={x!r} is not a number (allowed: a finite number)")
-    x = float(x)
+    x = _real(x, option, "a finite number")
     if not math.isfinite(x):
         raise ValueError(f"{option}={x!r} is not finite (allowed: a finite number)")
     return x

@@ -1,7 +1,7 @@
 """Triangle meshes from any unsigned distance field (and, as baselines, from dense point clouds).
 
 :func:`mesh_from_udf` -- direct meshing of a UDF in the spirit of MeshUDF (Guillard et al., ECCV 2022;
-REFERENCE.md section 7). A UDF has no inside/outside, so marching cubes cannot run on it as it is. Per grid
+docs/reference.md, "Meshing UDFs"). A UDF has no inside/outside, so marching cubes cannot run on it as it is. Per grid
 cell a *pseudo-sign* is recovered from the UDF gradients at its 8 corners: the corner nearest the surface
 (with a gradient) is the reference (sign +); a corner whose gradient points against the reference's (``g_ref . g_i < 0``) lies
 on the other side of the surface (sign -). Marching cubes (scikit-image, Lewiner) then runs on every cell

@@ -158,8 +158,18 @@ def _head_and_tail(path: Path, size: int) -> tuple[bytes, bytes]:
     return head, tail
 
 
+def _looks_utf16(head: bytes) -> bool:
+    """A UTF-16 byte-order mark followed by mostly-ASCII characters (every other byte NUL), as a mesh or cloud
+    text saved as UTF-16 is; binary data that merely starts with the two bytes is not."""
+    if not head.startswith(_UTF16_BOMS):
+        return False
+    body = head[2:514]
+    high = body[1::2] if head.startswith(b"\xff\xfe") else body[0::2]   # little / big endian high bytes
+    return len(high) >= 2 and high.count(0) >= 0.9 * len(high)
+
+
 def _check_text_ends(path: Path, name: str, head: bytes, tail: bytes, size: int) -> None:
-    if head.startswith(_UTF16_BOMS):
+    if _looks_utf16(head):
         raise MeshError(path, f"UTF-16 text ({name} file): the toolkit reads text files as UTF-8 or ASCII; "
                               "re-save it as UTF-8")
     for part, offset in ((head, 0), (tail, size - len(tail))):

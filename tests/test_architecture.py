@@ -380,3 +380,14 @@ def test_the_link_check_can_fail(tmp_path):
                                    "```\n[in code](nowhere.md)\n```\n[web](https://example.org)\n")
     (tmp_path / "b.md").write_text("## GPU\n")
     assert broken_links(tmp_path / "a.md") == ["c.md: no such file", "b.md#cpu: no heading 'cpu' in b.md"]
+
+
+def test_the_readme_opens_with_the_two_commands_and_stays_short():
+    """A newcomer reads it in five minutes: `make demo` and `make test` first (CI runs `make test` through
+    .ci/run), at most 200 lines, the measured tables in docs/ (a README table is no measurement)."""
+    text = (ROOT / "README.md").read_text()
+    lines = text.splitlines()
+    assert lines[0] == "```bash" and lines[1].startswith("make demo ") and lines[2].startswith("make test ")
+    assert "make test" in (ROOT / ".ci" / "run").read_text()
+    assert len(lines) <= 200, len(lines)
+    assert not [ln for ln in lines if ln.startswith("|")], "measured tables live in docs/, one place each"

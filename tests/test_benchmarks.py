@@ -120,27 +120,41 @@ def check_extraction(out: str, work: Path) -> None:
     assert "torus" in found, f"no torus rows:\n{out}"
     rows = {cells[0]: cells[1:] for cells in found["torus"]}
     assert {DEFAULT_METHOD, "ndf"} <= set(rows), rows
-    for method, (points, within, chamfer, dropped, rounds, seconds) in rows.items():
+    assert "resample" in rows, rows                               # the reference the "vs resample" column uses
+    for method, (points, within, chamfer, vs_resample, dropped, rounds, seconds) in rows.items():
         assert int(points) == 10_000, (method, points)           # an exact field: the whole count is found
         assert num(within) >= 0.99, (method, within)              # points on the surface
         assert 0 < num(chamfer) < 1e-3 and int(dropped) >= 0 and int(rounds) >= 1 and num(seconds) > 0, method
+        # the same surface found another way: as close to the resample cloud as either is to the truth
+        assert (num(vs_resample) == 0) == (method == "resample") and num(vs_resample) < 2 * num(chamfer), method
 
 
 def check_metrics(out: str, work: Path) -> None:
-    """16 x 16 clouds: the pair count follows from the sizes; the fast path beats one pair at a time."""
+    """16 x 16 clouds: the pair count follows from the sizes; every method's row is consistent (ms/pair from
+    its total, its ratio to torch.cdist from the two); the exact methods agree with float64 to float32
+    precision; the library's backend beats one pair at a time; the JSON holds what was printed."""
     metrics = _benchmark_module("metrics")
     m = re.search(r"for (\d+) generated x (\d+) reference clouds of (\d+) points; (\d+) unique pairs", out)
     assert m and (int(m[1]), int(m[2]), int(m[3])) == (16, 16, 1024), out
-    assert int(m[4]) == metrics.n_pairs_needed(16, 16) == 16 * 16 + 2 * 120
-    fast = num(re.search(rf"fast path \(backend \w+\):\s+({NUMBER}) s\s+\[measured\]", out)[1])
-    dense = {k: num(re.search(rf"\({k}\):\s+({NUMBER}) s\s+\[EXTRAPOLATED from \d+ pairs", out)[1])
-             for k in ("torch.cdist", "numpy")}
-    speedup = re.search(rf"speed-up vs torch.cdist per pair: ({NUMBER})x; vs numpy per pair: ({NUMBER})x", out)
-    finite_positive(fast, *dense.values())
-    assert num(speedup[1]) == pytest.approx(dense["torch.cdist"] / fast, rel=0.1)
-    assert num(speedup[1]) > 1 and num(speedup[2]) > 1, out    # the blocked fast path is the point
+    pairs = int(m[4])
+    assert pairs == metrics.n_pairs_needed(16, 16) == 16 * 16 + 2 * 120
     saved = json.loads((work / "metrics.json").read_text())
-    assert saved["pairs"] == int(m[4]) and saved["fast_s"] == pytest.approx(fast, abs=0.1)
+    (run,) = saved["runs"]
+    assert run["pairs"] == pairs and set(run["rows"]) == {"faiss", "kdtree", "torch", "tiled", "cdist", "numpy"}
+    cdist_ms = run["rows"]["cdist"]["wall_s"] / pairs * 1e3
+    for method, row in run["rows"].items():
+        line = next(ln for ln in out.splitlines() if ln.strip().startswith(metrics.LABELS[method]))
+        wall, ms, cpu_ms, ratio = (num(v) for v in re.findall(NUMBER, line[len(metrics.LABELS[method]) + 2:])[:4])
+        assert wall == pytest.approx(row["wall_s"], abs=0.06) and ms == pytest.approx(row["wall_s"] / pairs * 1e3,
+                                                                                      rel=0.01, abs=0.001)
+        assert ratio == pytest.approx(cdist_ms / (row["wall_s"] / pairs * 1e3), rel=0.05, abs=0.1), method
+        assert row["how"] in line and cpu_ms > 0
+        if row["max_rel_err"] is not None:                   # checked against float64 on a corner
+            assert row["max_rel_err"] < 1e-5, (method, row)
+    assert run["fastest"] in ("faiss", "kdtree", "torch", "tiled")
+    assert run["rows"][run["fastest"]]["how"] == "measured" and run["fast_s"] == run["rows"][run["fastest"]]["wall_s"]
+    speedup = re.search(rf"speed-up vs torch.cdist per pair: ({NUMBER})x; vs numpy per pair: ({NUMBER})x", out)
+    assert num(speedup[1]) > 1 and num(speedup[2]) > 1, out    # the fused / blocked path is the point
 
 
 def check_vqudf(out: str, work: Path) -> None:
@@ -421,6 +435,38 @@ def check_decoder(out: str, work: Path) -> None:
         assert mmd == "-" or num(mmd) >= 0
 
 
+def check_cluster(out: str, work: Path) -> None:
+    """Both jobs on one process and on a LocalCluster: every car done both ways, the same outputs, a resume
+    that skips every entry."""
+    n_cars = int(re.search(r"cluster benchmark: (\d+) synthetic cars, 1 process vs local:\d+", out)[1])
+    assert n_cars == 6, out
+    for job in ("filter", "sample-udf"):
+        runs = re.findall(rf"^{job}\s+(1 process|local:\d+)\s*: (\d+) models in\s+({NUMBER}) s", out, re.M)
+        assert len(runs) == 2 and all(int(n) == n_cars and num(s) > 0 for _, n, s in runs), (job, runs)
+        assert re.search(rf"^{job}\s+outputs of the two runs identical: True", out, re.M), job
+        assert num(re.search(rf"^{job}\s+speed-up local:\d+ / 1 process: ({NUMBER})x", out, re.M)[1]) > 0
+    assert re.search(rf"sample-udf re-run with every entry valid: {n_cars} skipped", out), out
+
+
+def check_vqudf_levers(out: str, work: Path) -> None:
+    """Both quick variants trained and scored on the 2 test cars, the continuous one without codes, and the
+    mesh-sample ceiling row; a second run finds everything done (resume) and prints the same table."""
+    rows = {r[0].strip(): [c.strip() for c in r[1:]] for r in
+            (ln.strip("|").split("|") for ln in out.splitlines() if ln.startswith("| ") and "---" not in ln)}
+    assert {"base", "continuous"} <= set(rows) and any(k.startswith("mesh-sample") for k in rows), rows
+    for name in ("base", "continuous"):
+        steps, _, chamfer, f_score, recall, far = rows[name][:6]
+        assert int(steps) == 60 and 0 < num(chamfer) < 100 and 0 <= num(f_score) <= 1 and 0 <= num(recall) <= 1
+        assert far.endswith("%"), rows[name]
+    assert int(rows["base"][7]) > 0 and int(rows["continuous"][7]) == 0     # codes used: none without a quantizer
+    again = subprocess.run([sys.executable, "benchmarks/vqudf_levers.py", "--quick", "--out", str(work / "levers")],
+                           cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert not re.search(r"\(\d+\.\d+ s\)", again.stdout), again.stdout   # no car scored twice
+    assert [ln for ln in again.stdout.splitlines() if ln.startswith("| ")] == \
+        [ln for ln in out.splitlines() if ln.startswith("| ")]
+
+
 @dataclass
 class Slow:
     """A pipeline script: its full --quick (only with FULLFORMER_ALL_BENCHMARKS=1) and what the suite checks
@@ -443,14 +489,16 @@ SLOW = {
                     "test_decoder_report_prints_every_line_in_range (runs after quality in the ALL test)"),
     "gpu_check": Slow(["--quick", "--device", "cpu", "--json", "{work}/gpu_check.json"], check_gpu_check,
                       "tests/test_gpu_check.py and tests/test_presets.py run its sections on CPU"),
-    "vqudf_levers": Slow(["--quick", "--out", "{work}/levers"], lambda out, work: None,
-                         "none yet: the script has no --quick"),
+    "cluster": Slow(["--quick"], check_cluster, "tests/test_cluster.py runs both jobs through a LocalCluster"),
+    "vqudf_levers": Slow(["--quick", "--out", "{work}/levers"], check_vqudf_levers,
+                         "tests/test_vqudf.py trains each quantizer kind and encoder input a few steps"),
 }
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not ALL_QUICK, reason="set FULLFORMER_ALL_BENCHMARKS=1 (make bench runs these too)")
-@pytest.mark.parametrize("name", ["farfield", "inputs", "completion", "quality+decoder", "gpu_check", "vqudf_levers"])
+@pytest.mark.parametrize("name", ["farfield", "inputs", "completion", "quality+decoder", "gpu_check",
+                                  "cluster", "vqudf_levers"])
 def test_pipeline_benchmark_prints_its_numbers(name, tmp_path):
     for part in name.split("+"):
         spec = SLOW[part]

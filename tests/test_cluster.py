@@ -31,6 +31,8 @@ from fullformer.data.hulls import HULL_KEY, add_hull_inputs, interior_faces_fn
 from fullformer.fileio import read_jsonl
 from fullformer.geometry.interior import InteriorParams
 
+from inode_watch import InodeWatch
+
 pytestmark = pytest.mark.slow  # real processes: a few seconds each on idle cores
 
 CAR = "02958343"
@@ -108,29 +110,6 @@ def _stamps(out: Path) -> dict:
     return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in list_entries(out)}
 
 
-class _Watch(threading.Thread):
-    """Polls a cache folder and records every inode each entry name has had: a second write of an entry
-    (atomic rename) shows as a second inode."""
-
-    def __init__(self, out: Path):
-        super().__init__(daemon=True)
-        self.out, self.inodes, self.stop = out, {}, threading.Event()
-
-    def run(self):
-        while not self.stop.is_set():
-            for p in list(self.out.glob("*.npz")):
-                try:
-                    self.inodes.setdefault(p.name, set()).add(p.stat().st_ino)
-                except FileNotFoundError:
-                    pass
-            time.sleep(0.005)
-
-    def finish(self) -> dict:
-        self.stop.set()
-        self.join()
-        return self.inodes
-
-
 def _kill_busy_worker_later(client, out: Path, min_entries: int, result: dict, timeout_s: float = 180):
     """Thread body: once ``out`` holds ``min_entries`` entries, SIGKILL a worker that has a task running."""
     pids = client.run(os.getpid)
@@ -180,7 +159,7 @@ def test_sample_udf_on_dask_survives_a_killed_worker_and_matches_a_local_run(car
     lc, client = cluster
     out = tmp_path / "cache"
     out.mkdir()
-    watch = _Watch(out)
+    watch = InodeWatch(out, "*.npz")
     watch.start()
     killer, killed = _start_killer(client, out)
     summary = run_sample_udf(cars, out, preset="cpu-small", overrides=SMALL, progress=False,

@@ -17,8 +17,6 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +28,8 @@ from fullformer.data.cache import write_splits
 from fullformer.data.tokens import TokenSet, save_token_set, split_path
 from fullformer.train.transformer_task import train_transformer
 from fullformer.train.vqudf_task import train_vqudf
+
+from inode_watch import InodeWatch
 
 pytestmark = pytest.mark.slow  # real processes: a few seconds each on idle cores
 
@@ -109,33 +109,11 @@ def _assert_losses_follow(got: dict, ref: dict, steps) -> None:
         assert loss == pytest.approx(ref[step], rel=rel), (step, loss, ref[step])
 
 
-class _InodeWatch(threading.Thread):
-    """Every inode each checkpoint file has had during a run: a second writer shows as a second inode."""
-
-    def __init__(self, folder: Path):
-        super().__init__(daemon=True)
-        self.folder, self.seen, self.stop = folder, {}, threading.Event()
-
-    def run(self):
-        while not self.stop.is_set():
-            for p in list(self.folder.glob("step-*.pt")) if self.folder.exists() else []:
-                try:
-                    self.seen.setdefault(p.name, set()).add(p.stat().st_ino)
-                except FileNotFoundError:
-                    pass
-            time.sleep(0.005)
-
-    def finish(self) -> dict:
-        self.stop.set()
-        self.join()
-        return self.seen
-
-
 def test_vqudf_two_processes_match_one_process_of_the_global_batch_and_resume_exactly(cache, tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     train_vqudf("cpu-small", cache, one, max_steps=4, overrides=VQUDF_SET + EQUIVALENT + ["train.batch_size=4"])
 
-    watch = _InodeWatch(two / "checkpoints")
+    watch = InodeWatch(two / "checkpoints", "step-*.pt")
     watch.start()
     base = ["train", "vqudf", "--cache", str(cache)]
     out = _torchrun(base + ["--out", str(two), "--config", "cpu-small", "--max-steps", "6"]

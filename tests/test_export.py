@@ -77,7 +77,8 @@ def test_dpm_hdf5_round_trips_through_evaluate(small_cache, tmp_path):
     result = evaluate(tmp_path / "dpm" / "shapenet.hdf5", small_cache, tmp_path / "rep", frame="none",
                       n_points=256, split="train", generated_key="02958343/train", interior=False,
                       progress=False, device="cpu")
-    assert result["metrics"]["MMD-CD"] == pytest.approx(0.0, abs=1e-12) and result["metrics"]["COV-CD"] == 1.0
+    assert result["metrics"]["MMD-CD"] == pytest.approx(0.0, abs=1e-7) and result["metrics"]["COV-CD"] == 1.0
+    # (the CPU backend is float32 faiss: identical clouds read ~1e-9, not 0; distinct car clouds read ~1e-3)
 
 
 def test_export_errors_are_clear(small_cache, tmp_path):

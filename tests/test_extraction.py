@@ -102,6 +102,22 @@ def test_a_trained_looking_field_with_a_raised_floor_is_still_found():
     assert 0.003 < stats["surface_level"] < 0.006
 
 
+def test_rounds_that_cannot_fill_the_cloud_are_topped_up_by_resampling():
+    """When the band seeds are too rare for the rounds (an undertrained decoder's surface is a few shallow
+    dips; here: a band of 1e-5 on a sphere whose field bottoms out at 0.002), the resample procedure fills
+    the cloud, on the surface, and the stats say how many points it made; a healthy field needs none."""
+    def soft_sphere(x):
+        return (x.norm(dim=-1) - 0.3).abs() + 0.002
+
+    stats = {}
+    pts = dense_point_cloud(soft_sphere, n_points=2000, seed=0, band=1e-5, max_rounds=4, stats=stats)
+    assert pts.shape == (2000, 3) and 0 < stats["topped_up_by_resample"] < 2000, stats
+    assert np.abs(np.linalg.norm(pts, axis=1) - 0.3).max() < 0.003       # the top-up is on the surface too
+    healthy = {}
+    dense_point_cloud(soft_sphere, n_points=2000, seed=0, stats=healthy)
+    assert healthy["kept"] == 2000 and healthy["topped_up_by_resample"] == 0
+
+
 def test_even_extraction_is_seeded_and_empty_fields_return_nothing():
     def sphere(x):
         return (x.norm(dim=-1) - 0.25).abs()

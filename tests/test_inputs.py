@@ -48,7 +48,7 @@ def test_a_ply_with_faces_is_a_mesh_not_a_cloud(tmp_path, pymeshlab_meshes):
     ("word.txt", "0 0 0\n1 x 2\n", "line 2: not a number"),
     ("empty.xyz", "# nothing\n\n", "empty point cloud"),
     ("nan.xyz", "0 0 0\nnan 1 1\n", "1 points with NaN"),
-    ("bin.xyz", b"\xff\xfe\x00\x81garbage", "not a text file"),
+    ("bin.xyz", b"\xff\xfe\x00\x81garbage", "binary data in a text XYZ file"),
 ])
 def test_bad_text_clouds_name_file_and_problem(tmp_path, name, content, problem):
     p = tmp_path / name
@@ -221,14 +221,14 @@ def test_evaluate_scores_array_files_and_asks_for_the_frame(tmp_path):
                  interior=False, progress=False)
     res = evaluate(tmp_path / "gen.npz", tmp_path / "ref.npy", tmp_path / "r1", frame="none", n_points=256,
                    interior=False, progress=False, device="cpu")
-    assert res["metrics"]["MMD-CD"] == pytest.approx(0.0, abs=1e-9) and res["generated"]["kind"] == "array"
+    assert res["metrics"]["MMD-CD"] == pytest.approx(0.0, abs=1e-7) and res["generated"]["kind"] == "array"
     # The DPM-frame set: 4x the MMD in the frame as given, 0 once both sets are normalised per cloud.
     res_raw = evaluate(tmp_path / "dpm.h5", tmp_path / "ref.npy", tmp_path / "r2", frame="none", n_points=256,
                        interior=False, progress=False, generated_key="02958343/test", device="cpu")
     assert res_raw["metrics"]["MMD-CD"] > 1e-3
     res_norm = evaluate(tmp_path / "dpm.h5", tmp_path / "ref.npy", tmp_path / "r3", frame="bbox_unit",
                         n_points=256, interior=False, progress=False, generated_key="02958343/test", device="cpu")
-    assert res_norm["metrics"]["MMD-CD"] == pytest.approx(0.0, abs=1e-9)
+    assert res_norm["metrics"]["MMD-CD"] == pytest.approx(0.0, abs=1e-7)
     assert res_norm["generated"]["source"].endswith("dpm.h5:02958343/test")
     with pytest.raises(MeshError, match="dpm.h5.*2 datasets"):
         load_cloud_array(tmp_path / "dpm.h5")

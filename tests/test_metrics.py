@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 
 import numpy as np
 import pytest
@@ -366,6 +367,21 @@ def test_cli_evaluate_with_interior_on_synthetic_cars(tmp_path):
     assert m["interior_fraction_reference"] == pytest.approx(np.mean(truth["r"]), abs=0.05)
     assert res["interior_split_points"] == {"generated": 16384, "reference": 16384}
     assert res["interior_settings"]["method"] == "closing" and not res["interior_failures"]
+    # the reference set's split is kept in the metric cache: a second evaluation reads it (same numbers), and a
+    # changed reference file is split again
+    cached = sorted((tmp_path / ".metric_cache").glob("interior-*.npz"))
+    assert len(cached) == 1
+    again = CliRunner().invoke(main, ["evaluate", "--generated", str(tmp_path / "g"), "--reference",
+                                      str(tmp_path / "r"), "--frame", "bbox_pm1", "--device", "cpu",
+                                      "--out", str(tmp_path / "report2")])
+    assert again.exit_code == 0, again.output
+    assert json.loads((tmp_path / "report2" / "metrics.json").read_text())["metrics"] == m
+    assert sorted((tmp_path / ".metric_cache").glob("interior-*.npz")) == cached
+    first_ref = sorted((tmp_path / "r").iterdir())[0]
+    os.utime(first_ref, ns=(first_ref.stat().st_atime_ns, first_ref.stat().st_mtime_ns + 10**9))
+    CliRunner().invoke(main, ["evaluate", "--generated", str(tmp_path / "g"), "--reference", str(tmp_path / "r"),
+                              "--frame", "bbox_pm1", "--device", "cpu", "--out", str(tmp_path / "report3")])
+    assert len(list((tmp_path / ".metric_cache").glob("interior-*.npz"))) == 2
     bad = CliRunner().invoke(main, ["evaluate", "-g", str(tmp_path), "-r", str(tmp_path / "r"),
                                     "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "no usable point clouds" in bad.output

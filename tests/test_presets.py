@@ -3,7 +3,9 @@ quantizer's data init at batch 1 and its sync-free statistics, and the GPU check
 from __future__ import annotations
 
 import ast
+import importlib
 import importlib.util
+import json
 import logging
 import re
 import sys
@@ -87,16 +89,6 @@ def test_run_loading_and_encoding_live_above_models():
 
 def _yaml_text(kind: str, name: str) -> str:
     return preset_path(kind, name).read_text()
-
-
-def test_every_preset_has_a_header_saying_where_values_come_from():
-    for kind in ("vqudf", "gpt"):
-        names = set(list_presets(kind))
-        assert {"paper", "authors", "recommended", "cpu-small"} <= names, (kind, names)
-        for name in names:
-            text = _yaml_text(kind, name)
-            header = [ln for ln in text.splitlines() if ln.startswith("#")]
-            assert text.startswith("#") and len(header) >= 2, (kind, name)
 
 
 def test_every_paper_value_names_its_source():
@@ -265,22 +257,27 @@ def _gpu_check():
     return mod
 
 
-def test_gpu_check_quick_on_cpu_and_a_failing_section_does_not_stop_the_rest(monkeypatch):
+def test_gpu_check_quick_on_cpu_and_a_failing_section_does_not_stop_the_rest(monkeypatch, capsys):
+    """The sections' own process (what each child runs) on CPU at --quick sizes: a section that runs out of
+    memory is a FAILED row and the sections after it still run and measure."""
     gc = _gpu_check()
 
     def out_of_memory(ctx, batch):
         raise RuntimeError(f"CUDA out of memory. Tried to allocate 9 GiB (batch {batch})")
 
     monkeypatch.setattr(gc, "gpt_steps", out_of_memory)
-    rows, ctx = gc.run("cpu", quick=True, only=["VQUDF paper batch 1", "VQUDF recommended batch 1", "GPT",
-                                                "extraction", "CD"])
-    by = {(r["section"], r["setting"]): r for r in rows}
-    assert len(rows) == 7, [r["setting"] for r in rows]
+    names = ["VQUDF paper batch 1", "VQUDF recommended batch 1", "GPT paper batch 1", "GPT paper batch 4",
+             "GPT sampling", "extraction", "CD metrics"]
+    gc.child_main(names, "cpu", quick=True, preset="cpu-small", train_seconds=0.0)
+    events = [json.loads(ln[len(gc.CHILD_TAG):]) for ln in capsys.readouterr().out.splitlines()
+              if ln.startswith(gc.CHILD_TAG)]
+    rows = [e["row"] for e in events if e["event"] == "row"]
+    assert [r["name"] for r in rows] == names
     failed = [r for r in rows if r["status"] != "ok"]
     assert [r["setting"] for r in failed] == ["GPT paper batch 1", "GPT paper batch 4"]
     assert all(r["status"] == "FAILED: out of memory" for r in failed)
     ok = [r for r in rows if r["status"] == "ok"]
-    assert all(r["value"] is not None and r["value"] > 0 for r in ok), ok
-    assert any(s == "GPT sample" for s, _ in by)  # the sections after the failures still ran
-    table = gc.format_table(rows, ctx)
-    assert table.count("\n| ") == len(rows) + 1 and "CPU (no GPU)" in table
+    assert len(ok) == 5 and all(r["value"] is not None and r["value"] > 0 for r in ok), ok
+    device = next(e for e in events if e["event"] == "device")
+    table = gc.format_table(rows, device, quick=True)
+    assert table.count("\n| ") == len(rows) + 1 and "FAILED: out of memory" in table

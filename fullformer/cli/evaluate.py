@@ -4,7 +4,7 @@ import click
 from ..metrics.evaluate import EvaluateConfig
 from ..metrics.frames import FRAMES
 
-_D = EvaluateConfig  # the library's defaults
+
 
 
 @click.command(name="evaluate")
@@ -20,17 +20,19 @@ _D = EvaluateConfig  # the library's defaults
 @click.option("--frame", type=click.Choice(FRAMES), default=None,
               help="Normalisation applied to both sets (none = toolkit frame [-0.5, 0.5]; default none for "
                    "folders and caches; required when a set is an array file).")
-@click.option("--points", "n_points", type=int, default=_D.n_points, show_default=True,
+@click.option("--points", "n_points", type=int, default=EvaluateConfig.n_points, show_default=True,
               help="Points per cloud (others are resampled, seeded).")
 @click.option("--emd", is_flag=True,
               help="Also MMD/COV/1-NNA with EMD (Euclidean cost; exact on CPU, approximate Sinkhorn on CUDA; slow).")
-@click.option("--seeds", type=int, default=_D.seeds, help="Mean ± std over K generated subsets of the reference size.")
-@click.option("--split", default=_D.split, help="Cache split to use (train / val / test).")
-@click.option("--device", default=_D.device, show_default=True, help="auto, cpu, cuda, cuda:1, ...")
+@click.option("--seeds", type=int, default=EvaluateConfig.seeds,
+              help="Mean ± std over K generated subsets of the reference size.")
+@click.option("--split", default=EvaluateConfig.split, help="Cache split to use (train / val / test).")
+@click.option("--device", default=EvaluateConfig.device, show_default=True, help="auto, cpu, cuda, cuda:1, ...")
 @click.option("--no-interior", is_flag=True, help="Skip the interior split and interior metrics.")
 @click.option("--cache-dir", type=click.Path(file_okay=False), default=None,
               help="Where reference-reference distance blocks are cached (default REPORT_DIR/../.metric_cache).")
-@click.option("--seed", type=int, default=_D.seed, show_default=True, help="Seed for resampling and subsets.")
+@click.option("--seed", type=int, default=EvaluateConfig.seed, show_default=True,
+              help="Seed for resampling and subsets.")
 def evaluate(generated, reference, generated_key, reference_key, out_dir, frame, n_points, emd, seeds, split, device,
              no_interior, cache_dir, seed):
     """Score generated clouds against a reference set: MMD/COV/1-NNA (CD, EMD), JSD, interior metrics."""

@@ -56,7 +56,7 @@ Public API::
     interior_face_mask(vertices, faces, params=None) -> (F,) bool
     sample_surface_seeded(vertices, faces, n, seed) -> (points (n,3), face index (n,))  (the scorers' sampler)
     classify_points_detail(...) -> {"interior", "exterior", "near_cavity"} (N,) bool each
-    CloudSplat(neighbours=5, radius_scale=1.0, max_radius_ratio=3.0)
+    CloudSplat(neighbours=5, radius_scale=1.0, max_radius_ratio=3.0, extra_margin=0.5)
     classify_cloud_points(points (N,3), params=None, splat=None) -> (N,) bool, True = interior (a cloud)
 
 **Point clouds.** A cloud has no triangles to splat in step 2, so each point is splatted as a small flat
@@ -506,12 +506,16 @@ class CloudSplat:
     ``radius_scale`` x the distance to the ``neighbours``-th of them (capped at ``max_radius_ratio`` x the
     cloud's median of that distance, so a stray point does not splat a large disk). Disks of neighbouring
     points overlap, so the splat is closed wherever the cloud is dense, and it is as thin as a triangle
-    splat, so walls keep their thickness and gaps their width.
+    splat, so walls keep their thickness and gaps their width. A disk strays from the surface by up to
+    about half a voxel more than a triangle's lattice (its plane is fitted, and tilted where the surface
+    bends), so ``extra_margin`` voxels are added to the definition's ``margin`` (measured: hull-only shapes
+    read 0.015-0.022 interior at 32k points with 0, 0.009-0.016 with 0.5).
     """
 
     neighbours: int = 5
     radius_scale: float = 1.0
     max_radius_ratio: float = 3.0
+    extra_margin: float = 0.5
 
     def __post_init__(self):
         if not 3 <= int(self.neighbours) <= 64:
@@ -520,6 +524,8 @@ class CloudSplat:
             raise ValueError(f"CloudSplat.radius_scale must be in (0, 4], got {self.radius_scale}")
         if not float(self.max_radius_ratio) >= 1.0:
             raise ValueError(f"CloudSplat.max_radius_ratio must be >= 1, got {self.max_radius_ratio}")
+        if not 0.0 <= float(self.extra_margin) <= 4.0:
+            raise ValueError(f"CloudSplat.extra_margin must be in [0, 4] voxels, got {self.extra_margin}")
 
 
 def surfel_disks(points: np.ndarray, splat: CloudSplat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -574,7 +580,11 @@ def cloud_surface_grid(points, params: InteriorParams, splat: CloudSplat):
     if not np.all(np.isfinite(points)):
         raise ValueError("NaN or infinite point coordinates")
     origin, h, shape, per_diag = grid_frame(points, params.resolution, params.closing_radius)
-    return splat_disks(points, *surfel_disks(points, splat), origin, h, shape), origin, h, per_diag
+    unique = np.unique(points, axis=0)  # repeated points (an up-sampled cloud) would give disks of radius 0
+    if len(unique) <= int(splat.neighbours):
+        raise ValueError(f"a cloud of {len(unique)} distinct points is too small to splat: needs more than "
+                         f"{splat.neighbours} (CloudSplat.neighbours)")
+    return splat_disks(unique, *surfel_disks(unique, splat), origin, h, shape), origin, h, per_diag
 
 
 def classify_cloud_points_detail(points, params: InteriorParams | None = None,
@@ -585,7 +595,8 @@ def classify_cloud_points_detail(points, params: InteriorParams | None = None,
     surface, origin, h, per_diag = cloud_surface_grid(points, params, splat)
     interior, exterior, near_cavity = classify_on_grid(
         surface, per_diag, params.closing_radius, params.pocket_depth, params.min_cavity_radius,
-        params.margin, (points - origin) / h, connected_to, params.window_radius, params.min_enclosed_lines)
+        params.margin + float(splat.extra_margin), (points - origin) / h, connected_to, params.window_radius,
+        params.min_enclosed_lines)
     return {"interior": interior, "exterior": exterior, "near_cavity": near_cavity}
 
 

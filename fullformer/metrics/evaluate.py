@@ -51,7 +51,7 @@ class EvaluateConfig:
     device: str = "auto"            # auto | cpu | cuda | cuda:N
     interior: bool = True           # the interior split and interior metrics
     n_interior: int = 512           # points each interior part is resampled to
-    interior_points: int = 32768    # the split runs on each cloud's dense cloud subsampled to this many points
+    interior_points: int = 65536    # the split runs on each cloud's dense cloud subsampled to this many points
     #                                 (interior.RELIABLE_POINTS: where the split is measured to be right)
     split: Optional[str] = None     # cache split(s) to use, e.g. "test" or "test+val"
     cache_dir: Optional[str] = None  # reference-block cache; None: out_dir/../.metric_cache; False disables
@@ -60,21 +60,21 @@ class EvaluateConfig:
     backend: str = "auto"           # Chamfer backend: auto | faiss | kdtree | torch; auto: faiss on CPU, torch on CUDA
 
 
-_D = EvaluateConfig  # the defaults below
-
-
-def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_points: int = _D.n_points,
-             emd: bool = _D.emd, seeds=_D.seeds, device=_D.device, interior: bool = _D.interior,
-             split: str | None = _D.split, cache_dir=_D.cache_dir, seed: int = _D.seed,
-             emd_method: str = _D.emd_method, emd_workers: int = _D.emd_workers, n_interior: int = _D.n_interior,
-             interior_points: int = _D.interior_points, chunk: int | None = _D.chunk, backend: str = _D.backend,
-             progress: bool = True, generated_key: str | None = None, reference_key: str | None = None) -> dict:
+def evaluate(generated, reference, out_dir, frame: str | None = EvaluateConfig.frame,
+             n_points: int = EvaluateConfig.n_points, emd: bool = EvaluateConfig.emd, seeds=EvaluateConfig.seeds,
+             device=EvaluateConfig.device, interior: bool = EvaluateConfig.interior,
+             split: str | None = EvaluateConfig.split, cache_dir=EvaluateConfig.cache_dir,
+             seed: int = EvaluateConfig.seed, emd_method: str = EvaluateConfig.emd_method,
+             emd_workers: int = EvaluateConfig.emd_workers, n_interior: int = EvaluateConfig.n_interior,
+             interior_points: int = EvaluateConfig.interior_points, chunk: int | None = EvaluateConfig.chunk,
+             backend: str = EvaluateConfig.backend, progress: bool = True, generated_key: str | None = None,
+             reference_key: str | None = None) -> dict:
     """Evaluate ``generated`` against ``reference`` (folders, caches or array files, see :mod:`.cloudsets`).
 
     frame: "none" | "bbox_unit" | "bbox_pm1" (applied to both sets). seeds: None, K, or a list of seeds for
     K generated subsets of the reference size. split: cache split of the reference (and of the generated set
-    when it is a cache too). cache_dir: where reference-reference blocks are cached (default
-    ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact on CPU, the APPROXIMATE
+    when it is a cache too). cache_dir: where reference-reference blocks and the reference set's interior
+    split are cached (default ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact on CPU, the APPROXIMATE
     Sinkhorn on CUDA), "exact" or "sinkhorn"; emd_workers: processes of the exact EMD. interior_points: the
     interior split runs on the dense cloud each file holds (sample ``points``, cache ``surface_points``),
     subsampled to this many points (see :mod:`.interior`). backend: Chamfer backend ("auto": faiss on CPU,
@@ -135,7 +135,8 @@ def evaluate(generated, reference, out_dir, frame: str | None = _D.frame, n_poin
     if interior:
         # split on the loaded clouds (their files' dense clouds are in the same coordinates), before framing
         masks_g, count_g, fail_g = scores.interior_masks(gen_set, interior_points, seed, progress, "interior (gen)")
-        masks_r, count_r, fail_r = scores.interior_masks(ref_set, interior_points, seed, progress, "interior (ref)")
+        masks_r, count_r, fail_r = scores.cached_interior_masks(ref_set, interior_points, seed, progress,
+                                                                "interior (ref)", cache_dir)
         interior_data = scores.interior_blocks(gen, ref, masks_g, masks_r, n_interior, seed, cd_kw)
         interior_failures = fail_g + fail_r
         split_points = {"generated": int(np.median(count_g)), "reference": int(np.median(count_r))}

@@ -7,10 +7,11 @@ does not depend on the frame the metrics use). Every cloud is judged by the same
 
 Density. The definition needs a splat without holes wider than its closing ball, and it cannot separate a
 part from the shell when they are closer than about the point spacing. Measured on the interior variants,
-synthetic cars and pymeshlab's hull-only meshes (``benchmarks/interior.py --clouds``, docs/metrics.md): it is
-right (per-point accuracy >= 0.95 on every shape, hull-only shapes <= 0.02) from about
-:data:`RELIABLE_POINTS` area-weighted points over a car-sized shape, and degrades below. So a sparse cloud
-should be split through a denser cloud of the same surface: ``interior_mask(points, dense=...)`` classifies
+synthetic cars and pymeshlab's hull-only meshes (``benchmarks/interior.py --clouds``, docs/metrics.md): at
+:data:`RELIABLE_POINTS` area-weighted points over a car-sized shape it is right (per-point accuracy >= 0.96
+on every shape, hull-only shapes <= 0.015); at half that density the worst shape reads 0.94 (hull-only still
+<= 0.016), at a quarter 0.86 (hull-only up to 0.027), and at 8192 points or fewer it is not right (worst
+0.83-0.78, hull-only 0.04-0.15). So a sparse cloud should be split through a denser cloud of the surface: ``interior_mask(points, dense=...)`` classifies
 the dense cloud and gives each point the label of its nearest dense point (`fullformer evaluate` does this
 with the dense clouds that samples and caches hold, see :func:`.cloudsets.load_dense_cloud`).
 """
@@ -23,9 +24,9 @@ from scipy.spatial import cKDTree
 
 from ..geometry.interior import CloudSplat, InteriorParams, classify_cloud_points
 
-# Points over a car-sized shape from which the split is right (measured: docs/metrics.md); evaluate splits
-# through dense clouds subsampled to this many points.
-RELIABLE_POINTS = 32768
+# Points over a car-sized shape from which the split is right (measured: docs/metrics.md, median nearest-
+# neighbour spacing ~0.21 % of the bbox diagonal); evaluate splits through dense clouds subsampled to this.
+RELIABLE_POINTS = 65536
 
 
 def interior_mask(points, dense=None, params: InteriorParams | None = None,
@@ -34,8 +35,8 @@ def interior_mask(points, dense=None, params: InteriorParams | None = None,
 
     dense: optional denser cloud (M, 3) of the same surface in the same coordinates; it is classified
     instead and each of ``points`` takes the label of its nearest dense point. A cloud too small to splat
-    (at most ``splat.neighbours`` points) or without extent (all points in one place) encloses nothing:
-    all False.
+    (at most ``splat.neighbours`` distinct points) or without extent (all points in one place) encloses
+    nothing: all False.
     Raises ValueError for non-finite coordinates.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -45,9 +46,10 @@ def interior_mask(points, dense=None, params: InteriorParams | None = None,
     splat = splat or CloudSplat()
     if len(pts) == 0:
         return np.zeros(0, dtype=bool)
-    if len(src) <= splat.neighbours or np.ptp(src, axis=0).max() <= 0:
+    try:
+        labels = classify_cloud_points(src, params, splat)
+    except ValueError:  # coordinates are finite (checked): too few distinct points or no extent to splat
         return np.zeros(len(pts), dtype=bool)
-    labels = classify_cloud_points(src, params, splat)
     if dense is None:
         return labels
     _, nearest = cKDTree(src).query(pts, k=1)

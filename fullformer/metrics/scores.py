@@ -111,6 +111,39 @@ def interior_masks(cloud_set: dict, dense_points: int, seed: int, progress: bool
     return masks, counts, failures
 
 
+def cached_interior_masks(cloud_set: dict, dense_points: int, seed: int, progress: bool, desc: str,
+                          cache_dir: Path | None):
+    """:func:`interior_masks` of a set, kept in ``cache_dir`` between evaluations (the reference set is split
+    the same way every time; the split is most of an evaluation's cost). The key covers the clouds, each
+    file's path, size and modification time, the split's settings, ``dense_points`` and ``seed``; a split
+    with failures is not kept. Same return value as :func:`interior_masks`."""
+    if cache_dir is None:
+        return interior_masks(cloud_set, dense_points, seed, progress, desc)
+    stamps = []
+    for f in cloud_set["files"]:
+        st = Path(f).stat() if f is not None and Path(f).exists() else None
+        stamps.append((str(f), st.st_size if st else None, st.st_mtime_ns if st else None))
+    key = set_hash(cloud_set["clouds"], "interior", dense_points, seed, repr(interior_settings()), tuple(stamps))
+    path = Path(cache_dir) / f"interior-{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as data:
+                masks, counts = data["masks"], data["counts"]
+            if masks.shape == cloud_set["clouds"].shape[:2]:
+                logger.info("interior split of %s loaded from %s", cloud_set["source"], path)
+                return list(masks), counts, []
+        except (OSError, ValueError, KeyError) as exc:
+            logger.warning("ignoring unreadable interior cache %s (%s)", path, exc)
+    masks, counts, failures = interior_masks(cloud_set, dense_points, seed, progress, desc)
+    if not failures:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, masks=np.stack(masks), counts=counts)
+        tmp.replace(path)
+    return masks, counts, failures
+
+
 def interior_parts(clouds: np.ndarray, masks: list, n_interior: int, seed: int, tag: int):
     """-> (fractions (B,), indices of clouds with enough interior points, their interiors resampled to
     ``n_interior`` points (K, n_interior, 3))."""

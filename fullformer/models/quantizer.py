@@ -83,7 +83,22 @@ def _resync_after_load(module, incompatible_keys) -> None:
     module._sync_mirrors()
 
 
-class VectorQuantizer(nn.Module):
+class _CountsUsage:
+    """Code usage of a quantizer that counts each code's uses in its ``usage_counts`` buffer (V,) long."""
+
+    def usage(self) -> dict:
+        """Usage since the last :meth:`reset_usage` (summed over DDP ranks): fraction of codes used, codes
+        used, perplexity."""
+        counts = self.usage_counts.clone()
+        if _dist_ready():
+            torch.distributed.all_reduce(counts)
+        return usage_stats(counts)
+
+    def reset_usage(self) -> None:
+        self.usage_counts.zero_()
+
+
+class VectorQuantizer(_CountsUsage, nn.Module):
     """z_e (B, D, *grid) -> (z_q (B, D, *grid), indices (B, *grid) long, vq_loss scalar, stats dict).
 
     stats (0-d float tensors, detached, on z_e's device: no host sync): codebook_loss, commitment_loss,
@@ -301,16 +316,6 @@ class VectorQuantizer(nn.Module):
 
     # --- usage reporting ----------------------------------------------------------------------------
 
-    def usage(self) -> dict:
-        """Usage since the last :meth:`reset_usage`: fraction of codes used, codes used, perplexity."""
-        counts = self.usage_counts.clone()
-        if _dist_ready():
-            torch.distributed.all_reduce(counts)
-        return usage_stats(counts)
-
-    def reset_usage(self) -> None:
-        self.usage_counts.zero_()
-
 
 def usage_stats(counts: torch.Tensor) -> dict:
     """(V,) code counts -> {codebook_usage: fraction used, codes_used, perplexity (exp of the entropy)}."""
@@ -332,7 +337,7 @@ def _code_stats(indices: torch.Tensor, codebook_size: int):
     return counts, perplexity, (counts > 0).float().mean()
 
 
-class FiniteScalarQuantizer(nn.Module):
+class FiniteScalarQuantizer(_CountsUsage, nn.Module):
     """FSQ (Mentzer et al., "Finite Scalar Quantization: VQ-VAE Made Simple"): z_e (B, D, *grid) ->
     (z_q (B, D, *grid), indices (B, *grid) long, vq_loss 0, stats) -- the same interface as
     :class:`VectorQuantizer`.
@@ -411,15 +416,6 @@ class FiniteScalarQuantizer(nn.Module):
         stats = {"codebook_loss": zero, "commitment_loss": zero, "perplexity": perplexity.detach(),
                  "batch_usage": batch_usage, "restarted": zero}
         return z_q, indices.reshape(shape[0], *shape[2:]), zero, stats
-
-    def usage(self) -> dict:
-        counts = self.usage_counts.clone()
-        if _dist_ready():
-            torch.distributed.all_reduce(counts)
-        return usage_stats(counts)
-
-    def reset_usage(self) -> None:
-        self.usage_counts.zero_()
 
 
 class NoQuantizer(nn.Module):
