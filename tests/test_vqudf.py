@@ -486,3 +486,31 @@ def test_point_features_can_stand_in_for_the_first_conv():
         z_e = model.encode(vox, pts)
         moved = model.encode(vox, pts + 0.3 / 31 * (torch.rand_like(pts) - 0.5))  # points moved < 0.15 voxel
     assert z_e.shape == (2, 32, 8, 8, 8) and float((z_e - moved).abs().max()) > 1e-4
+
+
+@pytest.mark.parametrize("upsample", [(), (16,)])
+def test_decoder_input_layout_is_per_offset_every_volume_then_the_coordinates(upsample):
+    """The decoder writes its MLP input in place; it must equal the plain layout (per neighbour offset the
+    grid's channels, then the upsampled volume's, then the point's coordinates) in value and in every
+    gradient, in training mode (the checkpoints of trained models depend on that order)."""
+    from fullformer.models.decoder import ImplicitUDFDecoder, sample_grid
+
+    torch.manual_seed(0)
+    dec = ImplicitUDFDecoder(32, hidden=(64, 64), upsample_channels=upsample).train()
+    grid = torch.randn(2, 32, 8, 8, 8, requires_grad=True)
+    pts = torch.rand(2, 300, 3) - 0.5
+
+    def plain(grid, points):
+        p = points[:, :, None, :] + dec.offsets
+        feats = torch.cat([sample_grid(v, p) for v in dec.volumes(grid)], dim=-1).reshape(2, 300, -1)
+        raw = dec.out(dec.mlp(torch.cat([feats, points], dim=-1))).squeeze(-1)
+        return raw + (torch.relu(raw) - raw).detach()
+
+    results = []
+    for fn in (plain, dec):
+        dec.zero_grad()
+        grid.grad = None
+        y = fn(grid, pts)
+        (y ** 2).sum().backward()
+        results.append([y.detach().clone(), grid.grad.clone(), *[p.grad.clone() for p in dec.parameters()]])
+    assert all(torch.equal(a, b) for a, b in zip(*results))

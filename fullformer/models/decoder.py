@@ -128,9 +128,18 @@ class ImplicitUDFDecoder(nn.Module):
         with torch.autocast(device_type=points.device.type, enabled=False):
             points = points.float()
             p = points[:, :, None, :] + self.offsets.float()    # (B, M, 7, 3)
-            feats = torch.cat([sample_grid(v, p) for v in volumes], dim=-1).reshape(b, m, -1)  # (B, M, 7 C)
+            # the MLP input (B, M, 7 C [+ 7 C'] [+ 3]) written in place: one copy of the sampled features
+            # instead of three (permute, cat of the volumes, cat of the coordinates; 20% of a forward pass)
+            sampled = [sample_grid(v, p) for v in volumes]          # (B, M, 7, C) each
+            n_off, width = p.shape[2], sum(s.shape[3] for s in sampled)  # per offset: every volume's channels
+            feats = points.new_empty(b, m, n_off * width + (3 if self.use_point_coords else 0))
+            per_offset = feats[:, :, :n_off * width].view(b, m, n_off, width)
+            start = 0
+            for s in sampled:
+                per_offset[..., start:start + s.shape[3]].copy_(s)
+                start += s.shape[3]
             if self.use_point_coords:
-                feats = torch.cat([feats, points], dim=-1)
+                feats[:, :, n_off * width:] = points
             raw = self.out(self.mlp(feats)).squeeze(-1)
         udf = F.relu(raw)
         if self.relu_passthrough_grad and self.training:
