@@ -12,7 +12,8 @@ What it does (every stage resumes like the demo: re-run the same command after a
 2. transformer training in ``--curve-points`` segments; after each, ``n_test`` samples are drawn and scored
    (the learning curve: 1-NNA-CD and COV-CD against the test split);
 3. samples for 3 seeds (``n_test`` each), scored against the test split: MMD-CD, COV-CD, 1-NNA-CD, JSD
-   (+ exact EMD on the first seed's samples, all 64 x 64 shapes at 512 points), mean and std over seeds; interior fraction of samples vs the data's;
+   (+ exact EMD on the first seed's samples, all 64 x 64 shapes at 512 points), mean and std over seeds;
+   interior fraction of samples vs the data's;
 4. VQUDF reconstruction of the test split: Chamfer, F-score at 1% of the bbox diagonal, recall of interior parts;
 5. reference lines, scored the same way against the same test split:
    - ``data``: training shapes as if generated (what a perfect generator reaches),

@@ -6,7 +6,7 @@ steps on the same cache, then scored on the same test cars.
     python benchmarks/vqudf_levers.py ... --speed --threads 2             # steps/s of each variant, short runs
     python benchmarks/vqudf_levers.py ... --table                          # print the table of what is done
     python benchmarks/vqudf_levers.py --list                               # the variants and their overrides
-    python benchmarks/vqudf_levers.py --quick --out /tmp/levers            # 8 synthetic cars, 2 variants, ~2 min
+    python benchmarks/vqudf_levers.py --quick --out /tmp/levers            # 8 synthetic cars, 2 variants, ~1 min
 
 Stages per variant (each re-run skips what is done; an interrupted training resumes from its checkpoint):
 
@@ -23,8 +23,10 @@ Stages per variant (each re-run skips what is done; an interrupted training resu
 3. ``--speed``: steps/s of each variant in a short run (``--speed-steps`` after a warm-up) on ``--threads``
    threads, with the load average before and after (the machine may be shared: say so with the numbers).
 
-Also a reference row ``mesh-sample``: an independent uniform sample of each test mesh at ``--points``, scored
-the same way (the ceiling of F@1% and interior recall at that cloud size).
+Two reference rows on the same test cars at ``--points``, scored the same way: ``mesh-sample``, an independent
+uniform sample of each test mesh (the uniform-subset line: the ceiling of F@1% and interior recall at that
+cloud size), and ``extraction``, the default extraction on each mesh's exact UDF (what the extraction alone
+loses, with a perfect decoder). The data line of reconstruction is the ground truth itself.
 """
 from __future__ import annotations
 
@@ -51,6 +53,7 @@ from fullformer.extract import ExtractionGuard, dense_point_cloud, vqudf_udf_fn
 from fullformer.farfield import evaluate_far_field
 from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
 from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
+from fullformer.geometry.udf import mesh_udf_fn
 from fullformer.meshio import load_mesh
 from fullformer.metrics.chamfer import chamfer_distance
 from fullformer.runs import load_run
@@ -136,12 +139,30 @@ def interior_truth(entry, shapenet_dir: Path, truth_dir: Path) -> np.ndarray:
     return mask
 
 
-def mesh_sample(entry, shapenet_dir: Path, n: int, seed: int) -> np.ndarray:
-    """An independent area-uniform sample of the entry's mesh in its frame (the reference row)."""
+def framed_mesh(entry, shapenet_dir: Path) -> trimesh.Trimesh:
+    """The entry's source mesh (``model_normalized.obj``) in the entry's frame, faces in the OBJ's order."""
     obj = shapenet_dir / entry.synset / entry.model_id / "models" / "model_normalized.obj"
     mesh = load_mesh(obj, merge_vertices=False)
-    framed = trimesh.Trimesh(entry.transform.to_frame(np.asarray(mesh.vertices)), mesh.faces, process=False)
-    return trimesh.sample.sample_surface(framed, n, seed=seed)[0].astype(np.float32)
+    return trimesh.Trimesh(entry.transform.to_frame(np.asarray(mesh.vertices)), mesh.faces, process=False)
+
+
+def mesh_sample(entry, shapenet_dir: Path, n: int, seed: int) -> np.ndarray:
+    """The uniform-subset line: an independent area-uniform sample of the entry's mesh in its frame."""
+    return trimesh.sample.sample_surface(framed_mesh(entry, shapenet_dir), n, seed=seed)[0].astype(np.float32)
+
+
+def exact_extraction(entry, shapenet_dir: Path, n: int, seed: int) -> np.ndarray:
+    """The extraction line: the toolkit's default extraction run on the exact UDF of the entry's mesh (what
+    the extraction alone costs, with a perfect decoder)."""
+    mesh = framed_mesh(entry, shapenet_dir)
+    udf = mesh_udf_fn(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64))
+    return dense_point_cloud(udf, n_points=n, seed=seed)
+
+
+REFERENCE_LINES = {  # name -> (label in the table, cloud of one test entry)
+    "mesh-sample": ("uniform points", mesh_sample),
+    "extraction": ("points, exact-UDF extraction", exact_extraction),
+}
 
 
 def cloud_scores(pred: np.ndarray, gt: np.ndarray, interior: np.ndarray, seed: int) -> dict:
@@ -248,19 +269,24 @@ def stage_score(name: str, args) -> list[dict]:
     return list(done.values())
 
 
-def stage_mesh_sample(args) -> list[dict]:
-    path = args.out / f"mesh-sample-{args.points}.jsonl"
-    done = {r["id"]: r for r in read_jsonl(path)} if path.is_file() else {}
-    for i, model_id in enumerate(test_ids(args.cache, args.n_test)):
-        if model_id in done:
-            continue
-        entry = load_entry(entry_path(args.cache, model_id))
-        cloud = mesh_sample(entry, args.shapenet_dir, args.points, seed=1000 + i)
-        row = {"id": model_id, **cloud_scores(cloud, np.asarray(entry.surface_points),
-                                              interior_truth(entry, args.shapenet_dir, args.out / "truth"), i)}
-        append_jsonl(path, row)
-        done[model_id] = row
-    return list(done.values())
+def stage_reference_lines(args) -> dict[str, list[dict]]:
+    """Each reference line (:data:`REFERENCE_LINES`) on the test cars at ``--points``, scored like the
+    variants -> line -> rows; one JSON line per car in ``OUT/<line>-<points>.jsonl`` (resumable)."""
+    out = {}
+    for line, (_, make) in REFERENCE_LINES.items():
+        path = args.out / f"{line}-{args.points}.jsonl"
+        done = {r["id"]: r for r in read_jsonl(path)} if path.is_file() else {}
+        for i, model_id in enumerate(test_ids(args.cache, args.n_test)):
+            if model_id in done:
+                continue
+            entry = load_entry(entry_path(args.cache, model_id))
+            cloud = make(entry, args.shapenet_dir, args.points, 1000 + i)
+            row = {"id": model_id, **cloud_scores(cloud, np.asarray(entry.surface_points),
+                                                  interior_truth(entry, args.shapenet_dir, args.out / "truth"), i)}
+            append_jsonl(path, row)
+            done[model_id] = row
+        out[line] = list(done.values())
+    return out
 
 
 def stage_speed(name: str, args, extra: list[str]) -> dict:
@@ -330,13 +356,14 @@ def table(args, names) -> str:
                      f"| {name} | {s['steps']} | {s['train_min']} | {1e3 * s['chamfer']:.3f} | {s['f_score']:.3f} | "
                      f"{s['interior_recall']:.3f} | {100 * s['far_false_rate']:.3f}% | "
                      f"{100 * s['far_false_rate_max']:.3f}% | {s['codes_used']:.0f} | - |")
-    ref = args.out / f"mesh-sample-{args.points}.jsonl"
-    if ref.is_file():
-        rows = read_jsonl(ref)
-        lines.append(f"| mesh-sample ({args.points} uniform points) | - | - | "
-                     f"{1e3 * np.nanmean([r['chamfer'] for r in rows]):.3f} | "
-                     f"{np.nanmean([r['f_score'] for r in rows]):.3f} | "
-                     f"{np.nanmean([r['interior_recall'] for r in rows]):.3f} | - | - | - | - |")
+    for line, (label, _) in REFERENCE_LINES.items():
+        ref = args.out / f"{line}-{args.points}.jsonl"
+        if ref.is_file():
+            rows = read_jsonl(ref)
+            lines.append(f"| {line} ({args.points} {label}) | - | - | "
+                         f"{1e3 * np.nanmean([r['chamfer'] for r in rows]):.3f} | "
+                         f"{np.nanmean([r['f_score'] for r in rows]):.3f} | "
+                         f"{np.nanmean([r['interior_recall'] for r in rows]):.3f} | - | - | - | - |")
     write_json_atomic(args.out / f"results-{args.steps}.json", {"steps": args.steps, "variants": results,
                                                                "speed": [v for v in speed.values()]})
     text = "\n".join(lines) + "\n"
@@ -405,7 +432,7 @@ def main(argv=None) -> int:
                 print(f"[{name}] score {args.n_test} test cars at {args.points} points", flush=True)
                 stage_score(name, args)
         if not args.speed and not args.no_score:
-            stage_mesh_sample(args)
+            stage_reference_lines(args)
     print(table(args, list(VARIANTS) if args.table else names))
     return 0
 

@@ -449,8 +449,10 @@ def check_cluster(out: str, work: Path) -> None:
 
 
 def check_vqudf_levers(out: str, work: Path) -> None:
-    """Both quick variants trained and scored on the 2 test cars, the continuous one without codes, and the
-    mesh-sample ceiling row; a second run finds everything done (resume) and prints the same table."""
+    """Both quick variants trained and scored on the 2 test cars, the continuous one without codes, the
+    uniform-subset and exact-UDF extraction rows (a perfect decoder through the extraction is close to the
+    uniform ceiling, and far above 60-step models); a second run finds everything done and prints the same
+    table."""
     rows = {r[0].strip(): [c.strip() for c in r[1:]] for r in
             (ln.strip("|").split("|") for ln in out.splitlines() if ln.startswith("| ") and "---" not in ln)}
     assert {"base", "continuous"} <= set(rows) and any(k.startswith("mesh-sample") for k in rows), rows
@@ -459,6 +461,10 @@ def check_vqudf_levers(out: str, work: Path) -> None:
         assert int(steps) == 60 and 0 < num(chamfer) < 100 and 0 <= num(f_score) <= 1 and 0 <= num(recall) <= 1
         assert far.endswith("%"), rows[name]
     assert int(rows["base"][7]) > 0 and int(rows["continuous"][7]) == 0     # codes used: none without a quantizer
+    uniform = next(v for k, v in rows.items() if k.startswith("mesh-sample"))
+    extraction = next(v for k, v in rows.items() if k.startswith("extraction"))
+    assert abs(num(extraction[3]) - num(uniform[3])) < 0.1, (extraction, uniform)
+    assert num(extraction[3]) > max(num(rows[n][3]) for n in ("base", "continuous"))
     again = subprocess.run([sys.executable, "benchmarks/vqudf_levers.py", "--quick", "--out", str(work / "levers")],
                            cwd=REPO, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]

@@ -153,4 +153,5 @@ def test_reconstruct_cli_writes_the_mesh_next_to_the_cloud(synth_root, synth_lab
         np.testing.assert_allclose(mesh.bounds, src.bounds, atol=0.06)
 
 
-MESH_CLI_STEPS = 250  # one car: at 120 steps the field may still sit above 0.009 everywhere (no surface to extract); at 250 it has one
+# one car: at 120 steps the field may still sit above 0.009 everywhere (no surface to extract); at 250 it has one
+MESH_CLI_STEPS = 250

@@ -74,10 +74,10 @@ def evaluate(generated, reference, out_dir, frame: str | None = EvaluateConfig.f
     frame: "none" | "bbox_unit" | "bbox_pm1" (applied to both sets). seeds: None, K, or a list of seeds for
     K generated subsets of the reference size. split: cache split of the reference (and of the generated set
     when it is a cache too). cache_dir: where reference-reference blocks and the reference set's interior
-    split are cached (default ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact on CPU, the APPROXIMATE
-    Sinkhorn on CUDA), "exact" or "sinkhorn"; emd_workers: processes of the exact EMD. interior_points: the
-    interior split runs on the dense cloud each file holds (sample ``points``, cache ``surface_points``),
-    subsampled to this many points (see :mod:`.interior`). backend: Chamfer backend ("auto": faiss on CPU,
+    split are cached (default ``out_dir/../.metric_cache``; False disables). emd_method: "auto" (exact on
+    CPU, the APPROXIMATE Sinkhorn on CUDA), "exact" or "sinkhorn"; emd_workers: processes of the exact
+    EMD. interior_points: the interior split runs on the dense cloud each file holds (sample ``points``,
+    cache ``surface_points``), subsampled to this many points (see :mod:`.interior`). backend: Chamfer backend ("auto": faiss on CPU,
     torch on CUDA; see :mod:`.chamfer`). Returns the dict written to ``out_dir/metrics.json``.
 
     Either set may be one array file (N, P, 3) as other methods write their samples (``generated_key`` /

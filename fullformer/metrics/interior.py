@@ -11,8 +11,9 @@ synthetic cars and pymeshlab's hull-only meshes (``benchmarks/interior.py --clou
 :data:`RELIABLE_POINTS` area-weighted points over a car-sized shape it is right (per-point accuracy >= 0.96
 on every shape, hull-only shapes <= 0.015); at half that density the worst shape reads 0.94 (hull-only still
 <= 0.016), at a quarter 0.86 (hull-only up to 0.027), and at 8192 points or fewer it is not right (worst
-0.83-0.78, hull-only 0.04-0.15). So a sparse cloud should be split through a denser cloud of the surface: ``interior_mask(points, dense=...)`` classifies
-the dense cloud and gives each point the label of its nearest dense point (`fullformer evaluate` does this
+0.83-0.78, hull-only 0.04-0.15). So a sparse cloud should be split through a denser cloud of the surface:
+``interior_mask(points, dense=...)`` classifies the dense cloud and gives each point the label of its nearest
+dense point (`fullformer evaluate` does this
 with the dense clouds that samples and caches hold, see :func:`.cloudsets.load_dense_cloud`).
 """
 from __future__ import annotations

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..fileio import atomic_path
 from ..geometry.sampling import resample_cloud
 from .chamfer import CD_VARIANT, pairwise_chamfer, self_pairwise_chamfer
 from .cloudsets import load_dense_cloud
@@ -136,11 +137,8 @@ def cached_interior_masks(cloud_set: dict, dense_points: int, seed: int, progres
             logger.warning("ignoring unreadable interior cache %s (%s)", path, exc)
     masks, counts, failures = interior_masks(cloud_set, dense_points, seed, progress, desc)
     if not failures:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as fh:
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, masks=np.stack(masks), counts=counts)
-        tmp.replace(path)
     return masks, counts, failures
 
 
