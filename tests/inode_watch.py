@@ -18,9 +18,10 @@ class InodeWatch(threading.Thread):
         while not self.stop.is_set():
             for p in list(self.folder.glob(self.pattern)) if self.folder.exists() else []:
                 try:
-                    self.inodes.setdefault(p.name, set()).add(p.stat().st_ino)
-                except FileNotFoundError:
-                    pass
+                    inode = p.stat().st_ino
+                except FileNotFoundError:  # gone since the listing (a temp file renamed): not seen
+                    continue
+                self.inodes.setdefault(p.name, set()).add(inode)
             time.sleep(0.005)
 
     def finish(self) -> dict[str, set[int]]:
