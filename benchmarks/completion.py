@@ -11,9 +11,11 @@ tokens -> the completion transformer and, as a reference, the unconditional GPT 
 ``--gpt-minutes`` each) on the same tokens. Split: 70 / 10 / 20 (train / val / test) by car index.
 
 On the test cars (hulls whose interiors are known), with ``--completions`` completions per hull; every cloud
-is a 2048-point farthest-point subset and is split into exterior / interior points by the same visibility
-rule (:mod:`fullformer.metrics.interior`) -- generated and true clouds alike, so the lines compare like with
-like. Chamfer: squared, sum of means, frame units^2, shown x 10^3.
+is a 2048-point farthest-point subset split into exterior / interior points. A decoded cloud is split by THE
+interior definition applied to its dense cloud (``--points``, :func:`fullformer.metrics.interior.interior_mask`
+with ``dense=``; right from ~32k points over a car, docs/metrics.md); a true car's points take the exact
+per-face truth of the synthetic model (``model_normalized.truth.json``), or THE definition on its mesh where
+there is no truth file. Chamfer: squared, sum of means, frame units^2, shown x 10^3.
 
 * **hull kept**: CD(exterior part of a completion, the input hull's surface samples) next to CD(VQUDF's own
   reconstruction of the hull, the hull) -- goal: within 1.5x -- and CD(exterior of an unconditional sample,
@@ -54,7 +56,14 @@ import torch
 
 from fullformer.checkpoint import load_checkpoint
 from fullformer.complete import hull_box_test, hull_input
-from fullformer.data.cache import entry_path, entry_status, list_entries, load_entry, save_entry, write_splits
+from fullformer.data.cache import (
+    entry_path,
+    entry_status,
+    list_entries,
+    load_entry,
+    save_entry,
+    write_splits,
+)
 from fullformer.data.hulls import add_hull_inputs, hull_tokens_dir, interior_faces_fn
 from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
 from fullformer.data.tokens import load_tokens
@@ -64,13 +73,24 @@ from fullformer.encode import encode_cache
 from fullformer.fileio import write_json_atomic
 from fullformer.generate import generate
 from fullformer.geometry.interior import InteriorParams, interior_face_mask
-from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, SurfaceSampler, fps_subset, resample_cloud
+from fullformer.geometry.sampling import (
+    EVAL_CLOUD_POINTS,
+    SurfaceSampler,
+    fps_subset,
+    resample_cloud,
+)
+from fullformer.geometry.udf import MeshDistance
 from fullformer.meshio import file_sha256, load_mesh
-from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
+from fullformer.metrics.chamfer import (
+    chamfer_distance,
+    pairwise_chamfer,
+    self_pairwise_chamfer,
+)
 from fullformer.metrics.generation import coverage, mmd
 from fullformer.metrics.interior import interior_mask
 from fullformer.runs import load_run
 from fullformer.synth import car_schedule, make_car, model_id
+from fullformer.synth.truth import SynthTruth
 from fullformer.synth.writer import write_model
 from fullformer.train.completion_task import train_completion
 from fullformer.train.transformer_task import train_transformer
@@ -128,9 +148,10 @@ def link_cache(src: Path, dst: Path) -> list[str]:
 
 
 def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None, inside=None):
-    """(K^3,) codes -> 2048-point FPS subset of the decoded dense cloud (:mod:`fullformer.decode`, as `sample`
-    and `complete` decode; ``inside``: the hull-box test of :func:`fullformer.complete.hull_box_test`, as
-    `fullformer complete` applies it; None: the frame)."""
+    """(K^3,) codes -> (2048-point FPS subset (2048, 3) of the decoded dense cloud, its interior mask (2048,)
+    bool by THE interior definition on the dense cloud). Decoded as `sample` and `complete` decode
+    (:mod:`fullformer.decode`); ``inside``: the hull-box test of :func:`fullformer.complete.hull_box_test`, as
+    `fullformer complete` applies it; None: the frame."""
 
     extract = dict(extract or {})
     attempts = extract.pop("attempts", 4)
@@ -140,11 +161,16 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
         EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)
-    return fps_subset(points, EVAL_CLOUD_POINTS).astype(np.float32)
+    fps = fps_subset(points, EVAL_CLOUD_POINTS).astype(np.float32)
+    return fps, interior_mask(fps, dense=points)
+
+
+TRUTH_LABELS: dict = {}  # how the true cars' points were labelled: "per-face truth" / "mesh rule" -> count
 
 
 def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
-    """-> (true car 2048 FPS (frame), hull surface samples 2048 (frame)) of one test car."""
+    """-> ((true car 2048 FPS (frame), its interior mask: exact per-face truth, else THE definition on the
+    mesh), hull surface samples 2048 (frame)) of one test car."""
 
     entry = load_entry(entry_path(cache, mid))
     mesh = load_mesh(entry.meta["source_path"])
@@ -152,7 +178,13 @@ def _true_clouds(cache: Path, mid: str, seed: int, interior_params):
     f = np.asarray(mesh.faces)
     interior = interior_face_mask(v, f, interior_params)
     hull = SurfaceSampler(v, f[~interior]).sample(2048, np.random.default_rng([seed, 3])).astype(np.float32)
-    return np.asarray(entry.surface_fps, np.float32), hull
+    car = np.asarray(entry.surface_fps, np.float32)
+    try:
+        mask, how = SynthTruth(entry.meta["source_path"], entry.transform).nearest_face_interior(car), "per-face truth"
+    except (OSError, ValueError):  # not a synthetic model: THE definition on its faces, nearest face per point
+        mask, how = interior[MeshDistance(v, f, n_threads=1).closest_triangle(car.astype(np.float64))], "mesh rule"
+    TRUTH_LABELS[how] = TRUTH_LABELS.get(how, 0) + 1
+    return (car, mask), hull
 
 
 def _fixed(points, n, seed):
@@ -162,7 +194,7 @@ def _fixed(points, n, seed):
 
 def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, interior_params, n_interior: int = 512,
              extract: dict | None = None, max_hulls: int = 0, vqudf_run: Path | None = None,
-             only_decoder_limit: bool = False) -> dict:
+             only_decoder_limit: bool = False, gpt_run: Path | None = None) -> dict:
     """Decode, split and score everything on the test hulls (see :func:`score`); ``only_decoder_limit``: only
     the true cars' own tokens decoded -> :func:`decoder_limit_scores` (no transformer is loaded)."""
 
@@ -170,7 +202,7 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
     vqudf = load_run(vqudf_run or work / "vqudf", "vqudf", dev).model
     if not only_decoder_limit:
         comp = load_run(work / "completion", "completion", dev).model
-        gpt = load_run(work / "gpt", "gpt", dev).model
+        gpt = load_run(gpt_run or work / "gpt", "gpt", dev).model
     full = load_tokens(work / "tokens", splits=("test",))["test"]
     hull = load_tokens(hull_tokens_dir(work / "tokens"), splits=("test",))["test"]
     ids = [m for m in hull.ids if m in full.ids][:max_hulls or None]
@@ -196,8 +228,11 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
                       for j in range(n_completions)])
         _log(f"  hull {t + 1}/{T} done")
     if only_decoder_limit:
-        np.savez_compressed(work / "decoder_limit_clouds.npz", ids=np.array(ids), truth=np.stack(truth),
-                            decoded=np.stack(full_recon))  # 2048-point clouds, to re-score without decoding
+        # 2048-point clouds and their interior masks, to re-score without decoding
+        np.savez_compressed(work / "decoder_limit_clouds.npz", ids=np.array(ids),
+                            truth=np.stack([c for c, _ in truth]), truth_interior=np.stack([m for _, m in truth]),
+                            decoded=np.stack([c for c, _ in full_recon]),
+                            decoded_interior=np.stack([m for _, m in full_recon]))
         return {"n_test_hulls": T, **decoder_limit_scores(truth, full_recon, n_interior)}
     ucodes = generate(gpt, T, seed=seed + 999)
     unc = [_cloud(vqudf, ucodes[j], n_points, seed, 20_000 + j, dev, extract) for j in range(T)]
@@ -205,10 +240,18 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
 
 
 def _split_parts(cloud):
-    """-> (exterior points, interior points, interior fraction) of one cloud by the visibility rule."""
+    """(points (P, 3), interior mask (P,) bool) -> (exterior points, interior points, interior fraction).
+    The masks come from where each cloud was made (:func:`_cloud`, :func:`_true_clouds`): a 2048-point
+    subset is too sparse to be split on its own (docs/metrics.md)."""
 
-    m = interior_mask(cloud)
-    return cloud[~m] if (~m).any() else cloud, cloud[m], float(m.mean())
+    points, m = cloud
+    m = np.asarray(m, bool)
+    return points[~m] if (~m).any() else points, points[m], float(m.mean())
+
+
+def _points(cloud):
+    """The points of a (points, mask) pair or of a bare array."""
+    return cloud[0] if isinstance(cloud, tuple) else cloud
 
 
 def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
@@ -233,8 +276,9 @@ def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
 
 
 def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=None) -> dict:
-    """The metrics from clouds: truth / hulls / recon / unc: T clouds (P, 3) each; comps: T lists of clouds;
-    full_recon (optional): T clouds decoded from the true cars' own tokens (the decoder's limit line)."""
+    """The metrics from clouds: truth / unc: T (points (P, 3), interior mask (P,)) pairs; hulls / recon: T
+    clouds (P, 3) (recon may be pairs); comps: T lists of pairs; full_recon (optional): T pairs decoded from
+    the true cars' own tokens (the decoder's limit line)."""
 
     T, n_completions = len(truth), len(comps[0])
     split = _split_parts
@@ -244,7 +288,7 @@ def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=Non
     r = {"n_test_hulls": T, "n_completions": n_completions}
     # hull kept
     r["hull_cd_completion"] = float(np.mean([chamfer_distance(s[0], hulls[t]) for t in range(T) for s in co_split[t]]))
-    r["hull_cd_vqudf_recon"] = float(np.mean([chamfer_distance(recon[t], hulls[t]) for t in range(T)]))
+    r["hull_cd_vqudf_recon"] = float(np.mean([chamfer_distance(_points(recon[t]), hulls[t]) for t in range(T)]))
     r["hull_cd_unconditional"] = float(np.mean([chamfer_distance(un_split[t][0], hulls[t]) for t in range(T)]))
     r["hull_cd_true_car_exterior"] = float(np.mean([chamfer_distance(tr_split[t][0], hulls[t]) for t in range(T)]))
     r["hull_ratio_vs_vqudf"] = r["hull_cd_completion"] / r["hull_cd_vqudf_recon"]
@@ -272,8 +316,9 @@ def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=Non
         r.update(decoder_limit_scores(truth, full_recon, n_interior))
     # diversity
     if n_completions > 1:
-        r["diversity_cd_whole"] = float(np.mean([self_pairwise_chamfer(np.stack(cs))[np.triu_indices(len(cs), 1)].mean()
-                                                 for cs in comps]))
+        r["diversity_cd_whole"] = float(np.mean([
+            self_pairwise_chamfer(np.stack([_points(c) for c in cs]))[np.triu_indices(len(cs), 1)].mean()
+            for cs in comps]))
         r["diversity_cd_interior"] = float(np.mean([
             self_pairwise_chamfer(np.stack([_fixed(s[1], n_interior, j) for j, s in enumerate(ss)]))[
                 np.triu_indices(len(ss), 1)].mean() for ss in co_split]))
@@ -323,7 +368,8 @@ def main(argv=None) -> int:
     ap.add_argument("--vqudf-minutes", type=float, default=10.0)
     ap.add_argument("--gpt-minutes", type=float, default=5.0, help="each: completion and unconditional GPT")
     ap.add_argument("--completions", type=int, default=4, help="per test hull")
-    ap.add_argument("--points", type=int, default=10_000, help="dense cloud size before the 2048 FPS subset")
+    ap.add_argument("--points", type=int, default=32_768,
+                    help="dense cloud size: split by THE interior definition, then cut to the 2048 FPS subset")
     ap.add_argument("--work", type=Path, default=None, help="work folder (default: a temp dir); stages resume")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--seed", type=int, default=0)
@@ -336,9 +382,13 @@ def main(argv=None) -> int:
     ap.add_argument("--vqudf", type=Path, default=None, metavar="RUN",
                     help="a trained VQUDF run (or .pt) to use frozen instead of synthetic cars + a new VQUDF; needs --cache")
     ap.add_argument("--cache", type=Path, default=None, help="with --vqudf: the cache that VQUDF was trained on")
+    ap.add_argument("--gpt", type=Path, default=None, metavar="RUN",
+                    help="with --vqudf: an unconditional transformer trained on that VQUDF's tokens (not retrained)")
     ap.add_argument("--only-decoder-limit", action="store_true",
                     help="add only the decoder-limit line (true cars' tokens decoded) to WORK/results.json")
     a = ap.parse_args(argv)
+    if a.gpt is not None and a.vqudf is None:
+        ap.error("--gpt needs --vqudf (the transformer was trained on that VQUDF's tokens)")
     if (a.vqudf is None) != (a.cache is None):
         ap.error("--vqudf and --cache go together (the VQUDF run and the cache it was trained on)")
     if a.only_decoder_limit and not (a.work and (a.work / "results.json").is_file()):
@@ -404,7 +454,8 @@ def main(argv=None) -> int:
                                                 progress=False))
     stage("train completion", (work / "completion" / "checkpoints" / "last.pt").is_file(),
           lambda: train_completion("cpu-small", work / "tokens", work / "completion", vqudf_run=vq_run, **cp))
-    stage("train gpt", (work / "gpt" / "checkpoints" / "last.pt").is_file(),
+    gpt_run = a.gpt if a.gpt is not None else work / "gpt"
+    stage("train gpt", a.gpt is not None or (work / "gpt" / "checkpoints" / "last.pt").is_file(),
           lambda: train_transformer("cpu-small", work / "tokens", work / "gpt", **gp))
     if a.only_decoder_limit:  # add the decoder-limit line to an evaluation made before it existed
         res = json.loads((work / "results.json").read_text())
@@ -417,12 +468,13 @@ def main(argv=None) -> int:
         return 0
     res = {}
     stage("evaluate", False, lambda: res.update(evaluate(work, n_comp, n_points, a.seed, dev, iparams, extract=extract,
-                                                             max_hulls=a.test_hulls, vqudf_run=vq_run)))
+                                                             max_hulls=a.test_hulls, vqudf_run=vq_run,
+                                                             gpt_run=gpt_run)))
     res.update(empty_clouds=len(EMPTY_CLOUDS), cars=n_cars, quick=a.quick, seconds=timings, total_seconds=round(time.time() - t0, 1),
-               work=str(work), device=str(dev))
+               work=str(work), device=str(dev), truth_labels=dict(TRUTH_LABELS), points=n_points)
 
     res["vqudf_run"], res["vqudf_step"] = str(vq_run), int(load_checkpoint(vq_run, kind="vqudf")["step"])
-    for run, folder in (("vqudf", Path(vq_run)), ("completion", work / "completion"), ("gpt", work / "gpt")):
+    for run, folder in (("vqudf", Path(vq_run)), ("completion", work / "completion"), ("gpt", Path(gpt_run))):
         p = (folder if folder.is_dir() else folder.parent.parent) / "summary.json"
         if p.is_file():
             s = json.loads(p.read_text())

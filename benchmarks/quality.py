@@ -1,6 +1,6 @@
 """Generation quality you can measure without a GPU, with reference lines measured in the same run.
 
-    python benchmarks/quality.py --out runs/quality                 # ~1280 synthetic cars, ~1 h of training
+    python benchmarks/quality.py --out runs/quality                 # 1280 synthetic cars, ~1 h of training (cpu-fsq-up)
     python benchmarks/quality.py --out runs/quality --minutes 180   # scale the training budget
     python benchmarks/quality.py --out runs/quality --device cuda   # the same on a GPU
     python benchmarks/quality.py --quick                            # a tiny smoke run (minutes; numbers mean little)
@@ -32,6 +32,7 @@ import argparse
 import json
 import logging
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -58,7 +59,9 @@ from fullformer.render import render_side_by_side
 from fullformer.runs import load_run
 from fullformer.sample import sample_shapes
 from fullformer.synth.truth import SynthTruth, synth_obj_path
+from fullformer.train.runlog import late_validation_max
 from fullformer.train.transformer_task import train_transformer
+from fullformer.weights import WEIGHTS_DIR, make_release
 
 logger = logging.getLogger("quality")
 
@@ -70,6 +73,7 @@ SAMPLING_SEEDS = (0, 1, 2)
 # Exact EMD (POT's network simplex) on all 64 x 64 shapes at 512 points: 8128 pairs of ~0.02 s, 1.4 min on
 # 2 cores; at 2048 points ~0.5 s a pair, 34 min (docs/metrics.md, "EMD")
 EMD_SHAPES, EMD_POINTS = 64, 512
+QUALITY_VQUDF = "cpu-fsq-up"   # the default VQUDF preset (--vqudf-config picks another)
 
 
 def quality_config(minutes: float, cars: int, seed: int, quick: bool):
@@ -80,7 +84,9 @@ def quality_config(minutes: float, cars: int, seed: int, quick: bool):
     # right from about 32k points over a car and not below 16k (docs/metrics.md), and every sample is split
     # on its own dense cloud. The report decodes ~450 clouds (3 curve points + 2 more seeds + 64
     # reconstructions + 2 decoded lines); `even` extraction: ~0.9 s fixed + ~38 us per point on 2 idle cores.
+    # the VQUDF: cpu-small + FSQ + the decoder upsampler (the lever runs' choice, docs/vqudf_levers.md)
     cfg = replace(cfg, seed=seed, n_cars=cars, vqudf_minutes=minutes * 2 / 3, gpt_minutes=minutes / 3,
+                  vqudf_preset=QUALITY_VQUDF,
                   n_reconstructions=0, n_samples=0, sample_points=SAMPLE_POINTS, extract_max_rounds=20)
     if quick:
         cfg = replace(cfg, filter_points=3000, vqudf_max_steps=60, gpt_max_steps=60, sample_points=3000,
@@ -98,10 +104,20 @@ def _write_clouds(folder: Path, clouds: list[np.ndarray]) -> None:
             write_shape(folder, f"shape_{i:03d}", pts, record={"index": i})
 
 
-def _score(generated: Path, cache: Path, out: Path, n_points: int) -> dict:
-
-    res = evaluate(generated, cache, out, frame="none", n_points=n_points, split="test", progress=False)
+def _score(generated: Path, cache: Path, out: Path, n_points: int, interior: bool = True) -> dict:
+    """`evaluate` of one generated set against the test split. Every set of one run shares one metric cache
+    (``quality/.metric_cache``: the test split's interior split and reference-reference block are computed
+    once per run, not once per set); ``interior=False`` skips the interior metrics."""
+    res = evaluate(generated, cache, out, frame="none", n_points=n_points, split="test", progress=False,
+                   interior=interior, cache_dir=_metric_cache(out))
     return {k: float(v) for k, v in res["metrics"].items() if isinstance(v, (int, float))}
+
+
+def _metric_cache(out: Path) -> Path:
+    """``OUT/quality/.metric_cache`` for any report folder under ``OUT/quality``."""
+    out = Path(out).resolve()
+    q = next((p for p in (out, *out.parents) if p.name == "quality"), out.parent)
+    return q / ".metric_cache"
 
 
 def score_emd_subset(generated: Path, reference: Path, out: Path, split: str | None = "test",
@@ -147,6 +163,7 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
         if marker.exists():
             rows.append(json.loads(marker.read_text()))
             continue
+        t_train = time.time()
         if trained.exists():  # interrupted while sampling: this segment's minutes were spent, do not train again
             summary = json.loads(trained.read_text())
         else:
@@ -154,13 +171,20 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
                                         max_minutes=cfg.gpt_minutes / segments, overrides=cfg.gpt_overrides,
                                         max_steps=min(steps_cap, (steps_cap // segments) * k)
                                         if steps_cap < 100_000 else None)
+            summary = dict(summary, train_seconds=round(time.time() - t_train, 2))
             write_json_atomic(trained, summary)
+        t_eval = time.time()
         sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=cfg.sample_points,
                       progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
                       preview_engine="none")  # hundreds of samples: one grid picture in the report instead
-        scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval)
+        # the curve reads CD metrics only; the last segment's samples are the generation stage's seed 0, whose
+        # full scores (interior metrics too) are kept here and reused there
+        last = k == segments
+        scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval, interior=last)
         row = {"segment": k, "step": int(summary.get("steps", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
-               "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD")}
+               "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD"),
+               "train_seconds": summary.get("train_seconds"), "eval_seconds": round(time.time() - t_eval, 2),
+               **({"scores": scores} if last else {})}
         write_json_atomic(marker, row)
         rows.append(row)
     return {"curve": rows}
@@ -179,7 +203,11 @@ def stage_generation(cfg, paths, q: Path, n_points_eval: int, seed0_samples: Pat
                       progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
                       preview_engine="none")  # hundreds of samples: one grid picture in the report instead
         folders[str(s)] = str(samples)
-        per_seed[s] = _score(samples, paths.cache, folder / "report", n_points_eval)
+        reused = seed0_samples is not None and s == 0 and (seed0_samples.parent / "scores.json").is_file()
+        per_seed[s] = dict(json.loads((seed0_samples.parent / "scores.json").read_text()).get("scores") or {}) \
+            if reused else {}
+        if not per_seed[s]:  # the same samples, the same settings: the curve's scores are these scores
+            per_seed[s] = _score(samples, paths.cache, folder / "report", n_points_eval)
         if s == SAMPLING_SEEDS[0]:
             per_seed[s].update(score_emd_subset(samples, paths.cache, folder / "emd_subset"))
     keys = sorted(set.intersection(*(set(v) for v in per_seed.values())))
@@ -302,7 +330,11 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
             "", emd_line, "", *goals,
             "", "## VQUDF reconstruction of the test split", "",
             f"Chamfer (squared, frame units) {fmt(rec, 'chamfer', 1e3, 3)} x10^-3; F-score at 1% of the diagonal "
-            f"{fmt(rec, 'f_score', 1, 3)}; recall of interior parts {fmt(rec, 'interior_recall', 1, 3)}.", ""]
+            f"{fmt(rec, 'f_score', 1, 3)}; recall of interior parts {fmt(rec, 'interior_recall', 1, 3)}.", "",
+            *decoder_goals(lines.get("reconstructions", {}), lines.get("data", {}), ref_frac, rec,
+                           late_validation_max(DemoPaths(q.parent).vqudf, "far_false_rate")
+                           if (DemoPaths(q.parent).vqudf / "log.csv").is_file() else {}), ""]
+    text += ["## Time (this machine)", "", *time_rows(summaries), ""]
     if grid is not None:
         text += ["## Samples next to training shapes", "", f"![samples]({grid.name})", ""]
     if curve:
@@ -313,6 +345,75 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
     path = q / "REPORT.md"
     write_text_atomic(path, "\n".join(text) + "\n")
     return path
+
+
+EVAL_STAGES = ("generation", "reconstruction", "reference_lines")  # evaluation only (the curve is split below)
+EVAL_GOAL_MINUTES = 20.0
+
+
+def time_rows(summaries: dict) -> list[str]:
+    """The report's time table: training (VQUDF, transformer segments) apart from evaluation (the curve's
+    sampling + scoring, the generation, reconstruction and reference-line stages), and the evaluation goal."""
+    curve = summaries.get("curve", {}).get("curve", [])
+    curve_train = sum(float(r.get("train_seconds") or 0.0) for r in curve)
+    curve_eval = sum(float(r.get("eval_seconds") or 0.0) for r in curve)
+    rows = ["| part | minutes |", "|---|---|"]
+    for name in ("prep", "train_vqudf", "encode"):
+        if name in summaries:
+            rows.append(f"| {name} | {float(summaries[name].get('seconds') or 0) / 60:.1f} |")
+    timed = all(r.get("eval_seconds") is not None for r in curve)
+    if curve and timed:
+        rows += [f"| transformer training ({len(curve)} segments) | {curve_train / 60:.1f} |",
+                 f"| learning curve: sampling + scoring | {curve_eval / 60:.1f} |"]
+    evaluation = curve_eval
+    for name in EVAL_STAGES:
+        if name in summaries:
+            sec = float(summaries[name].get("seconds") or 0.0)
+            evaluation += sec
+            rows.append(f"| {name} | {sec / 60:.1f} |")
+    if not (curve and timed and all(n in summaries for n in EVAL_STAGES)):
+        return rows
+    met = "met" if evaluation / 60 <= EVAL_GOAL_MINUTES else "not met"
+    return rows + ["", f"Evaluation (curve sampling + scoring and the three evaluation stages): {evaluation / 60:.1f} "
+                       f"min; goal <= {EVAL_GOAL_MINUTES:.0f} min: **{met}**."]
+
+
+# The decoder's acceptance bar (docs/vqudf_levers.md): its line against the data line, the test split's
+# reconstruction at DENSE_POINTS, and the far field over training
+DECODER_GOALS = {"1-NNA-CD": 12.0, "interior_fraction": 0.10, "f_score": 0.85, "interior_recall": 0.75,
+                 "far_false_rate": 0.003, "val_gap": 500}
+
+
+def decoder_goals(recon_line: dict, data_line: dict, reference_fraction, rec: dict, far: dict) -> list[str]:
+    """The VQUDF's acceptance as report lines: the reconstruction line's 1-NNA-CD within 12 points of the data
+    line and its interior fraction within 10% of the test data's; the test split's F@1% >= 0.85 and interior
+    recall >= 0.75; ``far_false_rate`` <= 0.3% at every validation after the first 10% of training, with
+    validations at most 500 steps apart (``far``: :func:`fullformer.train.runlog.late_validation_max`)."""
+    g, out = DECODER_GOALS, []
+
+    def line(text, ok):
+        out.append(f"Decoder goal, {text}: **{'met' if ok else 'not met'}**.")
+
+    if recon_line.get("1-NNA-CD") is not None and data_line.get("1-NNA-CD") is not None:
+        gap = 100 * (recon_line["1-NNA-CD"] - data_line["1-NNA-CD"])
+        line(f"1-NNA-CD of the reconstruction line within {g['1-NNA-CD']:.0f} points of the data line: "
+             f"{100 * recon_line['1-NNA-CD']:.1f}% vs {100 * data_line['1-NNA-CD']:.1f}% ({gap:+.1f})",
+             abs(gap) <= g["1-NNA-CD"])
+    frac = recon_line.get("interior_fraction_generated")
+    if frac is not None and reference_fraction:
+        rel = (frac - reference_fraction) / reference_fraction
+        line(f"interior fraction of the reconstruction line within 10% of the data's: {frac:.3f} vs "
+             f"{reference_fraction:.3f} ({100 * rel:+.1f}%)", abs(rel) <= g["interior_fraction"])
+    for key, label in (("f_score", "test-split F@1%"), ("interior_recall", "test-split interior recall")):
+        if rec.get(key) is not None:
+            line(f"{label} >= {g[key]:.2f} at {DENSE_POINTS} points: {rec[key]:.3f}", rec[key] >= g[key])
+    if far.get("rows"):
+        gap = far.get("max_gap")
+        line(f"far_false_rate <= {100 * g['far_false_rate']:.1f}% at every validation after the first 10% of "
+             f"training: at most {100 * far['max']:.3f}% (step {far['at_step']}); validations at most "
+             f"{gap} steps apart (bar {g['val_gap']})",
+             far["max"] <= g["far_false_rate"] and gap is not None and gap <= g["val_gap"])
+    return out
 
 
 QUALITY_GOALS = {"1-NNA-CD": 15.0, "COV-CD": 10.0}   # points from the data line
@@ -352,6 +453,37 @@ def write_sample_grid(q: Path, samples_dir: Path, n_samples: int = 4, n_data: in
                                title="FullFormer samples (seed 0) and training shapes")
 
 
+# --- release weights ----------------------------------------------------------------------------------------
+
+REFERENCE_SAMPLE = "reference_sample.npz"   # in the release folder: a fixed-seed sample the release test redraws
+REFERENCE_SEED, REFERENCE_POINTS = 0, 2048
+
+
+def make_quality_release(name: str, paths, q: Path, manifest: Path | None = None, root: Path | None = None) -> Path:
+    """Export this run's VQUDF and transformer as the release ``name`` (:func:`fullformer.weights.make_release`)
+    with the report's headline numbers as its notes, plus :data:`REFERENCE_SAMPLE`: the release's own sample at
+    seed :data:`REFERENCE_SEED` and :data:`REFERENCE_POINTS` points (points (P, 3) float32 frame units, codes
+    (K^3,)), which ``tests/test_release.py`` draws again and compares -> the release folder."""
+    report = q / "REPORT.md"
+    head = report.read_text().split("## Samples next to training shapes")[0] if report.is_file() else ""
+    notes = ("Trained by `benchmarks/quality.py` on its synthetic Full-Cars-like set (1280 procedural cars, "
+             f"Blender filter; the data manifest, split included: `{manifest}`). Numbers measured in that run:\n\n"
+             + head.replace("# Generation quality on CPU", "## Generation quality on CPU"))
+    folder = make_release(name, {"vqudf": paths.vqudf, "gpt": paths.gpt}, manifest=manifest, notes=notes,
+                          root=root)
+    with tempfile.TemporaryDirectory() as tmp:
+        # loaded from the release files themselves, so the reference is what a fresh clone will draw
+        ref_root = Path(root or WEIGHTS_DIR)
+        res = sample_shapes(ref_root / name / "vqudf.pt", ref_root / name / "gpt.pt", 1, Path(tmp) / "s",
+                            seed=REFERENCE_SEED, n_points=REFERENCE_POINTS, device="cpu", progress=False,
+                            preview_engine="none")
+        with np.load(Path(tmp) / "s" / "sample_000.npz") as z:
+            points, codes = z["points"].astype(np.float32), z["tokens"]
+    np.savez_compressed(folder / REFERENCE_SAMPLE, points=points, tokens=codes, seed=REFERENCE_SEED,
+                        n_points=REFERENCE_POINTS, settings=json.dumps(res.get("settings", {})))
+    return folder
+
+
 DATA_STAGES = ("synth", "filter", "split", "publish", "prep")
 DATA_FOLDERS = ("shapenet", "curation", "manifests", "cache")
 
@@ -377,8 +509,9 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
                 gpt_steps: int | None = None, data: Path | None = None) -> Path | None:
     """Run (or resume) every stage; ``until``: stop after that stage (e.g. ``prep`` builds the data on a CPU
     box and leaves training for later) -> the report's path, or None when stopped early. vqudf_config /
-    gpt_config: the presets trained (default the demo's cpu-small); vqudf_steps / gpt_steps: step caps
-    (the minutes stay a cap too); data: another work folder whose data stages are used (:func:`link_data`)."""
+    gpt_config: the presets trained (default :data:`QUALITY_VQUDF` and the demo's cpu-small transformer);
+    vqudf_steps / gpt_steps: step caps (the minutes stay a cap too); data: another work folder whose data
+    stages are used (:func:`link_data`)."""
 
     t0 = time.time()
     out = Path(out)
@@ -424,12 +557,16 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--segments", type=int, default=3, help="points of the learning curve")
     ap.add_argument("--device", default="auto")
-    ap.add_argument("--vqudf-config", default=None, help="VQUDF preset or YAML (default: cpu-small)")
+    ap.add_argument("--vqudf-config", default=None, help=f"VQUDF preset or YAML (default: {QUALITY_VQUDF})")
     ap.add_argument("--gpt-config", default=None, help="transformer preset or YAML (default: cpu-small)")
     ap.add_argument("--vqudf-steps", type=int, default=None, help="VQUDF step cap (the minutes stay a cap)")
     ap.add_argument("--gpt-steps", type=int, default=None, help="transformer step cap")
     ap.add_argument("--data", default=None, help="use the data stages of this work folder (linked, not copied)")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run: 40 cars, 60 steps per model")
+    ap.add_argument("--release", default=None, metavar="NAME",
+                    help="after the report, export the two models as weights/NAME (fullformer.weights)")
+    ap.add_argument("--manifest", default=None, type=Path,
+                    help="with --release: the published data manifest to record (default: the run's own)")
     ap.add_argument("--until", default=None, metavar="STAGE",
                     help="stop after this stage (synth, filter, split, publish, prep, train_vqudf, encode, curve, "
                          "generation, reconstruction); re-run without it to go on")
@@ -444,6 +581,11 @@ def main(argv=None) -> None:
                          vqudf_steps=args.vqudf_steps, gpt_steps=args.gpt_steps, data=args.data)
     if report is not None:
         print(Path(report).read_text())
+        if args.release:
+            paths = DemoPaths(Path(args.out))
+            folder = make_quality_release(args.release, paths, Path(args.out) / "quality",
+                                          manifest=args.manifest or paths.manifest)
+            print(f"release weights: {folder}")
 
 
 if __name__ == "__main__":

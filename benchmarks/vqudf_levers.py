@@ -31,7 +31,6 @@ loses, with a perfect decoder). The data line of reconstruction is the ground tr
 from __future__ import annotations
 
 import argparse
-import csv
 import hashlib
 import json
 import os
@@ -47,11 +46,23 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from fullformer.data.cache import SPLITS_FILE, entry_path, load_entry, read_splits, save_entry, write_splits
+from fullformer.data.cache import (
+    SPLITS_FILE,
+    entry_path,
+    load_entry,
+    read_splits,
+    save_entry,
+    write_splits,
+)
 from fullformer.data.preprocess import load_prep_config, preprocess_mesh
 from fullformer.extract import ExtractionGuard, dense_point_cloud, vqudf_udf_fn
 from fullformer.farfield import evaluate_far_field
-from fullformer.fileio import append_jsonl, read_jsonl, write_json_atomic, write_text_atomic
+from fullformer.fileio import (
+    append_jsonl,
+    read_jsonl,
+    write_json_atomic,
+    write_text_atomic,
+)
 from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, fps_subset
 from fullformer.geometry.udf import mesh_udf_fn
 from fullformer.meshio import load_mesh
@@ -59,6 +70,7 @@ from fullformer.metrics.chamfer import chamfer_distance
 from fullformer.runs import load_run
 from fullformer.synth import write_synthetic_shapenet
 from fullformer.synth.writer import read_face_truth
+from fullformer.train.runlog import late_validation_max
 from fullformer.train.vqudf_task import train_vqudf
 
 F_SCORE_FRACTION = 0.01      # F-score threshold: this fraction of the shape's bbox diagonal
@@ -228,13 +240,6 @@ def stage_train(name: str, args, extra: list[str]) -> dict:
     return record
 
 
-def far_rates(run: Path, steps: int) -> list[tuple[int, float]]:
-    """(step, far_false_rate) of every validation row after the first 10% of training."""
-    with open(run / "log.csv") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["split"] == "val" and r.get("far_false_rate")]
-    return [(int(r["step"]), float(r["far_false_rate"])) for r in rows if int(r["step"]) > 0.1 * steps]
-
-
 def test_ids(cache: Path, n: int) -> list[str]:
     return read_splits(cache)["test"][:n]
 
@@ -318,10 +323,10 @@ def summarise(name: str, args) -> dict | None:
     fp = extraction_fingerprint()
     rows = [r for r in read_jsonl(folder / "score.jsonl") if r.get("extraction_code") == fp] \
         if (folder / "score.jsonl").is_file() else []
-    rates = far_rates(folder / "run", args.steps)
+    far = late_validation_max(folder / "run", "far_false_rate")
     out = {"variant": name, "steps": json.loads((folder / "run" / "summary.json").read_text())["steps"],
            "train_min": round(sum(s["wall_s"] for s in record.get("segments", [])) / 60, 1),
-           "n_scored": len(rows), "far_false_rate_max": max((r for _, r in rates), default=float("nan"))}
+           "n_scored": len(rows), "far_false_rate_max": far["max"]}
     for key in ("chamfer", "f_score", "interior_recall", "far_false_rate", "codes_used", "seconds"):
         vals = [r[key] for r in rows if r.get(key) is not None]
         out[key] = float(np.nanmean(vals)) if vals else float("nan")

@@ -616,28 +616,32 @@ def test_every_project_name_a_benchmark_imports_exists():
 def test_completion_score_decoder_limit_line_is_zero_for_the_truth_itself(tmp_path):
     """The decoder-limit line scores decoded true cars like completions: handed the true clouds themselves it
     is 0 (MMD and paired CD), and a shifted copy scores above 0. Clouds: a box shell with a small box inside
-    (made here with trimesh), so every car has interior points."""
+    (made here with trimesh), each point labelled by the box it was sampled from (the known truth)."""
     completion = _benchmark_module("completion")
     rng = np.random.default_rng(0)
     cars = []
+    mask = np.r_[np.zeros(1600, bool), np.ones(448, bool)]  # the seat's points are the interior
     for k in range(3):
         shell = trimesh.creation.box(extents=(0.9, 0.5, 0.4))
         seat = trimesh.creation.box(extents=(0.15, 0.15, 0.1))
         seat.apply_translation((-0.2 + 0.2 * k, 0.0, -0.05))
         pts = np.concatenate([shell.sample(1600, seed=k), seat.sample(448, seed=10 + k)]).astype(np.float32)
-        cars.append(pts)
-    hulls = [c[:1600] for c in cars]
-    comps = [[c + rng.normal(0, 0.01, c.shape).astype(np.float32)] for c in cars]
+        cars.append((pts, mask))
+    hulls = [c[:1600] for c, _ in cars]
+    comps = [[(c + rng.normal(0, 0.01, c.shape).astype(np.float32), m)] for c, m in cars]
     recon = [h + np.float32([0.01, 0.0, 0.0]) for h in hulls]
     r = completion.score(cars, hulls, recon, comps, cars, n_interior=128, full_recon=cars)
-    assert r["interior_fraction_true"] > 0.05
+    assert r["interior_fraction_true"] == pytest.approx(448 / 2048)
+    assert r["interior_fraction_completion"] == pytest.approx(448 / 2048)
+    # the exterior part of a completion is its shell: near the hull it was made from
+    assert r["hull_cd_completion"] < 1e-3
     # 0 up to float32 rounding of the squared distances (|x|^2 + |y|^2 - 2xy at |x|^2 ~ 0.1)
     assert r["interior_mmd_vqudf_recon_full"] == pytest.approx(0.0, abs=1e-8)
     assert r["interior_paired_cd_vqudf_recon_full"] == pytest.approx(0.0, abs=1e-8)
     # leave-one-out through the decoder: each car's nearest OTHER decoded car, here the other true cars
     assert r["interior_mmd_other_cars_decoded"] == pytest.approx(r["interior_mmd_other_cars"])
     assert r["interior_mmd_other_cars_decoded"] > 0.0
-    shifted = [c + np.float32([0.0, 0.0, 0.05]) for c in cars]
+    shifted = [(c + np.float32([0.0, 0.0, 0.05]), m) for c, m in cars]
     r2 = completion.score(cars, hulls, recon, comps, cars, n_interior=128, full_recon=shifted)
     assert r2["interior_paired_cd_vqudf_recon_full"] > 0.0
     assert "decoder limit" in completion.format_table(r2)
@@ -697,3 +701,40 @@ def test_quality_report_writes_tables_and_pictures(tmp_path):
     goals = quality.quality_goals({"1-NNA-CD": 0.64, "COV-CD": 0.40, "interior_fraction_generated": 0.2,
                                    "interior_fraction_reference": 0.2}, {"1-NNA-CD": 0.5, "COV-CD": 0.55})
     assert "**met**" in goals[0] and "**not met**" in goals[1]   # +14 points of 1-NNA; -15 points of COV
+
+
+def test_quality_decoder_goals_and_time_table_read_the_stage_records(tmp_path):
+    """The VQUDF's acceptance lines (reconstruction line vs the data line, test-split F@1% and interior recall,
+    the far field over a run log written here) and the time table (training apart from evaluation)."""
+    from fullformer.train.runlog import RunLog, late_validation_max
+
+    quality = _benchmark_module("quality")
+    log = RunLog(tmp_path / "log.csv", enabled=True)
+    for step, rate in ((100, 0.02), (500, 0.002), (1000, 0.001), (1500, 0.0025)):
+        log.add({"step": step, "epoch": 0, "split": "val", "time_s": step / 10, "loss": 0.1, "far_false_rate": rate})
+        log.add({"step": step, "epoch": 0, "split": "train", "time_s": step / 10, "loss": 0.2})
+    far = late_validation_max(tmp_path, "far_false_rate")
+    # the first validation (step 100 of 1500) lies within the first 10% and is left out
+    assert far["max"] == pytest.approx(0.0025) and far["at_step"] == 1500 and far["max_gap"] == 500
+    assert len(far["rows"]) == 4
+    lines = quality.decoder_goals({"1-NNA-CD": 0.60, "interior_fraction_generated": 0.19},
+                                  {"1-NNA-CD": 0.50}, 0.20, {"f_score": 0.86, "interior_recall": 0.70}, far)
+    assert len(lines) == 5
+    assert "(+10.0)" in lines[0] and lines[0].endswith("**met**.")
+    assert "(-5.0%)" in lines[1] and lines[1].endswith("**met**.")
+    assert "0.860" in lines[2] and lines[2].endswith("**met**.")
+    assert "0.700" in lines[3] and lines[3].endswith("**not met**.")
+    assert "0.250%" in lines[4] and "step 1500" in lines[4] and lines[4].endswith("**met**.")
+    spiky = late_validation_max(tmp_path, "loss")  # any logged validation metric reads the same way
+    assert spiky["max"] == pytest.approx(0.1)
+    assert quality.decoder_goals({}, {}, None, {}, {**far, "max_gap": 600})[0].endswith("**not met**.")
+    summaries = {"train_vqudf": {"seconds": 2400.0}, "encode": {"seconds": 60.0},
+                 "curve": {"curve": [{"train_seconds": 300.0, "eval_seconds": 120.0},
+                                     {"train_seconds": 300.0, "eval_seconds": 180.0}]},
+                 "generation": {"seconds": 240.0}, "reconstruction": {"seconds": 60.0},
+                 "reference_lines": {"seconds": 300.0}}
+    rows = quality.time_rows(summaries)
+    assert "| train_vqudf | 40.0 |" in rows and "| transformer training (2 segments) | 10.0 |" in rows
+    assert "| learning curve: sampling + scoring | 5.0 |" in rows
+    # evaluation = 300 s of curve sampling + 600 s of the three stages = 15 min
+    assert rows[-1].startswith("Evaluation") and "15.0 min" in rows[-1] and rows[-1].endswith("**met**.")

@@ -9,6 +9,7 @@ the same (step, epoch, split) replaces the old one. Used by :func:`fullformer.tr
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 from pathlib import Path
 
@@ -78,6 +79,13 @@ class RunLog:
                 w.writeheader()
                 w.writerows(self.rows)
 
+    @classmethod
+    def read(cls, path: Path) -> RunLog:
+        """A finished or running run's log.csv, read only (every row; a torn last line is skipped)."""
+        log = cls(path, enabled=False)
+        log.load_until(2 ** 62)
+        return log
+
     def series(self, key: str, split: str) -> tuple[list, list]:
         xs, ys = [], []
         for r in self.rows:
@@ -88,6 +96,20 @@ class RunLog:
                 except ValueError:
                     pass
         return xs, ys
+
+
+def late_validation_max(run_dir, key: str = "far_false_rate", after_fraction: float = 0.1) -> dict:
+    """A run's validations of ``key`` (``RUN/log.csv``) -> ``max`` (the largest value after the first
+    ``after_fraction`` of the logged steps; NaN without one), ``at_step``, ``max_gap`` (the most steps between
+    two validations, None with fewer than two) and ``rows`` [(step, value)]. The far field's bar reads this
+    with ``far_false_rate`` (:mod:`fullformer.farfield`)."""
+    steps, values = RunLog.read(Path(run_dir) / "log.csv").series(key, "val")
+    late = [(s, v) for s, v in zip(steps, values) if s > after_fraction * max(steps)] if steps else []
+    at_step, worst = max(late, key=lambda sv: sv[1]) if late else (None, math.nan)
+    unique = sorted(set(steps))
+    gaps = [b - a for a, b in itertools.pairwise(unique)]
+    return {"max": float(worst), "at_step": at_step, "max_gap": max(gaps) if gaps else None,
+            "rows": list(zip(steps, values))}
 
 
 def plot_curves(log: RunLog, path: Path, curve_keys=()) -> None:
