@@ -56,14 +56,7 @@ import torch
 
 from fullformer.checkpoint import load_checkpoint
 from fullformer.complete import hull_box_test, hull_input
-from fullformer.data.cache import (
-    entry_path,
-    entry_status,
-    list_entries,
-    load_entry,
-    save_entry,
-    write_splits,
-)
+from fullformer.data.cache import entry_path, entry_status, list_entries, load_entry, save_entry, write_splits
 from fullformer.data.hulls import add_hull_inputs, hull_tokens_dir, interior_faces_fn
 from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
 from fullformer.data.tokens import load_tokens
@@ -73,19 +66,10 @@ from fullformer.encode import encode_cache
 from fullformer.fileio import write_json_atomic
 from fullformer.generate import generate
 from fullformer.geometry.interior import InteriorParams, interior_face_mask
-from fullformer.geometry.sampling import (
-    EVAL_CLOUD_POINTS,
-    SurfaceSampler,
-    fps_subset,
-    resample_cloud,
-)
+from fullformer.geometry.sampling import EVAL_CLOUD_POINTS, SurfaceSampler, fps_subset, resample_cloud
 from fullformer.geometry.udf import MeshDistance
 from fullformer.meshio import file_sha256, load_mesh
-from fullformer.metrics.chamfer import (
-    chamfer_distance,
-    pairwise_chamfer,
-    self_pairwise_chamfer,
-)
+from fullformer.metrics.chamfer import chamfer_distance, pairwise_chamfer, self_pairwise_chamfer
 from fullformer.metrics.generation import coverage, mmd
 from fullformer.metrics.interior import interior_mask
 from fullformer.runs import load_run
@@ -147,11 +131,12 @@ def link_cache(src: Path, dst: Path) -> list[str]:
     return [p.stem for p in list_entries(dst)]
 
 
-def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None, inside=None):
+def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | None = None, inside=None,
+           split: bool = True):
     """(K^3,) codes -> (2048-point FPS subset (2048, 3) of the decoded dense cloud, its interior mask (2048,)
     bool by THE interior definition on the dense cloud). Decoded as `sample` and `complete` decode
     (:mod:`fullformer.decode`); ``inside``: the hull-box test of :func:`fullformer.complete.hull_box_test`, as
-    `fullformer complete` applies it; None: the frame."""
+    `fullformer complete` applies it; None: the frame. ``split=False``: the subset alone (no mask needed)."""
 
     extract = dict(extract or {})
     attempts = extract.pop("attempts", 4)
@@ -162,7 +147,7 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
         EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)
     fps = fps_subset(points, EVAL_CLOUD_POINTS).astype(np.float32)
-    return fps, interior_mask(fps, dense=points)
+    return (fps, interior_mask(fps, dense=points)) if split else fps
 
 
 TRUTH_LABELS: dict = {}  # how the true cars' points were labelled: "per-face truth" / "mesh rule" -> count
@@ -222,7 +207,7 @@ def evaluate(work: Path, n_completions: int, n_points: int, seed: int, dev, inte
         full_recon.append(_cloud(vqudf, fcodes, n_points, seed, 30_000 + t, dev, extract, inside=in_box))
         if only_decoder_limit:
             continue
-        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev, extract, inside=in_box))
+        recon.append(_cloud(vqudf, hcodes[0], n_points, seed, 10_000 + t, dev, extract, inside=in_box, split=False))
         codes = generate(comp.bind(hcodes.to(dev)), n_completions, seed=seed + t)
         comps.append([_cloud(vqudf, codes[j], n_points, seed, 100 * t + j, dev, extract, inside=in_box)
                       for j in range(n_completions)])
@@ -249,10 +234,6 @@ def _split_parts(cloud):
     return points[~m] if (~m).any() else points, points[m], float(m.mean())
 
 
-def _points(cloud):
-    """The points of a (points, mask) pair or of a bare array."""
-    return cloud[0] if isinstance(cloud, tuple) else cloud
-
 
 def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
     """What the frozen decoder allows (no completion can beat its own reconstruction of the true car): the
@@ -277,7 +258,7 @@ def decoder_limit_scores(truth, full_recon, n_interior: int = 512) -> dict:
 
 def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=None) -> dict:
     """The metrics from clouds: truth / unc: T (points (P, 3), interior mask (P,)) pairs; hulls / recon: T
-    clouds (P, 3) (recon may be pairs); comps: T lists of pairs; full_recon (optional): T pairs decoded from
+    clouds (P, 3); comps: T lists of pairs; full_recon (optional): T pairs decoded from
     the true cars' own tokens (the decoder's limit line)."""
 
     T, n_completions = len(truth), len(comps[0])
@@ -288,7 +269,7 @@ def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=Non
     r = {"n_test_hulls": T, "n_completions": n_completions}
     # hull kept
     r["hull_cd_completion"] = float(np.mean([chamfer_distance(s[0], hulls[t]) for t in range(T) for s in co_split[t]]))
-    r["hull_cd_vqudf_recon"] = float(np.mean([chamfer_distance(_points(recon[t]), hulls[t]) for t in range(T)]))
+    r["hull_cd_vqudf_recon"] = float(np.mean([chamfer_distance(recon[t], hulls[t]) for t in range(T)]))
     r["hull_cd_unconditional"] = float(np.mean([chamfer_distance(un_split[t][0], hulls[t]) for t in range(T)]))
     r["hull_cd_true_car_exterior"] = float(np.mean([chamfer_distance(tr_split[t][0], hulls[t]) for t in range(T)]))
     r["hull_ratio_vs_vqudf"] = r["hull_cd_completion"] / r["hull_cd_vqudf_recon"]
@@ -317,7 +298,7 @@ def score(truth, hulls, recon, comps, unc, n_interior: int = 512, full_recon=Non
     # diversity
     if n_completions > 1:
         r["diversity_cd_whole"] = float(np.mean([
-            self_pairwise_chamfer(np.stack([_points(c) for c in cs]))[np.triu_indices(len(cs), 1)].mean()
+            self_pairwise_chamfer(np.stack([c for c, _ in cs]))[np.triu_indices(len(cs), 1)].mean()
             for cs in comps]))
         r["diversity_cd_interior"] = float(np.mean([
             self_pairwise_chamfer(np.stack([_fixed(s[1], n_interior, j) for j, s in enumerate(ss)]))[

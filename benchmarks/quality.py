@@ -50,7 +50,7 @@ from fullformer.data.tokens import load_tokens
 from fullformer.decode import decode_codes, read_record, shape_done, write_shape
 from fullformer.demo import DemoConfig, DemoPaths, pipeline_stages, run_stages
 from fullformer.fileio import write_json_atomic, write_text_atomic
-from fullformer.lines import decoder_cloud, score_cloud, unigram_sequences
+from fullformer.lines import decoder_cloud, extraction_cloud, score_cloud, uniform_cloud, unigram_sequences
 from fullformer.meshio import read_points
 from fullformer.metrics.cloudsets import load_cloud_set
 from fullformer.metrics.evaluate import evaluate
@@ -203,11 +203,11 @@ def stage_generation(cfg, paths, q: Path, n_points_eval: int, seed0_samples: Pat
                       progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
                       preview_engine="none")  # hundreds of samples: one grid picture in the report instead
         folders[str(s)] = str(samples)
-        reused = seed0_samples is not None and s == 0 and (seed0_samples.parent / "scores.json").is_file()
-        per_seed[s] = dict(json.loads((seed0_samples.parent / "scores.json").read_text()).get("scores") or {}) \
-            if reused else {}
-        if not per_seed[s]:  # the same samples, the same settings: the curve's scores are these scores
-            per_seed[s] = _score(samples, paths.cache, folder / "report", n_points_eval)
+        # seed 0's samples are the last curve segment's, with the same settings: its scores are these scores
+        curve_marker = samples.parent / "scores.json"
+        reused = json.loads(curve_marker.read_text()).get("scores") if samples is seed0_samples and \
+            curve_marker.is_file() else None
+        per_seed[s] = dict(reused) if reused else _score(samples, paths.cache, folder / "report", n_points_eval)
         if s == SAMPLING_SEEDS[0]:
             per_seed[s].update(score_emd_subset(samples, paths.cache, folder / "emd_subset"))
     keys = sorted(set.intersection(*(set(v) for v in per_seed.values())))
@@ -218,23 +218,33 @@ def stage_generation(cfg, paths, q: Path, n_points_eval: int, seed0_samples: Pat
 
 def stage_reconstruction(cfg, paths, q: Path) -> dict:
     """VQUDF reconstruction of the test split at :data:`DENSE_POINTS` (:func:`fullformer.lines.decoder_cloud`,
-    the reconstruction's guard) scored against each car's exact ground truth
-    (:func:`fullformer.lines.score_cloud`): Chamfer, F-score at 1% of the diagonal, recall of interior parts and interior fraction from the per-face truth."""
+    the reconstruction's guard) scored against each car's exact ground truth (:func:`fullformer.lines.score_cloud`:
+    Chamfer, F-score at 1% of the diagonal, recall of interior parts, interior fraction from the per-face truth),
+    beside two reference lines on the same cars at the same size: ``uniform`` (area-uniform samples of each mesh,
+    the ceiling) and ``extraction`` (the default extraction on each mesh's exact UDF: what extraction loses)."""
     model = load_run(paths.vqudf, "vqudf").model
-    folder = q / "reconstruction"
-    rows = []
+    options = {"max_rounds": cfg.extract_max_rounds}
+    makers = {"vqudf": lambda i, entry, truth: decoder_cloud(model, entry.voxels(), DENSE_POINTS, cfg.seed, i,
+                                                             options=options),
+              "uniform": lambda i, entry, truth: uniform_cloud(truth, DENSE_POINTS, i),
+              "extraction": lambda i, entry, truth: extraction_cloud(truth, DENSE_POINTS, cfg.seed, i,
+                                                                     options=options)}
+    rows = {line: [] for line in makers}
     for i, model_id in enumerate(_test_ids(paths.cache)):
-        name = f"shape_{i:03d}"
-        if not shape_done(folder, name):
-            entry = load_entry(entry_path(paths.cache, model_id))
-            truth = SynthTruth(synth_obj_path(paths.shapenet, SYNSET, model_id), entry.transform)
-            cloud = decoder_cloud(model, entry.voxels(), DENSE_POINTS, cfg.seed, i,
-                                  options={"max_rounds": cfg.extract_max_rounds})
-            write_shape(folder, name, cloud.points, record={"id": model_id, **score_cloud(cloud.points, truth)})
-        rows.append(read_record(folder, name))
-    agg = {k: float(np.nanmean([r[k] for r in rows]))
-           for k in ("chamfer", "f_score", "interior_recall", "interior_fraction", "interior_fraction_truth")}
-    return {"per_shape": rows, "mean": agg}
+        name, entry, truth = f"shape_{i:03d}", None, None
+        for line, make in makers.items():
+            folder = q / "reconstruction" if line == "vqudf" else q / "reconstruction_lines" / line
+            if not shape_done(folder, name):
+                if truth is None:
+                    entry = load_entry(entry_path(paths.cache, model_id))
+                    truth = SynthTruth(synth_obj_path(paths.shapenet, SYNSET, model_id), entry.transform)
+                points = make(i, entry, truth).points
+                write_shape(folder, name, points, record={"id": model_id, **score_cloud(points, truth)})
+            rows[line].append(read_record(folder, name))
+    keys = ("chamfer", "f_score", "interior_recall", "interior_fraction", "interior_fraction_truth")
+    agg = {line: {k: float(np.nanmean([r[k] for r in rs])) for k in keys} for line, rs in rows.items()}
+    return {"per_shape": rows["vqudf"], "mean": agg["vqudf"],
+            "lines": {k: v for k, v in agg.items() if k != "vqudf"}}
 
 
 def stage_reference_lines(cfg, paths, q: Path, n_points_eval: int) -> dict:
@@ -278,6 +288,7 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
     gen = summaries.get("generation", {})
     lines = summaries.get("reference_lines", {}).get("lines", {})
     rec = summaries.get("reconstruction", {}).get("mean", {})
+    rec_lines = summaries.get("reconstruction", {}).get("lines", {})
     curve = summaries.get("curve", {}).get("curve", [])
     write_json_atomic(q / "quality.json", provenance(None, summaries=summaries, seconds=round(seconds, 1)))
 
@@ -331,6 +342,13 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
             "", "## VQUDF reconstruction of the test split", "",
             f"Chamfer (squared, frame units) {fmt(rec, 'chamfer', 1e3, 3)} x10^-3; F-score at 1% of the diagonal "
             f"{fmt(rec, 'f_score', 1, 3)}; recall of interior parts {fmt(rec, 'interior_recall', 1, 3)}.", "",
+            *[f"Reference line on the same test cars at {DENSE_POINTS} points, {title}: Chamfer "
+              f"{fmt(d, 'chamfer', 1e3, 3)} x10^-3; F@1% {fmt(d, 'f_score', 1, 3)}; recall of interior parts "
+              f"{fmt(d, 'interior_recall', 1, 3)}; interior fraction {fmt(d, 'interior_fraction', 1, 3)} "
+              f"(truth {fmt(d, 'interior_fraction_truth', 1, 3)})."
+              for key, title in (("uniform", "area-uniform samples of each mesh (the ceiling)"),
+                                 ("extraction", "the default extraction on each mesh's exact UDF"))
+              if (d := rec_lines.get(key))], "",
             *decoder_goals(lines.get("reconstructions", {}), lines.get("data", {}), ref_frac, rec,
                            late_validation_max(DemoPaths(q.parent).vqudf, "far_false_rate")
                            if (DemoPaths(q.parent).vqudf / "log.csv").is_file() else {}), ""]

@@ -685,7 +685,9 @@ def test_quality_report_writes_tables_and_pictures(tmp_path):
                        "per_seed": {"0": {**metrics, "MMD-EMD": 0.03, "COV-EMD": 0.4, "1-NNA-EMD": 0.7,
                                           "emd_shapes": 16, "emd_points": 512}}},
         "reference_lines": {"lines": {"data": {**metrics, "1-NNA-CD": 0.5}}, "n_shapes": 64},
-        "reconstruction": {"mean": {"chamfer": 5e-4, "f_score": 0.9, "interior_recall": 0.8}},
+        "reconstruction": {"mean": {"chamfer": 5e-4, "f_score": 0.9, "interior_recall": 0.8},
+                           "lines": {"uniform": {"chamfer": 3e-4, "f_score": 0.98, "interior_recall": 0.985,
+                                                 "interior_fraction": 0.18, "interior_fraction_truth": 0.18}}},
         "curve": {"curve": [{"segment": 1, "step": 100, "1-NNA-CD": 0.8, "COV-CD": 0.3, "MMD-CD": 3e-3}]},
     }
     report = quality.write_quality_report(q, summaries, quality.quality_config(60, 1280, 0, False), 120.0)
@@ -694,6 +696,8 @@ def test_quality_report_writes_tables_and_pictures(tmp_path):
     assert "MMD-EMD 3.000 x10^-2" in text and "first 16 samples" in text
     assert (q / "learning_curve.png").stat().st_size > 0 and (q / "samples.png").stat().st_size > 0
     assert "![samples](samples.png)" in text
+    # the reconstruction stands beside its reference line on the same cars
+    assert "area-uniform samples of each mesh (the ceiling): Chamfer 0.300 x10^-3; F@1% 0.980" in text
     # 1-NNA 60% vs the data line's 50%: +10.0 points is within 15; interior 0.20 vs 0.22 is -9.1%: met
     assert "(+10.0 points): **met**" in text and "(-9.1%): **met**" in text
     assert "not met" in quality.quality_goals({"1-NNA-CD": 0.75, "interior_fraction_generated": 0.1,
