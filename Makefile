@@ -21,7 +21,7 @@ bench: setup
 	@set -e; for script in benchmarks/*.py; do echo "== $(BIN)/python $$script --quick"; \
 		$(BIN)/python $$script --quick; done
 
-# Generation quality with reference lines (about 2 h on 2 cores, measured 2026-12-22: 7 min data, 54 min training, 45 min evaluation; QUALITY_ARGS="--minutes 180", "--device cuda").
+# Generation quality with reference lines (about 2 h on 2 cores, measured 2026-12-24: 7 min data, 73 min training, 27 min evaluation; QUALITY_ARGS="--minutes 180", "--device cuda").
 quality: setup
 	$(BIN)/python benchmarks/quality.py --out runs/quality $(QUALITY_ARGS)
 

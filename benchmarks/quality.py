@@ -1,6 +1,6 @@
 """Generation quality you can measure without a GPU, with reference lines measured in the same run.
 
-    python benchmarks/quality.py --out runs/quality                 # 1280 synthetic cars, ~1 h of training (cpu-fsq-up)
+    python benchmarks/quality.py --out runs/quality                 # 1280 synthetic cars, ~75 min of training (cpu-fsq-up-long)
     python benchmarks/quality.py --out runs/quality --minutes 180   # scale the training budget
     python benchmarks/quality.py --out runs/quality --device cuda   # the same on a GPU
     python benchmarks/quality.py --quick                            # a tiny smoke run (minutes; numbers mean little)
@@ -56,7 +56,7 @@ from fullformer.metrics.cloudsets import load_cloud_set
 from fullformer.metrics.evaluate import evaluate
 from fullformer.provenance import provenance
 from fullformer.render import render_side_by_side
-from fullformer.runs import load_run
+from fullformer.runs import GPTConfig, VQUDFConfig, load_run
 from fullformer.sample import sample_shapes
 from fullformer.synth.truth import SynthTruth, synth_obj_path
 from fullformer.train.runlog import late_validation_max
@@ -69,11 +69,14 @@ SYNSET = "02958343"
 # reconstructions are scored per shape at 20000 points: 4096 cap even a perfect sample at F@1% 0.73 (20000: 0.98)
 DENSE_POINTS = 20_000
 SAMPLE_POINTS = 32_768   # the dense cloud of each sample (and decoded line), see quality_config
+# Clouds read by the CD metrics alone (the learning curve's earlier segments, the unigram floor) are extracted
+# at CD_POINTS: the metrics read a 2048-point farthest-point subset, and only the interior split needs 32768
+CD_POINTS = 8192
 SAMPLING_SEEDS = (0, 1, 2)
 # Exact EMD (POT's network simplex) on all 64 x 64 shapes at 512 points: 8128 pairs of ~0.02 s, 1.4 min on
 # 2 cores; at 2048 points ~0.5 s a pair, 34 min (docs/metrics.md, "EMD")
 EMD_SHAPES, EMD_POINTS = 64, 512
-QUALITY_VQUDF = "cpu-fsq-up"   # the default VQUDF preset (--vqudf-config picks another)
+QUALITY_VQUDF = "cpu-fsq-up-long"   # the default VQUDF preset (--vqudf-config picks another)
 
 
 def quality_config(minutes: float, cars: int, seed: int, quick: bool):
@@ -174,14 +177,17 @@ def stage_curve(cfg, paths, q: Path, segments: int, n_points_eval: int) -> dict:
             summary = dict(summary, train_seconds=round(time.time() - t_train, 2))
             write_json_atomic(trained, summary)
         t_eval = time.time()
-        sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=cfg.sample_points,
+        # the curve reads CD metrics only: earlier segments are extracted at CD_POINTS; the last segment's
+        # samples are the generation stage's seed 0 (full size), whose full scores (interior metrics too) are
+        # kept here and reused there
+        last = k == segments
+        n_points = cfg.sample_points if last else min(CD_POINTS, cfg.sample_points)
+        sample_shapes(paths.vqudf, paths.gpt, n_test, seg / "samples", seed=0, n_points=n_points,
                       progress=False, extract_options={"max_rounds": cfg.extract_max_rounds},
                       preview_engine="none")  # hundreds of samples: one grid picture in the report instead
-        # the curve reads CD metrics only; the last segment's samples are the generation stage's seed 0, whose
-        # full scores (interior metrics too) are kept here and reused there
-        last = k == segments
         scores = _score(seg / "samples", paths.cache, seg / "report", n_points_eval, interior=last)
-        row = {"segment": k, "step": int(summary.get("steps", 0)), "1-NNA-CD": scores.get("1-NNA-CD"),
+        row = {"segment": k, "step": int(summary.get("steps", 0)), "points": n_points,
+               "1-NNA-CD": scores.get("1-NNA-CD"),
                "COV-CD": scores.get("COV-CD"), "MMD-CD": scores.get("MMD-CD"),
                "train_seconds": summary.get("train_seconds"), "eval_seconds": round(time.time() - t_eval, 2),
                **({"scores": scores} if last else {})}
@@ -270,10 +276,12 @@ def stage_reference_lines(cfg, paths, q: Path, n_points_eval: int) -> dict:
     # unigram floor: per-position code frequencies of the training tokens, decoded exactly like samples
     train = load_tokens(paths.tokens, splits=("train",))["train"].sequences
     unigram = unigram_sequences(train, n_test, np.random.default_rng(cfg.seed + 7))
-    clouds = [c.points for c in decode_codes(model, unigram, cfg.sample_points, cfg.seed, options=options)]
+    # (a floor for the CD metrics: extracted at CD_POINTS, not split into interior and hull)
+    clouds = [c.points for c in decode_codes(model, unigram, min(CD_POINTS, cfg.sample_points), cfg.seed,
+                                             options=options)]
     _write_clouds(q / "lines" / "unigram" / "clouds", clouds)
     lines["unigram"] = _score(q / "lines" / "unigram" / "clouds", paths.cache, q / "lines" / "unigram" / "report",
-                              n_points_eval)
+                              n_points_eval, interior=False)
     return {"lines": lines, "n_shapes": n_test}
 
 
@@ -356,9 +364,10 @@ def write_quality_report(q: Path, summaries: dict, cfg, seconds: float) -> Path:
     if grid is not None:
         text += ["## Samples next to training shapes", "", f"![samples]({grid.name})", ""]
     if curve:
-        text += ["## Learning curve", "", "| segment | step | 1-NNA-CD (%) | COV-CD (%) |", "|---|---|---|---|"]
-        text += [f"| {r['segment']} | {r['step']} | {fmt(r, '1-NNA-CD', 100, 1)} | {fmt(r, 'COV-CD', 100, 1)} |"
-                 for r in curve]
+        text += ["## Learning curve", "", "| segment | step | extracted points | 1-NNA-CD (%) | COV-CD (%) |",
+                 "|---|---|---|---|---|"]
+        text += [f"| {r['segment']} | {r['step']} | {r.get('points', '-')} | {fmt(r, '1-NNA-CD', 100, 1)} | "
+                 f"{fmt(r, 'COV-CD', 100, 1)} |" for r in curve]
         text += ["", f"![learning curve]({png.name})", ""]
     path = q / "REPORT.md"
     write_text_atomic(path, "\n".join(text) + "\n")
@@ -521,7 +530,18 @@ def link_data(out: Path, data: Path) -> None:
             (out / "stages" / f"{stage}.json").symlink_to((data / "stages" / f"{stage}.json").resolve())
 
 
-def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, segments: int = 3,
+def _scheduled_steps(config_cls, preset: str, default: int) -> int:
+    """The step cap of a model: ``default``, or for a preset with a decaying learning rate at most its own
+    ``train.max_steps`` (the schedule runs over the cap; the benchmark's large default cap would leave the rate
+    high; ``--quick``'s small one stays)."""
+    train = load_config(config_cls, preset).train
+    if train.lr_schedule == "constant" or default <= train.max_steps:
+        return default
+    logger.info("%s: lr schedule %s over its own %d steps", preset, train.lr_schedule, train.max_steps)
+    return int(train.max_steps)
+
+
+def run_quality(out, minutes: float = 90.0, cars: int = 1280, seed: int = 0, segments: int = 3,
                 quick: bool = False, device: str = "auto", progress: bool = True, until: str | None = None,
                 vqudf_config: str | None = None, gpt_config: str | None = None, vqudf_steps: int | None = None,
                 gpt_steps: int | None = None, data: Path | None = None) -> Path | None:
@@ -536,8 +556,10 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
     if data is not None:
         link_data(out, Path(data))
     cfg = quality_config(minutes, cars, seed, quick)
-    cfg = replace(cfg, vqudf_preset=vqudf_config or cfg.vqudf_preset, gpt_preset=gpt_config or cfg.gpt_preset,
-                  vqudf_max_steps=vqudf_steps or cfg.vqudf_max_steps, gpt_max_steps=gpt_steps or cfg.gpt_max_steps)
+    cfg = replace(cfg, vqudf_preset=vqudf_config or cfg.vqudf_preset, gpt_preset=gpt_config or cfg.gpt_preset)
+    cfg = replace(cfg, vqudf_max_steps=vqudf_steps or _scheduled_steps(VQUDFConfig, cfg.vqudf_preset,
+                                                                       cfg.vqudf_max_steps),
+                  gpt_max_steps=gpt_steps or _scheduled_steps(GPTConfig, cfg.gpt_preset, cfg.gpt_max_steps))
     if device != "auto":
         cfg = replace(cfg, vqudf_overrides=[*cfg.vqudf_overrides, f"train.device={device}"],
                       gpt_overrides=[*cfg.gpt_overrides, f"train.device={device}"])
@@ -570,7 +592,8 @@ def run_quality(out, minutes: float = 60.0, cars: int = 1280, seed: int = 0, seg
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="runs/quality")
-    ap.add_argument("--minutes", type=float, default=60.0, help="training budget (2/3 VQUDF, 1/3 transformer)")
+    ap.add_argument("--minutes", type=float, default=90.0,
+                    help="training budget (2/3 VQUDF, 1/3 transformer; the default preset's 15000 steps take ~58 min)")
     ap.add_argument("--cars", type=int, default=1280, help="synthetic cars (about half have interiors)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--segments", type=int, default=3, help="points of the learning curve")

@@ -35,6 +35,7 @@ logger = logging.getLogger(__name__)
 
 PRESET_ROOT = Path(__file__).resolve().parent / "configs"
 AMP_MODES = ("auto", "off", "bf16", "fp16")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -46,6 +47,8 @@ class TrainConfig:
     """
 
     lr: float = 1e-4
+    lr_schedule: str = "constant"     # constant | cosine: lr decays from lr to lr * lr_final over max_steps
+    lr_final: float = 0.1             # cosine: the last step's lr as a fraction of lr
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
     weight_decay: float = 0.0
     batch_size: int = 4
@@ -64,11 +67,13 @@ class TrainConfig:
     progress: bool = True             # tqdm progress bar
 
     def __post_init__(self):
-        for key in ("lr", "weight_decay", "grad_clip", "max_minutes"):  # NaN / inf pass the bounds below
+        for key in ("lr", "lr_final", "weight_decay", "grad_clip", "max_minutes"):  # NaN / inf pass the bounds below
             value = getattr(self, key)
             if isinstance(value, float) and not math.isfinite(value):
                 raise RangeError(key, value, "a finite number")
         check("lr", self.lr, gt=0.0, allowed="a finite number > 0")
+        check("lr_schedule", self.lr_schedule, choices=LR_SCHEDULES)
+        check("lr_final", self.lr_final, ge=0.0, le=1.0)
         if len(self.betas) != 2:
             raise RangeError("betas", self.betas, "two numbers in [0, 1)")
         for i, b in enumerate(self.betas):

@@ -575,6 +575,18 @@ def test_quality_until_stops_after_the_named_stage(tmp_path):
     assert (out / "shapenet" / "synth_labels.csv").is_file()
 
 
+def test_quality_keeps_a_scheduled_presets_own_step_budget():
+    """A preset whose learning rate decays runs over its own train.max_steps (the benchmark's large default cap
+    would leave the rate high at the end); a constant-rate preset takes the benchmark's cap."""
+    from fullformer.runs import GPTConfig, VQUDFConfig
+
+    quality = _benchmark_module("quality")
+    assert quality._scheduled_steps(VQUDFConfig, "cpu-fsq-up-long", 100_000) == 15_000
+    assert quality._scheduled_steps(VQUDFConfig, "cpu-fsq-up-long", 60) == 60      # --quick's cap stays
+    assert quality._scheduled_steps(VQUDFConfig, "cpu-fsq-up", 100_000) == 100_000
+    assert quality._scheduled_steps(GPTConfig, "cpu-small", 100_000) == 100_000
+
+
 def test_completion_benchmark_links_a_cache_without_touching_it(tmp_path):
     """``--vqudf RUN --cache CACHE`` works on hard links of the cache: an entry rewritten by temp file + rename
     in the work copy (as adding a hull input does) leaves the original file as it was."""

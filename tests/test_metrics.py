@@ -405,3 +405,23 @@ def test_interior_method_string_is_built_from_the_constants_in_use():
     assert "resampled to 300 points" in text and f"< {MIN_INTERIOR_POINTS} interior points" in text
     assert "distance to the 7th neighbour" in interior.method_description(splat=CloudSplat(neighbours=7))
     assert EvaluateConfig().interior_points == interior.RELIABLE_POINTS  # one number, written twice
+
+
+def test_interior_split_in_worker_processes_equals_the_split_in_this_process(tmp_path):
+    """interior_masks with workers=2 (one cloud per task, in joblib processes) gives the very masks and counts of
+    the in-process split, in the set's order; an unreadable dense cloud is recorded the same way."""
+    from fullformer.metrics.cloudsets import load_cloud_set
+    from fullformer.metrics.scores import interior_masks
+
+    (tmp_path / "g").mkdir()
+    for s in range(3):
+        dense, _, _ = _labelled_car_cloud(s, 8192, has_interior=s != 1)
+        np.savez(tmp_path / "g" / f"sample_{s:03d}.npz", points=dense, points_2048=dense[:2048])
+    cloud_set = load_cloud_set(tmp_path / "g", 2048, 0)
+    cloud_set["files"] = [*cloud_set["files"][:2], tmp_path / "gone.npz"]   # its dense cloud cannot be read
+    one = interior_masks(cloud_set, 65536, 0, False, "one", workers=1)
+    two = interior_masks(cloud_set, 65536, 0, False, "two", workers=2)
+    assert all(np.array_equal(a, b) for a, b in zip(one[0], two[0])) and len(two[0]) == 3
+    assert one[1].tolist() == two[1].tolist() == [8192, 8192, 2048]
+    assert [f["file"] for f in two[2]] == [str(tmp_path / "gone.npz")] and one[2] == two[2]
+    assert two[0][0].mean() > 0.1 and two[0][1].mean() < 0.05   # a cabin car and a hull-only car (8192 points)

@@ -433,3 +433,32 @@ def test_checkpoint_written_before_the_change_still_loads(tmp_path):
     ckpt = load_checkpoint(path, kind="t")
     set_rng_state(ckpt["rng"])
     assert np.random.normal() == expected
+
+
+def test_cosine_schedule_decays_to_lr_final_and_a_resumed_run_follows_it(tmp_path):
+    """lr_at: lr at step 0, lr * lr_final at the last step, monotone between; the loop sets it every step
+    (logged as ``lr``) and a run cut at step 3 and resumed logs the uninterrupted run's rates and losses."""
+    from fullformer.models.ranges import RangeError
+    from fullformer.train.loop import TrainConfig, lr_at, run_training
+
+    cfg = TrainConfig(lr=1e-2, lr_schedule="cosine", lr_final=0.1, batch_size=2, max_steps=6, checkpoint_every=1,
+                      val_every=0, log_every=1, progress=False, device="cpu")
+    rates = [lr_at(cfg, s, 6) for s in range(6)]
+    assert rates[0] == pytest.approx(1e-2) and rates[-1] == pytest.approx(1e-3)
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    assert lr_at(TrainConfig(lr=1e-2), 5, 6) == pytest.approx(1e-2)   # constant: unchanged
+    run_training(_EpochTask(), cfg, tmp_path / "full")
+    with pytest.raises(KeyboardInterrupt):
+        run_training(_EpochTask(crash_at=3), cfg, tmp_path / "cut")
+    run_training(_EpochTask(), cfg, tmp_path / "cut", resume=True)
+
+    def logged(run):
+        with open(run / "log.csv") as fh:
+            return [(int(r["step"]), float(r["lr"]), float(r["loss"])) for r in csv.DictReader(fh)
+                    if r["split"] == "train"]
+
+    full = logged(tmp_path / "full")
+    assert [round(lr, 8) for _, lr, _ in full] == [round(r, 8) for r in rates]
+    assert logged(tmp_path / "cut") == full
+    with pytest.raises(RangeError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")

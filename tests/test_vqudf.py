@@ -489,28 +489,64 @@ def test_point_features_can_stand_in_for_the_first_conv():
 
 
 @pytest.mark.parametrize("upsample", [(), (16,)])
-def test_decoder_input_layout_is_per_offset_every_volume_then_the_coordinates(upsample):
-    """The decoder writes its MLP input in place; it must equal the plain layout (per neighbour offset the
-    grid's channels, then the upsampled volume's, then the point's coordinates) in value and in every
-    gradient, in training mode (the checkpoints of trained models depend on that order)."""
+@pytest.mark.parametrize("batch", [1, 2])
+def test_decoder_equals_the_plain_per_offset_layout_in_value_and_every_gradient(upsample, batch):
+    """The plain layout: per neighbour offset the grid's channels, then the upsampled volume's, then the point's
+    coordinates, through the MLP as nn.Linear layers (the checkpoints of trained models depend on that column
+    order). Training mode must give its very numbers in value and every gradient; eval mode samples one merged
+    volume and runs the MLP on transposed activations: equal to float32 rounding."""
     from fullformer.models.decoder import ImplicitUDFDecoder, sample_grid
 
     torch.manual_seed(0)
     dec = ImplicitUDFDecoder(32, hidden=(64, 64), upsample_channels=upsample).train()
-    grid = torch.randn(2, 32, 8, 8, 8, requires_grad=True)
-    pts = torch.rand(2, 300, 3) - 0.5
+    grid = torch.randn(batch, 32, 8, 8, 8, requires_grad=True)
+    pts = (torch.rand(batch, 300, 3) - 0.5) * 1.1   # a few points past the box: border padding on both paths
+    pts.requires_grad_(True)
 
     def plain(grid, points):
         p = points[:, :, None, :] + dec.offsets
-        feats = torch.cat([sample_grid(v, p) for v in dec.volumes(grid)], dim=-1).reshape(2, 300, -1)
+        feats = torch.cat([sample_grid(v, p) for v in dec.volumes(grid)], dim=-1).reshape(batch, 300, -1)
         raw = dec.out(dec.mlp(torch.cat([feats, points], dim=-1))).squeeze(-1)
         return raw + (torch.relu(raw) - raw).detach()
 
-    results = []
-    for fn in (plain, dec):
+    def run(fn):
         dec.zero_grad()
-        grid.grad = None
+        grid.grad = pts.grad = None
         y = fn(grid, pts)
         (y ** 2).sum().backward()
-        results.append([y.detach().clone(), grid.grad.clone(), *[p.grad.clone() for p in dec.parameters()]])
-    assert all(torch.equal(a, b) for a, b in zip(*results))
+        return [y.detach().clone(), grid.grad.clone(), pts.grad.clone(), *[p.grad.clone() for p in dec.parameters()]]
+
+    trained, reference = run(dec), run(plain)         # training mode: the very same numbers
+    assert all(torch.equal(a, b) for a, b in zip(trained, reference))
+    dec.eval()                                        # eval mode: the fast layout, equal to rounding
+    plain_eval = lambda grid, points: torch.relu(plain(grid, points))
+    for a, b in zip(run(dec), run(plain_eval)):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), float((a - b).abs().max())
+    # the check itself can fail: a decoder whose first layer read the sampled rows unpermuted differs
+    dec._column_order = lambda channels: torch.arange(dec.mlp[0].weight.shape[1])
+    with torch.no_grad():
+        assert not torch.allclose(plain_eval(grid, pts), dec(grid, pts), rtol=1e-4, atol=1e-6)
+
+
+def test_one_shapes_cpu_queries_split_over_threads_give_the_same_udf():
+    """Many queries of one shape on CPU run as one batch item per thread (grid_sample's parallel axis); the
+    UDF must not depend on it (bit for bit), nor its gradient (batched and plain matrix products round alike
+    only up to float32)."""
+    from fullformer.models.decoder import ImplicitUDFDecoder, cpu_parts
+
+    torch.manual_seed(0)
+    dec = ImplicitUDFDecoder(16, hidden=(32,), upsample_channels=(8,)).eval()
+    grid = torch.randn(1, 16, 8, 8, 8)
+    pts = (torch.rand(1, 9001, 3) - 0.5).requires_grad_(True)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert cpu_parts(pts[:, :9000]) == 2 and cpu_parts(pts[:, :100]) == 1 and cpu_parts(pts.expand(2, -1, -1)) == 1
+        split = dec(grid, pts)
+        (g_split,) = torch.autograd.grad(split.sum(), pts)
+        one = dec._raw(dec.sampled_volume(grid), pts).relu()   # the unsplit path
+        (g_one,) = torch.autograd.grad(one.sum(), pts)
+    finally:
+        torch.set_num_threads(threads)
+    assert split.shape == (1, 9001) and torch.equal(split, one)
+    assert torch.allclose(g_split, g_one, rtol=1e-5, atol=1e-6)

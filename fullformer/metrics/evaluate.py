@@ -52,6 +52,7 @@ class EvaluateConfig:
     interior: bool = True           # the interior split and interior metrics
     n_interior: int = 512           # points each interior part is resampled to
     interior_points: int = 65536    # the split runs on each cloud's dense cloud subsampled to this many points
+    interior_workers: int = -1      # processes splitting clouds side by side (-1: one per CPU core, 1: none)
     #                                 (interior.RELIABLE_POINTS: where the split is measured to be right)
     split: Optional[str] = None     # cache split(s) to use, e.g. "test" or "test+val"
     cache_dir: Optional[str] = None  # reference-block cache; None: out_dir/../.metric_cache; False disables
@@ -67,6 +68,7 @@ def evaluate(generated, reference, out_dir, frame: str | None = EvaluateConfig.f
              seed: int = EvaluateConfig.seed, emd_method: str = EvaluateConfig.emd_method,
              emd_workers: int = EvaluateConfig.emd_workers, n_interior: int = EvaluateConfig.n_interior,
              interior_points: int = EvaluateConfig.interior_points, chunk: int | None = EvaluateConfig.chunk,
+             interior_workers: int = EvaluateConfig.interior_workers,
              backend: str = EvaluateConfig.backend, progress: bool = True, generated_key: str | None = None,
              reference_key: str | None = None) -> dict:
     """Evaluate ``generated`` against ``reference`` (folders, caches or array files, see :mod:`.cloudsets`).
@@ -134,9 +136,10 @@ def evaluate(generated, reference, out_dir, frame: str | None = EvaluateConfig.f
     interior_data, interior_failures, split_points = None, [], None
     if interior:
         # split on the loaded clouds (their files' dense clouds are in the same coordinates), before framing
-        masks_g, count_g, fail_g = scores.interior_masks(gen_set, interior_points, seed, progress, "interior (gen)")
+        masks_g, count_g, fail_g = scores.interior_masks(gen_set, interior_points, seed, progress, "interior (gen)",
+                                                         interior_workers)
         masks_r, count_r, fail_r = scores.cached_interior_masks(ref_set, interior_points, seed, progress,
-                                                                "interior (ref)", cache_dir)
+                                                                "interior (ref)", cache_dir, interior_workers)
         interior_data = scores.interior_blocks(gen, ref, masks_g, masks_r, n_interior, seed, cd_kw)
         interior_failures = fail_g + fail_r
         split_points = {"generated": int(np.median(count_g)), "reference": int(np.median(count_r))}

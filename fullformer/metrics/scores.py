@@ -17,6 +17,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from ..fileio import atomic_path
@@ -89,37 +90,50 @@ def subset_metrics(sel: np.ndarray, gen: np.ndarray, ref: np.ndarray, blocks: di
     return out
 
 
-def interior_masks(cloud_set: dict, dense_points: int, seed: int, progress: bool, desc: str):
+def _split_one(pts: np.ndarray, file, kind: str, dense_points: int, seed: int):
+    """The interior split of one cloud -> (mask (P,) bool, points it ran on, failure dict or None)."""
+    failure = None
+    try:
+        dense = load_dense_cloud(file, kind, dense_points, seed)
+    except (OSError, ValueError, KeyError) as exc:  # CacheError is a ValueError
+        failure = {"file": str(file), "error": f"dense cloud: {exc}"}
+        dense = None
+    if dense is not None and len(dense) <= len(pts):
+        dense = None  # nothing denser than the evaluated cloud
+    return interior_mask(pts, dense), len(pts) if dense is None else len(dense), failure
+
+
+def interior_masks(cloud_set: dict, dense_points: int, seed: int, progress: bool, desc: str, workers: int = 1):
     """The interior split of every cloud of a loaded set (:func:`.cloudsets.load_cloud_set`) -> (masks: list
     of (P,) bool, points each split ran on (B,) int, failures [{"file", "error"}]).
 
     Each cloud is split through the densest cloud its file holds (:func:`.cloudsets.load_dense_cloud`,
     subsampled to ``dense_points``) when there is one, else on its own points; a dense cloud that cannot be
-    read is recorded and the cloud's own points are used."""
-    masks, counts, failures = [], np.zeros(len(cloud_set["clouds"]), dtype=np.int64), []
+    read is recorded and the cloud's own points are used. workers: processes splitting clouds side by side
+    (1: in this process; -1: one per CPU core); each cloud's split is the same either way."""
     pairs = list(zip(cloud_set["clouds"], cloud_set["files"]))
-    for i, (pts, file) in enumerate(tqdm(pairs, desc=desc, unit="cloud", leave=False) if progress else pairs):
-        try:
-            dense = load_dense_cloud(file, cloud_set["kind"], dense_points, seed)
-        except (OSError, ValueError, KeyError) as exc:  # CacheError is a ValueError
-            logger.warning("interior split of %s on its evaluated points: dense cloud unreadable (%s)", file, exc)
-            failures.append({"file": str(file), "error": f"dense cloud: {exc}"})
-            dense = None
-        if dense is not None and len(dense) <= len(pts):
-            dense = None  # nothing denser than the evaluated cloud
-        masks.append(interior_mask(pts, dense))
-        counts[i] = len(pts) if dense is None else len(dense)
+    tasks = (delayed(_split_one)(pts, file, cloud_set["kind"], dense_points, seed) for pts, file in pairs)
+    results = Parallel(n_jobs=workers if len(pairs) > 1 else 1, return_as="generator")(tasks)
+    if progress:
+        results = tqdm(results, total=len(pairs), desc=desc, unit="cloud", leave=False)
+    masks, counts, failures = [], np.zeros(len(pairs), dtype=np.int64), []
+    for i, (mask, count, failure) in enumerate(results):
+        if failure is not None:
+            logger.warning("interior split of %s on its evaluated points: %s", failure["file"], failure["error"])
+            failures.append(failure)
+        masks.append(mask)
+        counts[i] = count
     return masks, counts, failures
 
 
 def cached_interior_masks(cloud_set: dict, dense_points: int, seed: int, progress: bool, desc: str,
-                          cache_dir: Path | None):
+                          cache_dir: Path | None, workers: int = 1):
     """:func:`interior_masks` of a set, kept in ``cache_dir`` between evaluations (the reference set is split
     the same way every time; the split is most of an evaluation's cost). The key covers the clouds, each
     file's path, size and modification time, the split's settings, ``dense_points`` and ``seed``; a split
     with failures is not kept. Same return value as :func:`interior_masks`."""
     if cache_dir is None:
-        return interior_masks(cloud_set, dense_points, seed, progress, desc)
+        return interior_masks(cloud_set, dense_points, seed, progress, desc, workers)
     stamps = []
     for f in cloud_set["files"]:
         st = Path(f).stat() if f is not None and Path(f).exists() else None
@@ -135,7 +149,7 @@ def cached_interior_masks(cloud_set: dict, dense_points: int, seed: int, progres
                 return list(masks), counts, []
         except (OSError, ValueError, KeyError) as exc:
             logger.warning("ignoring unreadable interior cache %s (%s)", path, exc)
-    masks, counts, failures = interior_masks(cloud_set, dense_points, seed, progress, desc)
+    masks, counts, failures = interior_masks(cloud_set, dense_points, seed, progress, desc, workers)
     if not failures:
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, masks=np.stack(masks), counts=counts)

@@ -22,6 +22,13 @@ align_corners=True) and two 3^3 convs (ReLU), like the decoder of an image VQ-VA
 cell, while the token grid (K^3) stays what it is. In eval mode the upsampled volume of the last grid is
 kept and reused while the same (unchanged, gradient-free) grid tensor is queried again, so extraction's
 many calls on one shape run the convolutions once.
+
+Speed on CPU, in eval mode (extraction, validation): both volumes are sampled in one pass (the grid is
+upsampled trilinearly to the upsampler's nodes and stacked with its output: the same trilinear values,
+:meth:`ImplicitUDFDecoder.sampled_volume`), the MLP runs on transposed (features x points) activations so
+grid_sample's channels-first output is never transposed, and one shape's many queries are split into one
+batch item per thread (CPU grid_sample parallelises over the batch only). Training keeps the points-first
+layout, bit for bit. Measured on the release VQUDF, 2 cores: docs/performance.md.
 """
 from __future__ import annotations
 
@@ -59,6 +66,15 @@ def sample_grid(grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         out = F.grid_sample(grid.float(), g, mode="bilinear", padding_mode="border",
                             align_corners=True)  # (B, C, M, P, 1)
     return out[..., 0].permute(0, 2, 3, 1)
+
+
+def cpu_parts(points: torch.Tensor, min_queries_per_thread: int = 4096) -> int:
+    """How many batch items one shape's (1, M, 3) CPU queries are split into: the torch thread count when each
+    thread gets at least ``min_queries_per_thread`` queries, else 1 (GPU, a batch of shapes, few queries)."""
+    if points.device.type != "cpu" or points.shape[0] != 1:
+        return 1
+    threads = torch.get_num_threads()
+    return threads if threads > 1 and points.shape[1] >= threads * min_queries_per_thread else 1
 
 
 class ConvUpsampler(nn.Module):
@@ -109,22 +125,61 @@ class ImplicitUDFDecoder(nn.Module):
         nn.init.constant_(self.out.bias, output_bias)
 
     def volumes(self, grid: torch.Tensor) -> list[torch.Tensor]:
-        """The volumes the MLP samples: [grid] or [grid, upsampled grid]."""
+        """The volumes the MLP reads: [grid] or [grid, upsampled grid]."""
+        return self._volumes(grid)[0]
+
+    def sampled_volume(self, grid: torch.Tensor) -> torch.Tensor:
+        """The one volume the MLP samples -> (B, C [+ C'], K', K', K') float32: the grid, or the grid
+        trilinearly upsampled to the upsampler's nodes stacked with the upsampler's output. Sampling the
+        upsampled grid gives the grid's own trilinear values (its nodes keep the grid's nodes and each fine cell
+        lies in one coarse cell, where the coarse interpolant is trilinear), so one sampling pass reads both."""
+        return self._volumes(grid)[1]
+
+    def _volumes(self, grid: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
         if self.upsampler is None:
-            return [grid]
+            return [grid], grid.float()
         reuse = not self.training and not grid.requires_grad
         kept = self._kept
         if reuse and kept is not None and kept[0] is grid and kept[1] == grid._version:
-            return [grid, kept[2]]
+            return [grid, kept[2]], kept[3]
         up = self.upsampler(grid)
-        self._kept = (grid, grid._version, up) if reuse else None
-        return [grid, up]
+        with torch.autocast(device_type=grid.device.type, enabled=False):
+            coarse = F.interpolate(grid.float(), size=up.shape[-3:], mode="trilinear", align_corners=True)
+            merged = torch.cat([coarse, up.float()], dim=1)
+        self._kept = (grid, grid._version, up, merged) if reuse else None
+        return [grid, up], merged
 
     def forward(self, grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """grid (B, C, K, K, K) any float dtype, points (B, M, 3) frame units -> (B, M) float32 UDF."""
+        """grid (B, C, K, K, K) any float dtype, points (B, M, 3) frame units -> (B, M) float32 UDF.
+
+        Training runs the points-first layout its checkpoints were trained with, bit for bit (a short CPU
+        training run is chaotic: rounding in another order sends it elsewhere); eval mode (extraction,
+        validation) runs the faster layout of :meth:`_raw`, equal to rounding (a test checks both)."""
+        if self.training:
+            raw = self._raw_points_first(self.volumes(grid), points)
+            udf = F.relu(raw)
+            if self.relu_passthrough_grad:
+                # Forward: ReLU (UDF >= 0). Backward: identity, so a unit pushed below 0 still feels the targets
+                # that want it larger -- without this the output ReLU can die on small nets (all outputs 0).
+                udf = raw + (udf - raw).detach()
+            return udf
         b, m, _ = points.shape
-        volumes = self.volumes(grid)
-        # float32 end to end, autocast or not (module docstring: bf16 coordinates blur sigma = 0.003 detail)
+        volume = self.sampled_volume(grid)
+        parts = cpu_parts(points)
+        if parts > 1:
+            # CPU grid_sample runs one thread per batch item: one shape's M queries become `parts` items of one
+            # expanded volume (every query is computed as before: the same UDF bit for bit)
+            size = -(-m // parts)
+            points = F.pad(points, (0, 0, 0, size * parts - m)).reshape(parts, size, 3)
+            raw = self._raw(volume.expand(parts, -1, -1, -1, -1), points).reshape(1, -1)[:, :m]
+        else:
+            raw = self._raw(volume, points)
+        return F.relu(raw)
+
+    def _raw_points_first(self, volumes: list[torch.Tensor], points: torch.Tensor) -> torch.Tensor:
+        """The MLP's output before the final ReLU, (B, M), in the training layout: per point the 7 samples of
+        every volume, then the coordinates, through the MLP as nn.Linear layers."""
+        b, m, _ = points.shape
         with torch.autocast(device_type=points.device.type, enabled=False):
             points = points.float()
             p = points[:, :, None, :] + self.offsets.float()    # (B, M, 7, 3)
@@ -140,10 +195,40 @@ class ImplicitUDFDecoder(nn.Module):
                 start += s.shape[3]
             if self.use_point_coords:
                 feats[:, :, n_off * width:] = points
-            raw = self.out(self.mlp(feats)).squeeze(-1)
-        udf = F.relu(raw)
-        if self.relu_passthrough_grad and self.training:
-            # Forward: ReLU (UDF >= 0). Backward: identity, so a unit pushed below 0 still feels the targets
-            # that want it larger -- without this the output ReLU can die on small nets (all outputs 0).
-            udf = raw + (udf - raw).detach()
-        return udf
+            return self.out(self.mlp(feats)).squeeze(-1)
+
+    def _raw(self, volume: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """The MLP's output before the final ReLU, (B, M), in the eval layout, from the sampled volume
+        (B, C_s, ...) at points (B, M, 3). The MLP runs on transposed activations (features x points): grid_sample returns
+        channels-first features, and transposing them to points-first (and back in the backward pass) cost
+        more than the sampling itself on CPU. The first layer's weight columns are ordered per offset, every
+        channel (the checkpoint's layout), so they are permuted to the sampled rows' (channel, offset) order."""
+        b, m, _ = points.shape
+        with torch.autocast(device_type=points.device.type, enabled=False):
+            points = points.float()
+            p = points[:, None, :, :] + self.offsets.float()[None, :, None, :]    # (B, 7, M, 3), offset-major
+            g = frame.to_grid_coords(p).reshape(b, p.shape[1], m, 1, 3)
+            sampled = F.grid_sample(volume, g, mode="bilinear", padding_mode="border",
+                                    align_corners=True)                          # (B, C_s, 7, M, 1)
+            h = sampled.reshape(b, -1, m)                                        # rows (channel, offset)
+            if self.use_point_coords:
+                h = torch.cat([h, points.transpose(1, 2)], dim=1)                # (B, 7 C_s + 3, M)
+            first = True
+            for layer in [*self.mlp, self.out]:
+                if isinstance(layer, nn.Linear):
+                    weight = layer.weight[:, self._column_order(volume.shape[1])] if first else layer.weight
+                    first = False
+                    h = (torch.addmm(layer.bias[:, None], weight, h[0])[None] if b == 1 else
+                         torch.baddbmm(layer.bias[None, :, None], weight.expand(b, -1, -1), h))
+                else:
+                    h = layer(h)
+        return h[:, 0]
+
+    def _column_order(self, channels: int) -> torch.Tensor:
+        """Indices of the first layer's columns in the sampled rows' order: row c * 7 + k holds channel c at
+        offset k, which the checkpoint's layout puts in column k * C_s + c; the coordinates stay last."""
+        n_off = self.offsets.shape[0]
+        per_offset = torch.arange(n_off * channels, device=self.offsets.device).reshape(n_off, channels)
+        coords = torch.arange(n_off * channels, n_off * channels + (3 if self.use_point_coords else 0),
+                              device=self.offsets.device)
+        return torch.cat([per_offset.t().reshape(-1), coords])

@@ -1,9 +1,10 @@
 """The one training loop of the toolkit, shared by VQUDF and the latent transformer.
 
 A model plugs in through a :class:`TrainTask` (datasets + loss + hooks); the loop owns everything else:
-device and mixed precision (:mod:`fullformer.device`), Adam, gradient clipping, DDP under ``torchrun``,
-checkpoints with exact resume (:mod:`fullformer.checkpoint`), validation, the run log (log.csv) and its
-curves.png (:mod:`fullformer.train.runlog`), tqdm bar, step and wall-clock budgets. Usage::
+device and mixed precision (:mod:`fullformer.device`), Adam with an optional cosine decay (:func:`lr_at`),
+gradient clipping, DDP under ``torchrun``, checkpoints with exact resume (:mod:`fullformer.checkpoint`),
+validation, the run log (log.csv) and its curves.png (:mod:`fullformer.train.runlog`), tqdm bar, step and
+wall-clock budgets. Usage::
 
     class MyTask(TrainTask):
         kind = "gpt"
@@ -43,6 +44,7 @@ Run folder layout and checkpoint contents: see :mod:`fullformer.checkpoint`.
 from __future__ import annotations
 
 import logging
+import math
 import random
 import time
 from dataclasses import dataclass
@@ -199,6 +201,18 @@ def check_resume_world_size(ckpt: dict, world_size: int, path) -> None:
 
 
 # --- the loop ------------------------------------------------------------------------------------------
+
+def lr_at(cfg: TrainConfig, step: int, max_steps: int) -> float:
+    """The learning rate of optimizer step ``step`` (0-based) of a run of ``max_steps``: ``cfg.lr`` throughout
+    (``constant``), or a half cosine from ``cfg.lr`` at step 0 to ``cfg.lr * cfg.lr_final`` at the last step
+    (``cosine``). A function of the step alone, so a resumed run follows the uninterrupted one; a run stopped
+    early by its minutes budget never reaches the low end (give such runs a step budget)."""
+    if cfg.lr_schedule == "constant":
+        return float(cfg.lr)
+    progress = min(max(step / max(max_steps - 1, 1), 0.0), 1.0)
+    # a python float: the rate is stored in the optimizer's state, which checkpoints load weights-only
+    return float(cfg.lr * (cfg.lr_final + (1.0 - cfg.lr_final) * 0.5 * (1.0 + math.cos(math.pi * progress))))
+
 
 def _validate(task: TrainTask, model, dataset, cfg: TrainConfig, device, amp, dist: devmod.DistInfo) -> dict:
     """Mean loss and metrics over the val split (or its first ``val_max_batches`` batches' items). Under DDP
@@ -408,6 +422,9 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
                             pin_memory=device.type == "cuda", drop_last=False)
         for batch in loader:
             batch = to_device(batch, device)
+            lr = lr_at(cfg, step, max_steps)
+            for group in opt.param_groups:
+                group["lr"] = lr
             with devmod.autocast(device, amp):
                 loss, metrics = task.loss(train_model, batch)
             if devmod.any_rank(not torch.isfinite(loss), device):  # every rank stops, none waits for the others
@@ -425,6 +442,8 @@ def _train(task, cfg, out_dir, max_steps, max_minutes, dist, device, amp, train_
             batch_in_epoch += 1
             ctx.step = step
             last_train_loss = float(loss.detach())
+            if cfg.lr_schedule != "constant":
+                metrics = {**metrics, "lr": lr}
             for k, v in {"loss": last_train_loss, **metrics}.items():
                 # tensors stay on the device until a log row is written (no host sync per step)
                 acc[k] = acc.get(k, 0.0) + (v.detach().float() if torch.is_tensor(v) else float(v))
@@ -492,4 +511,4 @@ def _fmt(d: dict) -> str:
 
 
 __all__ = ["TrainConfig", "TrainTask", "TrainContext", "run_training", "seed_everything", "epoch_indices",
-           "to_device", "check_resume_compatible", "RESUME_MUTABLE_KEYS"]
+           "to_device", "lr_at", "check_resume_compatible", "RESUME_MUTABLE_KEYS"]
