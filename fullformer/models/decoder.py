@@ -199,10 +199,11 @@ class ImplicitUDFDecoder(nn.Module):
 
     def _raw(self, volume: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """The MLP's output before the final ReLU, (B, M), in the eval layout, from the sampled volume
-        (B, C_s, ...) at points (B, M, 3). The MLP runs on transposed activations (features x points): grid_sample returns
-        channels-first features, and transposing them to points-first (and back in the backward pass) cost
-        more than the sampling itself on CPU. The first layer's weight columns are ordered per offset, every
-        channel (the checkpoint's layout), so they are permuted to the sampled rows' (channel, offset) order."""
+        (B, C_s, ...) at points (B, M, 3). The MLP runs on transposed activations (features x points):
+        grid_sample returns channels-first features, and transposing them to points-first (and back in the
+        backward pass) was a fifth of an extraction on CPU. The first layer's weight columns are ordered per
+        offset, every channel (the checkpoint's layout), so they are permuted to the sampled rows' (channel,
+        offset) order."""
         b, m, _ = points.shape
         with torch.autocast(device_type=points.device.type, enabled=False):
             points = points.float()
