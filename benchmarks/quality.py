@@ -1,6 +1,6 @@
 """Generation quality you can measure without a GPU, with reference lines measured in the same run.
 
-    python benchmarks/quality.py --out runs/quality                 # 1280 synthetic cars, ~75 min training (cpu-fsq-up-long)
+    python benchmarks/quality.py --out runs/quality                 # 1280 synthetic cars, ~75 min (cpu-fsq-up-long)
     python benchmarks/quality.py --out runs/quality --minutes 180   # scale the training budget
     python benchmarks/quality.py --out runs/quality --device cuda   # the same on a GPU
     python benchmarks/quality.py --quick                            # a tiny smoke run (minutes; numbers mean little)
