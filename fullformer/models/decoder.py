@@ -28,7 +28,7 @@ upsampled trilinearly to the upsampler's nodes and stacked with its output: the 
 :meth:`ImplicitUDFDecoder.sampled_volume`), the MLP runs on transposed (features x points) activations so
 grid_sample's channels-first output is never transposed, and one shape's many queries are split into one
 batch item per thread (CPU grid_sample parallelises over the batch only). Training keeps the points-first
-layout, bit for bit. Measured on the release VQUDF, 2 cores: docs/performance.md.
+layout, bit for bit. Measured on a `cpu-fsq-up` VQUDF, 2 cores: docs/performance.md.
 """
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ class ImplicitUDFDecoder(nn.Module):
         self.register_buffer("offsets", neighbour_offsets(offset_grid_units), persistent=False)
         self.use_point_coords = bool(use_point_coords)
         self.upsampler = ConvUpsampler(in_channels, upsample_channels) if len(upsample_channels) else None
-        self._kept = None  # (grid, its version, upsampled volume): see the module docstring
+        self._kept = None  # (grid, its version, upsampled volume, merged volume or None): module docstring
         sampled = in_channels + (self.upsampler.out_channels if self.upsampler is not None else 0)
         n_in = sampled * self.offsets.shape[0] + (3 if self.use_point_coords else 0)
         layers: list[nn.Module] = []
@@ -126,28 +126,34 @@ class ImplicitUDFDecoder(nn.Module):
 
     def volumes(self, grid: torch.Tensor) -> list[torch.Tensor]:
         """The volumes the MLP reads: [grid] or [grid, upsampled grid]."""
-        return self._volumes(grid)[0]
-
-    def sampled_volume(self, grid: torch.Tensor) -> torch.Tensor:
-        """The one volume the MLP samples -> (B, C [+ C'], K', K', K') float32: the grid, or the grid
-        trilinearly upsampled to the upsampler's nodes stacked with the upsampler's output. Sampling the
-        upsampled grid gives the grid's own trilinear values (its nodes keep the grid's nodes and each fine cell
-        lies in one coarse cell, where the coarse interpolant is trilinear), so one sampling pass reads both."""
-        return self._volumes(grid)[1]
-
-    def _volumes(self, grid: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
         if self.upsampler is None:
-            return [grid], grid.float()
+            return [grid]
         reuse = not self.training and not grid.requires_grad
         kept = self._kept
         if reuse and kept is not None and kept[0] is grid and kept[1] == grid._version:
-            return [grid, kept[2]], kept[3]
+            return [grid, kept[2]]
         up = self.upsampler(grid)
+        self._kept = (grid, grid._version, up, None) if reuse else None
+        return [grid, up]
+
+    def sampled_volume(self, grid: torch.Tensor) -> torch.Tensor:
+        """The one volume the eval layout samples -> (B, C [+ C'], K', K', K') float32: the grid, or the grid
+        trilinearly upsampled to the upsampler's nodes stacked with the upsampler's output. Sampling the
+        upsampled grid gives the grid's own trilinear values (its nodes keep the grid's nodes and each fine cell
+        lies in one coarse cell, where the coarse interpolant is trilinear), so one sampling pass reads both.
+        Kept with the upsampled volume while the same grid is queried again."""
+        volumes = self.volumes(grid)
+        if len(volumes) == 1:
+            return grid.float()
+        kept = self._kept
+        if kept is not None and kept[0] is grid and kept[3] is not None:
+            return kept[3]
         with torch.autocast(device_type=grid.device.type, enabled=False):
-            coarse = F.interpolate(grid.float(), size=up.shape[-3:], mode="trilinear", align_corners=True)
-            merged = torch.cat([coarse, up.float()], dim=1)
-        self._kept = (grid, grid._version, up, merged) if reuse else None
-        return [grid, up], merged
+            coarse = F.interpolate(grid.float(), size=volumes[1].shape[-3:], mode="trilinear", align_corners=True)
+            merged = torch.cat([coarse, volumes[1].float()], dim=1)
+        if kept is not None and kept[0] is grid:
+            self._kept = (*kept[:3], merged)
+        return merged
 
     def forward(self, grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """grid (B, C, K, K, K) any float dtype, points (B, M, 3) frame units -> (B, M) float32 UDF.
@@ -180,6 +186,7 @@ class ImplicitUDFDecoder(nn.Module):
         """The MLP's output before the final ReLU, (B, M), in the training layout: per point the 7 samples of
         every volume, then the coordinates, through the MLP as nn.Linear layers."""
         b, m, _ = points.shape
+        # float32 end to end, autocast or not (module docstring: bf16 coordinates blur sigma = 0.003 detail)
         with torch.autocast(device_type=points.device.type, enabled=False):
             points = points.float()
             p = points[:, :, None, :] + self.offsets.float()    # (B, M, 7, 3)
