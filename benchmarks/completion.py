@@ -60,7 +60,7 @@ from fullformer.data.cache import entry_path, entry_status, list_entries, load_e
 from fullformer.data.hulls import add_hull_inputs, hull_tokens_dir, interior_faces_fn
 from fullformer.data.preprocess import load_prep_config, preprocess_mesh, preset_tag
 from fullformer.data.tokens import load_tokens
-from fullformer.decode import dense_cloud, udf_of_codes
+from fullformer.decode import decoded_field_options, dense_cloud, udf_of_codes
 from fullformer.device import select_device
 from fullformer.encode import encode_cache
 from fullformer.fileio import write_json_atomic
@@ -141,8 +141,8 @@ def _cloud(vqudf, codes, n_points: int, seed: int, i: int, dev, extract: dict | 
     extract = dict(extract or {})
     attempts = extract.pop("attempts", 4)
     method = extract.pop("method", "even")
-    points = dense_cloud(udf_of_codes(vqudf, np.asarray(codes), dev), n_points, seed, i, dev, method, extract,
-                         inside=inside, attempts=attempts).points
+    points = dense_cloud(udf_of_codes(vqudf, np.asarray(codes), dev), n_points, seed, i, dev, method,
+                         decoded_field_options(method, extract), inside=inside, attempts=attempts).points
     if len(points) == 0:  # an untrained field can have no surface: a single point at the centre stands in
         EMPTY_CLOUDS.append(i)
         points = np.zeros((1, 3), np.float32)

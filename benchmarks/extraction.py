@@ -3,6 +3,7 @@
     python benchmarks/extraction.py --quick                       # < 60 s: the torus, 10k points
     python benchmarks/extraction.py                               # exact UDFs, 100k points
     python benchmarks/extraction.py --run runs/vqudf --cache cache/ --n-shapes 4   # + a trained VQUDF
+    python benchmarks/extraction.py --run runs/vqudf --cache cache/ --decoder-paths   # its two query paths
 
 Fields: the analytic UDF of a torus, the exact UDF (``fullformer.geometry.udf.mesh_udf_fn``) of
 pymeshlab's real bunny, and, with ``--run``, a trained VQUDF on cache entries (their source meshes give the
@@ -11,6 +12,11 @@ truth). Per field and method the table prints: extracted points, the share withi
 farthest-point subsets, toolkit frame), Chamfer to the resample procedure's cloud of the same field (the
 same surface, found another way), points the guard dropped, rounds and seconds (one process, ``--threads``
 torch threads).
+
+``--decoder-paths`` times a trained VQUDF's two query paths in one run, the even extraction with the guard:
+``grid_sample`` (the eval-mode forward) and ``folded`` (the CPU default, ``decoder.FoldedField``), both
+without thinning, and ``folded+thin`` (a decoded field's default, ``decode.DECODED_FIELD_OPTIONS``); per car
+the seconds, Chamfer to the truth and Chamfer to the ``grid_sample`` cloud.
 """
 from __future__ import annotations
 
@@ -23,7 +29,7 @@ import numpy as np
 import torch
 
 from fullformer.data.cache import entry_path, list_entries, load_entry, read_splits
-from fullformer.decode import udf_of_voxels
+from fullformer.decode import DECODED_FIELD_OPTIONS, udf_of_voxels
 from fullformer.extract import METHODS, NDF_SEEDS, ExtractionGuard, dense_point_cloud
 from fullformer.frame import normalize_mesh
 from fullformer.geometry.sampling import SurfaceSampler, farthest_point_sample
@@ -92,6 +98,43 @@ def measure(name, udf_fn, truth, surface, occ, method: str, n_points: int, n_see
             "cloud": pts}
 
 
+DECODER_PATHS = (("grid_sample", False, {}), ("folded", True, {}), ("folded+thin", True, DECODED_FIELD_OPTIONS))
+
+
+def decoder_path_rows(model, voxels: np.ndarray, surface: np.ndarray, n_points: int) -> list[dict]:
+    """One input grid through a VQUDF's query paths (:data:`DECODER_PATHS`), the even extraction with the
+    input's guard -> one row each: path, points, seconds, Chamfer to ``surface`` and to the grid_sample cloud."""
+    _, indices = udf_of_voxels(model, voxels)
+    with torch.no_grad():
+        z_q = model.decode_indices(indices[None])
+    guard = ExtractionGuard(occupancy=voxels)
+    rows, reference = [], None
+    for path, folded, extra in DECODER_PATHS:
+        field = model.decoder.field(z_q, folded=folded)
+        t = time.perf_counter()
+        pts = dense_point_cloud(field, n_points=n_points, seed=0, guard=guard, max_rounds=20, **extra)
+        seconds = time.perf_counter() - t
+        reference = pts if reference is None else reference
+        rows.append({"path": path, "points": len(pts), "seconds": seconds,
+                     "to_truth": chamfer_distance(_fps(pts), _fps(surface)),
+                     "to_grid_sample": chamfer_distance(_fps(pts), _fps(reference))})
+    return rows
+
+
+def compare_decoder_paths(run: str, cache: str, n_shapes: int, n_points: int) -> None:
+    """The ``--decoder-paths`` table (module docstring) on the first ``n_shapes`` test entries of ``cache``."""
+    model = load_run(run, "vqudf").model
+    ids = (read_splits(cache).get("test") or [p.stem for p in list_entries(cache)])[:n_shapes]
+    print(f"# decoder query paths: {n_points} points, even extraction with the guard, torch threads "
+          f"{torch.get_num_threads()}; chamfer: squared, 2048-point farthest-point subsets, frame units")
+    print(f"{'car':<10} {'path':<14} {'points':>7} {'seconds':>8} {'to truth':>10} {'to grid_sample':>14}")
+    for model_id in ids:
+        entry = load_entry(entry_path(cache, model_id))
+        for r in decoder_path_rows(model, entry.voxels(), entry.surface_points, n_points):
+            print(f"{model_id[:8]:<10} {r['path']:<14} {r['points']:>7} {r['seconds']:>8.2f} "
+                  f"{r['to_truth']:>10.3e} {r['to_grid_sample']:>14.3e}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=100_000)
@@ -101,8 +144,14 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--quick", action="store_true", help="torus only, 10k points, NDF seeds 20k")
+    ap.add_argument("--decoder-paths", action="store_true", help="with --run: time the VQUDF's query paths only")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.decoder_paths:
+        if not (args.run and args.cache):
+            raise SystemExit("--decoder-paths needs --run and --cache")
+        compare_decoder_paths(args.run, args.cache, args.n_shapes, args.points)
+        return
     n_points = 10_000 if args.quick else args.points
     ndf_seeds = 20_000 if args.quick else NDF_SEEDS
     fields = list(exact_fields(args.quick))

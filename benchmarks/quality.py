@@ -243,7 +243,8 @@ def stage_reconstruction(cfg, paths, q: Path) -> dict:
             if not shape_done(folder, name):
                 if truth is None:
                     entry = load_entry(entry_path(paths.cache, model_id))
-                    truth = SynthTruth(synth_obj_path(paths.shapenet, SYNSET, model_id), entry.transform)
+                    # one car at a time: its exact distance queries get all cores
+                    truth = SynthTruth(synth_obj_path(paths.shapenet, SYNSET, model_id), entry.transform, n_threads=0)
                 points = make(i, entry, truth).points
                 write_shape(folder, name, points, record={"id": model_id, **score_cloud(points, truth)})
             rows[line].append(read_record(folder, name))
@@ -413,7 +414,8 @@ DECODER_GOALS = {"1-NNA-CD": 12.0, "interior_fraction": 0.10, "f_score": 0.85, "
 
 def decoder_goals(recon_line: dict, data_line: dict, reference_fraction, rec: dict, far: dict) -> list[str]:
     """The VQUDF's acceptance as report lines: the reconstruction line's 1-NNA-CD within 12 points of the data
-    line and its interior fraction within 10% of the test data's; the test split's F@1% >= 0.85 and interior
+    line and its interior fraction within 10% of the test data's (by the cloud split), the test reconstructions'
+    interior fraction within 10% of the truth's (exact per-face truth); the test split's F@1% >= 0.85 and interior
     recall >= 0.75; ``far_false_rate`` <= 0.3% at every validation after the first 10% of training, with
     validations at most 500 steps apart (``far``: :func:`fullformer.train.runlog.late_validation_max`)."""
     g, out = DECODER_GOALS, []
@@ -429,8 +431,14 @@ def decoder_goals(recon_line: dict, data_line: dict, reference_fraction, rec: di
     frac = recon_line.get("interior_fraction_generated")
     if frac is not None and reference_fraction:
         rel = (frac - reference_fraction) / reference_fraction
-        line(f"interior fraction of the reconstruction line within 10% of the data's: {frac:.3f} vs "
+        line(f"interior fraction of the reconstruction line within 10% of the data's (both by the cloud split, "
+             f"which reads decoded clouds high: docs/extraction.md, \"Decoded fields\"): {frac:.3f} vs "
              f"{reference_fraction:.3f} ({100 * rel:+.1f}%)", abs(rel) <= g["interior_fraction"])
+    if rec.get("interior_fraction") is not None and rec.get("interior_fraction_truth"):
+        exact, truth = rec["interior_fraction"], rec["interior_fraction_truth"]
+        rel = (exact - truth) / truth
+        line(f"interior fraction of the test reconstructions within 10% of the truth's, both by the exact "
+             f"per-face truth: {exact:.3f} vs {truth:.3f} ({100 * rel:+.1f}%)", abs(rel) <= g["interior_fraction"])
     for key, label in (("f_score", "test-split F@1%"), ("interior_recall", "test-split interior recall")):
         if rec.get(key) is not None:
             line(f"{label} >= {g[key]:.2f} at {DENSE_POINTS} points: {rec[key]:.3f}", rec[key] >= g[key])

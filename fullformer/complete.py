@@ -40,8 +40,8 @@ from scipy.spatial import cKDTree
 from .data.cache import CacheError, load_entry, unpack_voxels
 from .data.hulls import hull_rng, hull_voxels
 from .data.tokens import grid_to_sequence
-from .decode import decode_codes, dense_cloud, make_previews, mesh_resolution_for, read_record, shape_done, \
-    udf_of_codes, write_shape
+from .decode import decode_codes, decoded_field_options, dense_cloud, make_previews, mesh_resolution_for, \
+    read_record, shape_done, udf_of_codes, write_shape
 from .device import amp_dtype, select_device
 from .extract import METHODS, vqudf_udf_fn
 from .fileio import file_sha256, write_json_atomic
@@ -188,7 +188,7 @@ def complete_hull(vqudf_run, completion_run, hull_path, n: int, out_dir, seed: i
         in_hull_box = hull_box_test(voxels)
         if hull_points is None:  # a stored hull input only: its own decoding stands in for the hull surface
             hull_cloud = dense_cloud(vqudf_udf_fn(vqudf, z_q_hull), 4 * N_EVAL, seed, HULL_STREAM, dev, extraction,
-                                     extract_options, inside=in_hull_box)
+                                     decoded_field_options(extraction, extract_options), inside=in_hull_box)
             hull_points = fps_subset(hull_cloud.points, N_EVAL).astype(np.float32)
         todo = [i for i in range(n) if not shape_done(out_dir, completion_name(i), mesh=bool(mesh))]
         logger.info("completing %s: %d of %d completions to make (%d done)", hull_path, len(todo), n, n - len(todo))

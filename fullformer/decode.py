@@ -7,6 +7,7 @@ The one home of what every command and benchmark does once it holds a shape's co
     udf_of_voxels(vqudf, voxels)        an input grid -> encode, quantize -> its UDF callable (+ the codes)
     dense_cloud(udf_fn, n, seed, index) -> DenseCloud: the even extraction (fullformer.extract), points kept
                                         inside the frame (or a tighter box the caller knows) and topped up
+                                        (a decoded field with decoded_field_options: thinned to even density)
     decode_codes(vqudf, codes, ...)     many shapes' codes -> one DenseCloud each, with the seeds of `sample`
     write_shape(out_dir, name, ...)     <name>.npz, <name>.ply (+ <name>.mesh.ply), then <name>.json
     shape_done(out_dir, name, mesh)     whether a shape's files are all there (the resume test)
@@ -54,6 +55,11 @@ logger = logging.getLogger(__name__)
 
 #: extraction attempts per cloud: points outside the box are dropped and the next attempt tops them up
 EXTRACT_ATTEMPTS = 4
+#: the even extraction of a decoded (trained) field, under the caller's options: 1.5x the points are made and
+#: thinned to even density. A trained field's minima are soft (slopes of 0.1-0.4 near its surface, where a
+#: true UDF has 1), so the seed band f < level + band is a thicker slab around its softest parts -- thin
+#: interior parts most -- and they got more than their area's share (docs/extraction.md, "Decoded fields")
+DECODED_FIELD_OPTIONS = {"oversample": 1.5, "thin_k": 16}
 
 
 @dataclass
@@ -94,6 +100,12 @@ def udf_of_voxels(vqudf, voxels: np.ndarray, device=None):
     return vqudf_udf_fn(vqudf, z_q), indices[0]
 
 
+def decoded_field_options(method: str, options: dict | None = None) -> dict:
+    """The extraction options of a decoded field: :data:`DECODED_FIELD_OPTIONS` (method ``even`` only) under
+    the caller's ``options``, which win."""
+    return {**(DECODED_FIELD_OPTIONS if method == "even" else {}), **(options or {})}
+
+
 def reconstruction_cloud(vqudf, voxels: np.ndarray, n_points: int, seed: int = 0, index: int = 0, device=None,
                          method: str = DEFAULT_METHOD, options: dict | None = None, guard: bool = True) -> DenseCloud:
     """The VQUDF reconstruction of an input grid as a dense cloud: :func:`udf_of_voxels`, then
@@ -101,7 +113,8 @@ def reconstruction_cloud(vqudf, voxels: np.ndarray, n_points: int, seed: int = 0
     device = device or next(vqudf.parameters()).device
     udf_fn, _ = udf_of_voxels(vqudf, voxels, device)
     occupancy = ExtractionGuard(occupancy=np.asarray(voxels, bool)) if guard and method != "ndf" else None
-    return dense_cloud(udf_fn, n_points, seed, index, device, method, options, guard=occupancy)
+    return dense_cloud(udf_fn, n_points, seed, index, device, method, decoded_field_options(method, options),
+                       guard=occupancy)
 
 
 def dense_cloud(udf_fn, n_points: int, seed: int = 0, index: int = 0, device="cpu", method: str = DEFAULT_METHOD,
@@ -143,6 +156,7 @@ def decode_codes(vqudf, codes, n_points: int, seed: int = 0, indices=None, devic
     codes = np.asarray(codes)
     indices = list(range(len(codes))) if indices is None else list(indices)
     device = device or next(vqudf.parameters()).device
+    options = decoded_field_options(method, options)
     return [dense_cloud(udf_of_codes(vqudf, c, device), n_points, seed, i, device, method, options, inside)
             for c, i in zip(codes, indices)]
 

@@ -16,6 +16,8 @@ Instead:
 2. band seeds: points uniform in the candidate cells (all cells of the last level have the same volume, so
    this is uniform in their union) are kept where f < ``band``: uniform in a band of half-width ``band``
    around the surface, so each part's share is its area's share (up to the band's ends at open edges);
+   they are drawn and projected chunk by chunk until the cloud is full (a prefix of i.i.d. seeds is as
+   uniform as all of them);
 3. projection: ``project_steps`` steps of ``x <- x - normalize(grad f) * (f - level)``, ``level`` the field's
    value on its surface (0 for a true UDF; measured on a trained decoder, whose minima sit a little above 0,
    by a line search along the descent direction of a few thousand seeds); points with f < ``keep_below`` are
@@ -253,7 +255,7 @@ def thin_evenly(points: np.ndarray, n: int, rng: np.random.Generator, k: int = E
     if n >= m:
         return np.arange(m)
     kk = min(k, m - 1)
-    dist, _ = cKDTree(points).query(points, k=kk + 1)
+    dist, _ = cKDTree(points).query(points, k=kk + 1, workers=-1)
     w = np.square(dist[:, kk]).astype(np.float64)
     med = float(np.median(w))
     w = np.clip(w, med * 1e-3 + 1e-30, med * 10 + 1e-30)
@@ -299,17 +301,23 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
     for rnd in range(max_rounds if len(cells) else 0):
         n_seeds = int(min(max((want - n_kept) / max(yield_rate, 0.01) * 1.1, 4096), 4 * max(want, 4096)))
         seeds = _uniform_in_cells(cells, levels[-1], n_seeds, gen, box_half_extent)
-        f_seeds = _evaluate(udf_fn, seeds, batch_size)
-        in_band = seeds[f_seeds < level + band]
-        n_evaluated += n_seeds
-        got = 0
-        for i in range(0, len(in_band), batch_size):
-            x, f = _descend(udf_fn, in_band[i:i + batch_size].clone(), project_steps, clamp, 1.0, level=level)
-            good = _guarded(guard, udf_fn, x, f, f < keep_below, dropped)
-            kept.append(x[good])
-            got += int(good.sum())
+        got, used = 0, 0
+        # chunk by chunk, stopping once the cloud is full: the seeds are i.i.d., so a prefix of them is as
+        # uniform as all of them, and a first guess of the yield below the field's makes no excess
+        for i in range(0, n_seeds, batch_size):
+            chunk = seeds[i:i + batch_size]
+            in_band = chunk[_evaluate(udf_fn, chunk, batch_size) < level + band]
+            used += len(chunk)
+            if len(in_band):
+                x, f = _descend(udf_fn, in_band.clone(), project_steps, clamp, 1.0, level=level)
+                good = _guarded(guard, udf_fn, x, f, f < keep_below, dropped)
+                kept.append(x[good])
+                got += int(good.sum())
+            if n_kept + got >= want:
+                break
+        n_evaluated += used
         n_kept += got
-        yield_rate = max(got / n_seeds, 0.5 * yield_rate)
+        yield_rate = max(got / used, 0.5 * yield_rate)
         logger.debug("even extraction round %d: %d / %d points", rnd, n_kept, want)
         if n_kept >= want:
             break
@@ -338,6 +346,7 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
         stats.update({"method": "even", "rounds": rnd + 1, "kept": int(len(points)), "dropped": dropped,
                       "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge,
                       "seeds_evaluated": n_evaluated, "topped_up_by_resample": int(topped_up),
+                      "oversample": float(oversample), "thin_k": int(thin_k),
                       "guard": _guard_stats(guard)})
     if len(points) == 0:
         warnings.warn(f"dense_point_cloud: no point reached f < {keep_below} (the field may have no surface); "
@@ -487,9 +496,4 @@ def vqudf_udf_fn(model, z_q: torch.Tensor) -> Callable[[torch.Tensor], torch.Ten
     grid = z_q if z_q.dim() == 5 else z_q[None]
     if grid.shape[0] != 1:
         raise ValueError(f"vqudf_udf_fn needs one shape's grid, got batch {grid.shape[0]}")
-    grid = grid.detach()
-
-    def udf_fn(points: torch.Tensor) -> torch.Tensor:
-        return model.udf(grid, points[None])[0]
-
-    return udf_fn
+    return model.decoder.field(grid)    # on CPU the first layer folded into the volume (decoder.FoldedField)

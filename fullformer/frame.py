@@ -98,6 +98,13 @@ def nearest_node_index(points_frame: np.ndarray, resolution: int) -> np.ndarray:
     return np.clip(idx, 0, resolution - 1).astype(np.int64)
 
 
+def to_node_coords(points_frame, resolution: int):
+    """Frame coordinates (..., 3) -> continuous node indices (..., 3) of a grid of ``resolution`` nodes per
+    axis (node i at ``grid_node_coords(resolution)[i]``; axis order kept). Numpy arrays or torch tensors; the
+    index space that trilinear sampling with align_corners=True interpolates in."""
+    return (points_frame + FRAME_HALF_EXTENT) * ((resolution - 1) / (2 * FRAME_HALF_EXTENT))
+
+
 def node_index_to_frame(index: np.ndarray, resolution: int) -> np.ndarray:
     """(N, 3) integer node indices -> (N, 3) frame coordinates."""
     return np.asarray(index, dtype=np.float64) / (resolution - 1) - FRAME_HALF_EXTENT

@@ -26,7 +26,7 @@ from .cloudio import cloud_to_entry, is_cloud_file, load_cloud
 from .config import load_config
 from .data.cache import load_entry
 from .data.preprocess import PrepConfig, preprocess_mesh
-from .decode import dense_cloud, mesh_resolution_for, udf_of_voxels
+from .decode import decoded_field_options, dense_cloud, mesh_resolution_for, udf_of_voxels
 from .device import select_device
 from .extract import DEFAULT_METHOD, NDF_KEEP_BELOW, ExtractionGuard
 from .farfield import evaluate_far_field
@@ -111,8 +111,8 @@ def reconstruct(run_dir, input_path, out_ply, n_points: int = 100_000, device: s
     t_enc = time.time()
     # the input's occupancy tells where a surface can be: the guard drops extracted points far from it
     ext_guard = ExtractionGuard(occupancy=entry.voxels()) if guard and extraction != "ndf" else None
-    cloud = dense_cloud(udf_fn, n_points, seed, 0, dev, extraction, {"batch_size": batch_size, **extract_kwargs},
-                        guard=ext_guard)
+    options = decoded_field_options(extraction, {"batch_size": batch_size, **extract_kwargs})
+    cloud = dense_cloud(udf_fn, n_points, seed, 0, dev, extraction, options, guard=ext_guard)
     points = cloud.points
     t_ext = time.time()
     far_field = None

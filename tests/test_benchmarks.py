@@ -325,6 +325,26 @@ def test_quick_benchmark_prints_its_numbers(name, tmp_path):
     spec.check(run_script(name, [a.format(work=tmp_path) for a in args], tmp_path), tmp_path)
 
 
+def test_extraction_decoder_paths_rows_on_the_release_vqudf():
+    """`benchmarks/extraction.py --decoder-paths`' rows, on the release VQUDF and a box with a plate inside
+    (made here with trimesh): the folded path extracts the grid_sample path's cloud (same UDF to rounding:
+    no threshold flips at this size), the thinned one a cloud of the same surface."""
+    import trimesh
+
+    from fullformer.geometry.voxel import voxelize_points
+    from fullformer.runs import load_run
+    from fullformer.weights import WEIGHTS_DIR
+
+    box, plate = trimesh.creation.box(extents=(0.9, 0.5, 0.4)), trimesh.creation.box(extents=(0.5, 0.3, 0.02))
+    surface = np.asarray(trimesh.util.concatenate([box, plate]).sample(20000, seed=0), np.float32)
+    model = load_run(WEIGHTS_DIR / "synthetic-cars" / "vqudf.pt", "vqudf").model
+    rows = _benchmark_module("extraction").decoder_path_rows(model, voxelize_points(surface, 32), surface, 3000)
+    assert [r["path"] for r in rows] == ["grid_sample", "folded", "folded+thin"]
+    assert all(r["points"] == 3000 and r["seconds"] > 0 for r in rows), rows
+    assert rows[1]["to_grid_sample"] < 1e-9 and rows[2]["to_grid_sample"] < 5e-3, rows
+    assert all(r["to_truth"] < 5e-2 for r in rows), rows
+
+
 def test_gpt_token_table_at_64_tokens():
     """The GPT benchmark's token table, computed by its own function at K = 4: the same checks as --quick's."""
     gpt = _benchmark_module("gpt")
@@ -733,14 +753,16 @@ def test_quality_decoder_goals_and_time_table_read_the_stage_records(tmp_path):
     # the first validation (step 100 of 1500) lies within the first 10% and is left out
     assert far["max"] == pytest.approx(0.0025) and far["at_step"] == 1500 and far["max_gap"] == 500
     assert len(far["rows"]) == 4
+    rec = {"f_score": 0.86, "interior_recall": 0.70, "interior_fraction": 0.22, "interior_fraction_truth": 0.185}
     lines = quality.decoder_goals({"1-NNA-CD": 0.60, "interior_fraction_generated": 0.19},
-                                  {"1-NNA-CD": 0.50}, 0.20, {"f_score": 0.86, "interior_recall": 0.70}, far)
-    assert len(lines) == 5
+                                  {"1-NNA-CD": 0.50}, 0.20, rec, far)
+    assert len(lines) == 6
     assert "(+10.0)" in lines[0] and lines[0].endswith("**met**.")
-    assert "(-5.0%)" in lines[1] and lines[1].endswith("**met**.")
-    assert "0.860" in lines[2] and lines[2].endswith("**met**.")
-    assert "0.700" in lines[3] and lines[3].endswith("**not met**.")
-    assert "0.250%" in lines[4] and "step 1500" in lines[4] and lines[4].endswith("**met**.")
+    assert "(-5.0%)" in lines[1] and "cloud split" in lines[1] and lines[1].endswith("**met**.")
+    assert "per-face truth: 0.220 vs 0.185 (+18.9%)" in lines[2] and lines[2].endswith("**not met**.")
+    assert "0.860" in lines[3] and lines[3].endswith("**met**.")
+    assert "0.700" in lines[4] and lines[4].endswith("**not met**.")
+    assert "0.250%" in lines[5] and "step 1500" in lines[5] and lines[5].endswith("**met**.")
     spiky = late_validation_max(tmp_path, "loss")  # any logged validation metric reads the same way
     assert spiky["max"] == pytest.approx(0.1)
     assert quality.decoder_goals({}, {}, None, {}, {**far, "max_gap": 600})[0].endswith("**not met**.")

@@ -155,6 +155,37 @@ def test_thinning_removes_a_clump_and_keeps_spread_points():
     assert (keep >= 2000).sum() < 100                 # of the 500 clumped points, few survive
 
 
+def _square_udf(x, z0, half=0.3):
+    """Exact UDF of the square [-half, half]^2 at height z0 (a zero-thickness sheet), torch (M, 3) -> (M,)."""
+    dx, dy = (x[:, 0].abs() - half).clamp(min=0), (x[:, 1].abs() - half).clamp(min=0)
+    return torch.sqrt(dx ** 2 + dy ** 2 + (x[:, 2] - z0) ** 2)
+
+
+def test_decoded_field_thinning_moves_a_double_layer_toward_its_panels_share():
+    """A trained field decodes a thin panel as two close layers (docs/extraction.md, "Decoded fields"): here
+    two equal squares, one a single sheet, the other two sheets 0.004 apart. Seeds uniform in the band over-
+    sample the double one (its band is thicker); a decoded field's thinning (decode.DECODED_FIELD_OPTIONS)
+    reads the double density and moves the share toward the panels' 0.5, and keeps two single sheets equal."""
+    from fullformer.decode import DECODED_FIELD_OPTIONS, decoded_field_options
+
+    def double(x):
+        return torch.minimum(_square_udf(x, -0.2), torch.minimum(_square_udf(x, 0.198), _square_udf(x, 0.202)))
+
+    def single(x):
+        return torch.minimum(_square_udf(x, -0.2), _square_udf(x, 0.2))
+
+    def upper_share(fn, **options):
+        pts = dense_point_cloud(fn, n_points=N, seed=0, floor=0.0, **options)
+        return float((pts[:, 2] > 0).mean())
+
+    plain, thinned = upper_share(double), upper_share(double, **DECODED_FIELD_OPTIONS)
+    assert plain > 0.6 and thinned < plain - 0.04, (plain, thinned)
+    assert abs(upper_share(single, **DECODED_FIELD_OPTIONS) - 0.5) < _binomial_tolerance(0.5, N)
+    # decoded fields only: the caller's options win, and other methods get none of them
+    assert decoded_field_options("even", {"oversample": 1.0})["oversample"] == 1.0
+    assert decoded_field_options("resample", {}) == {}
+
+
 @pytest.mark.parametrize("method", ["even", "resample"])
 def test_guard_counts_drops_for_both_toolkit_procedures(method):
     from fullformer.extract import ExtractionGuard

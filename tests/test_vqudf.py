@@ -550,3 +550,33 @@ def test_one_shapes_cpu_queries_split_over_threads_give_the_same_udf():
         torch.set_num_threads(threads)
     assert split.shape == (1, 9001) and torch.equal(split, one)
     assert torch.allclose(g_split, g_one, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("upsample", [(), (8,)])
+@pytest.mark.parametrize("coords", [True, False])
+def test_folded_field_is_the_eval_udf_in_value_and_point_gradient(upsample, coords):
+    """The extraction field folds the first layer into per-node tables (decoder.FoldedField): the same UDF as
+    the eval-mode forward to float32 rounding, and the same gradient w.r.t. the points -- inside the box, past
+    it (border padding: zero gradient along a clipped axis) and on grid nodes (cell boundaries)."""
+    from fullformer.models.decoder import FoldedField, ImplicitUDFDecoder
+
+    torch.manual_seed(0)
+    dec = ImplicitUDFDecoder(16, hidden=(32, 32), upsample_channels=upsample, use_point_coords=coords).eval()
+    grid = torch.randn(1, 16, 8, 8, 8)
+    nodes = torch.from_numpy(np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, 15)] * 3, indexing="ij"), -1))
+    pts = torch.cat([(torch.rand(2000, 3) - 0.5) * 1.2, nodes.reshape(-1, 3)[::7].float()])
+    field = dec.field(grid)
+    assert isinstance(field, FoldedField)             # the CPU default
+    plain = dec.field(grid, folded=False)
+    x1, x2 = pts.clone().requires_grad_(True), pts.clone().requires_grad_(True)
+    folded_f, plain_f = field(x1), plain(x2)
+    (g1,) = torch.autograd.grad((folded_f ** 2).sum(), x1)
+    (g2,) = torch.autograd.grad((plain_f ** 2).sum(), x2)
+    assert folded_f.shape == (len(pts),) and float(plain_f.detach().max()) > 0
+    assert torch.allclose(folded_f, plain_f, rtol=1e-4, atol=1e-6), float((folded_f - plain_f).abs().max())
+    assert torch.allclose(g1, g2, rtol=1e-3, atol=1e-5), float((g1 - g2).abs().max())
+    assert field(torch.zeros(0, 3)).shape == (0,)
+    # the check itself can fail: a table whose offset blocks are swapped is another function
+    field.table = torch.roll(field.table, field.table.shape[0] // 7, dims=0)
+    with torch.no_grad():
+        assert not torch.allclose(field(pts), plain(pts), rtol=1e-4, atol=1e-6)

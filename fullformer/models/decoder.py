@@ -28,7 +28,10 @@ upsampled trilinearly to the upsampler's nodes and stacked with its output: the 
 :meth:`ImplicitUDFDecoder.sampled_volume`), the MLP runs on transposed (features x points) activations so
 grid_sample's channels-first output is never transposed, and one shape's many queries are split into one
 batch item per thread (CPU grid_sample parallelises over the batch only). Training keeps the points-first
-layout, bit for bit. Measured on a `cpu-fsq-up` VQUDF, 2 cores: docs/performance.md.
+layout, bit for bit. Extraction queries one fixed shape many times: :meth:`ImplicitUDFDecoder.field` hands
+it the shape's UDF as a callable, on CPU a :class:`FoldedField` (the first layer folded into per-node
+tables, no grid_sample; ~3x faster, the same UDF to float32 rounding). Measured on `cpu-fsq-up` VQUDFs,
+2 cores: docs/performance.md.
 """
 from __future__ import annotations
 
@@ -232,6 +235,22 @@ class ImplicitUDFDecoder(nn.Module):
                     h = layer(h)
         return h[:, 0]
 
+    def field(self, grid: torch.Tensor, folded: bool | None = None):
+        """One shape's UDF as a callable for extraction: points (M, 3) frame units -> (M,) float32 >= 0, the
+        eval-mode forward's values, differentiable w.r.t. the points only (the grid and the weights are the
+        field's constants; train the decoder through :meth:`forward`).
+
+        grid: (1, C, K, K, K). folded: query through :class:`FoldedField` (the first layer folded into
+        per-node tables); None: on CPU, where 3-D grid_sample is most of a query's cost."""
+        if grid.shape[0] != 1:
+            raise ValueError(f"field needs one shape's grid, got batch {grid.shape[0]}")
+        grid = grid.detach()
+        if folded is None:
+            folded = grid.device.type == "cpu" and len(self.mlp) > 0
+        if folded:
+            return FoldedField(self, grid)
+        return lambda points: self(grid, points[None])[0]
+
     def _column_order(self, channels: int) -> torch.Tensor:
         """Indices of the first layer's columns in the sampled rows' order: row c * 7 + k holds channel c at
         offset k, which the checkpoint's layout puts in column k * C_s + c; the coordinates stay last."""
@@ -240,3 +259,65 @@ class ImplicitUDFDecoder(nn.Module):
         coords = torch.arange(n_off * channels, n_off * channels + (3 if self.use_point_coords else 0),
                               device=self.offsets.device)
         return torch.cat([per_offset.t().reshape(-1), coords])
+
+
+class FoldedField:
+    """A decoder's UDF of one fixed grid with the first layer folded into the sampled volume: the CPU query
+    path of extraction, equal to the eval-mode forward to float32 rounding (a test checks value and gradient).
+
+    Why it is the same function: the first layer is linear and trilinear sampling is linear, so
+    ``W1 [f_1(p) .. f_7(p), p] = sum_k sum_corners w_corner(p + d_k) (V W1_k^T)[corner] + W1_p p``, with
+    ``W1_k`` (H x C) the first layer's block of offset k and V the (N nodes, C) sampled volume. Each block is
+    applied once per node (``table``: (7 N, H)), and a query gathers 7 x 8 weighted rows of H values (one
+    ``embedding_bag``) instead of sampling 7 x 8 x C channels and multiplying a (7 C + 3)-wide row by W1.
+    Why it is faster on CPU: torch has no vectorised CPU kernel for 3-D grid_sample (about 2/3 of a query),
+    and the first layer was most of the MLP's arithmetic. Measured: docs/performance.md."""
+
+    def __init__(self, decoder: ImplicitUDFDecoder, grid: torch.Tensor):
+        with torch.no_grad(), torch.autocast(device_type=grid.device.type, enabled=False):
+            volume = decoder.sampled_volume(grid.detach())[0].float()          # (C, R, R, R)
+            channels, r = volume.shape[0], volume.shape[-1]
+            if volume.shape[1:] != (r, r, r) or r < 2:
+                raise ValueError(f"FoldedField needs a cubic volume of >= 2 nodes per axis, got {tuple(volume.shape)}")
+            if not len(decoder.mlp) or not all(isinstance(m, (nn.Linear, nn.ReLU)) for m in decoder.mlp):
+                raise ValueError("FoldedField needs a hidden MLP of Linear and ReLU layers")
+            offsets = decoder.offsets.float()                                   # (7, 3) frame units
+            n_off = offsets.shape[0]
+            first = decoder.mlp[0]
+            blocks = first.weight.detach().float()[:, :n_off * channels].reshape(-1, n_off, channels)  # (H, 7, C)
+            nodes = volume.reshape(channels, -1).t()                            # (N, C), node (i R + j) R + k
+            self.table = torch.einsum("nc,hkc->knh", nodes, blocks).reshape(n_off * r ** 3, -1).contiguous()
+            self.bias = first.bias.detach().float()
+            self.coord_weight = (first.weight.detach().float()[:, n_off * channels:].t().contiguous()
+                                 if decoder.use_point_coords else None)       # (3, H)
+            self.layers = [(m.weight.detach().float(), m.bias.detach().float())
+                           for m in [*decoder.mlp, decoder.out] if isinstance(m, nn.Linear)][1:]
+        self.offsets, self.resolution = offsets, r
+        corner = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], device=grid.device)
+        self._corner_rows = (corner[:, 0] * r + corner[:, 1]) * r + corner[:, 2]          # (8,)
+        self._offset_rows = torch.arange(n_off, device=grid.device) * r ** 3            # (7,)
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """points (M, 3) frame units -> (M,) float32 UDF >= 0 (frame units)."""
+        m, r = points.shape[0], self.resolution
+        if m == 0:
+            return points.new_zeros(0, dtype=torch.float32)
+        with torch.autocast(device_type=points.device.type, enabled=False):
+            x = points.float()
+            # border padding as grid_sample's: coordinates clipped into the grid, zero gradient outside and on
+            # the box's faces (torch.clamp would pass it there)
+            q = frame.to_node_coords(x[:, None, :] + self.offsets, r)                   # (M, 7, 3)
+            q = torch.where((q > 0) & (q < r - 1), q, q.detach().clamp(0, r - 1))
+            lower = q.detach().floor().clamp(max=r - 2)
+            t = q - lower                                                        # (M, 7, 3) in [0, 1]
+            lower = lower.long()
+            rows = (lower[..., 0] * r + lower[..., 1]) * r + lower[..., 2] + self._offset_rows      # (M, 7)
+            rows = (rows[..., None] + self._corner_rows).reshape(m, -1)                        # (M, 56)
+            wx, wy, wz = (torch.stack([1 - t[..., a], t[..., a]], dim=-1) for a in range(3))   # (M, 7, 2)
+            w = (wx[..., :, None, None] * wy[..., None, :, None] * wz[..., None, None, :]).reshape(m, -1)
+            h = F.embedding_bag(rows, self.table, per_sample_weights=w, mode="sum") + self.bias
+            if self.coord_weight is not None:
+                h = torch.addmm(h, x, self.coord_weight)
+            for weight, bias in self.layers:
+                h = torch.addmm(bias, F.relu(h), weight.t())
+        return F.relu(h[:, 0])

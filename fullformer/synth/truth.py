@@ -44,10 +44,12 @@ class SynthTruth:
     """One synthetic model in the toolkit frame with its per-face interior truth.
 
     obj_path: ``.../models/model_normalized.obj`` (its ``.truth.json`` next to it); transform: the frame of
-    the cache entry made from it (``CacheEntry.transform``), so samples share the entry's frame."""
+    the cache entry made from it (``CacheEntry.transform``), so samples share the entry's frame; n_threads:
+    the distance queries' threads (1: one per process, for parallel workers; 0: all cores)."""
 
-    def __init__(self, obj_path, transform: FrameTransform):
+    def __init__(self, obj_path, transform: FrameTransform, n_threads: int = 1):
         self.obj_path = Path(obj_path)
+        self.n_threads = int(n_threads)
         vertices, self.faces = read_synth_obj(self.obj_path)
         self.vertices = transform.to_frame(vertices)
         self.face_interior = read_face_truth(self.obj_path)
@@ -72,12 +74,12 @@ class SynthTruth:
         if len(points) == 0:
             return np.zeros(0, bool)
         if self._distance is None:
-            self._distance = MeshDistance(self.vertices, self.faces, n_threads=1)
+            self._distance = MeshDistance(self.vertices, self.faces, n_threads=self.n_threads)
         return self.face_interior[self._distance.closest_triangle(np.asarray(points, np.float64))]
 
     def udf_fn(self):
         """The model's exact UDF as a differentiable torch callable (frame units, :func:`mesh_udf_fn`)."""
-        return mesh_udf_fn(self.vertices, self.faces, n_threads=1)
+        return mesh_udf_fn(self.vertices, self.faces, n_threads=self.n_threads)
 
 
 def synth_obj_path(shapenet_root, synset: str, model_id: str) -> Path:
