@@ -15,10 +15,20 @@ STAGES = ["synth", "filter", "split", "publish", "prep", "train_vqudf", "reconst
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
+    import torch
+
     from fullformer.cli import main
 
     out = tmp_path_factory.mktemp("demo") / "run"
-    result = CliRunner().invoke(main, ["demo", "--out", str(out), "--config", "ci"], catch_exceptions=False)
+    # one torch thread: the 100-step VQUDF trained on 2 threads came out differently from run to run (the same
+    # caches, other tokens), and a weak enough one decodes a sample with no surface; on one thread the run
+    # is the same every time
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        result = CliRunner().invoke(main, ["demo", "--out", str(out), "--config", "ci"], catch_exceptions=False)
+    finally:
+        torch.set_num_threads(threads)
     assert result.exit_code == 0, result.output
     return out, result.output
 
