@@ -15,8 +15,9 @@ torch threads).
 
 ``--decoder-paths`` times a trained VQUDF's two query paths in one run, the even extraction with the guard:
 ``grid_sample`` (the eval-mode forward) and ``folded`` (the CPU default, ``decoder.FoldedField``), both
-without thinning, and ``folded+thin`` (a decoded field's default, ``decode.DECODED_FIELD_OPTIONS``); per car
-the seconds, Chamfer to the truth and Chamfer to the ``grid_sample`` cloud.
+without thinning, ``folded+thin`` (with the decoded-field thinning alone) and ``decoded`` (a decoded field's
+default, ``decode.DECODED_FIELD_OPTIONS``: the thinning and the valley projection); per car the seconds,
+Chamfer to the truth and Chamfer to the ``grid_sample`` cloud.
 """
 from __future__ import annotations
 
@@ -98,7 +99,10 @@ def measure(name, udf_fn, truth, surface, occ, method: str, n_points: int, n_see
             "cloud": pts}
 
 
-DECODER_PATHS = (("grid_sample", False, {}), ("folded", True, {}), ("folded+thin", True, DECODED_FIELD_OPTIONS))
+DECODER_PATHS = (("grid_sample", False, {}), ("folded", True, {}),
+                 ("folded+thin", True, {"oversample": DECODED_FIELD_OPTIONS["oversample"],
+                                        "thin_k": DECODED_FIELD_OPTIONS["thin_k"]}),
+                 ("decoded", True, DECODED_FIELD_OPTIONS))
 
 
 def decoder_path_rows(model, voxels: np.ndarray, surface: np.ndarray, n_points: int) -> list[dict]:

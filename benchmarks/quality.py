@@ -49,7 +49,7 @@ from fullformer.data.cache import entry_path, load_entry, read_splits
 from fullformer.data.tokens import load_tokens
 from fullformer.decode import decode_codes, read_record, shape_done, write_shape
 from fullformer.demo import DemoConfig, DemoPaths, pipeline_stages, run_stages
-from fullformer.fileio import write_json_atomic, write_text_atomic
+from fullformer.fileio import atomic_path, write_json_atomic, write_text_atomic
 from fullformer.lines import decoder_cloud, extraction_cloud, score_cloud, uniform_cloud, unigram_sequences
 from fullformer.meshio import read_points
 from fullformer.metrics.cloudsets import load_cloud_set
@@ -61,7 +61,7 @@ from fullformer.sample import sample_shapes
 from fullformer.synth.truth import SynthTruth, synth_obj_path
 from fullformer.train.runlog import late_validation_max
 from fullformer.train.transformer_task import train_transformer
-from fullformer.weights import WEIGHTS_DIR, make_release
+from fullformer.weights import make_release
 
 logger = logging.getLogger("quality")
 
@@ -431,8 +431,8 @@ def decoder_goals(recon_line: dict, data_line: dict, reference_fraction, rec: di
     frac = recon_line.get("interior_fraction_generated")
     if frac is not None and reference_fraction:
         rel = (frac - reference_fraction) / reference_fraction
-        line(f"interior fraction of the reconstruction line within 10% of the data's (both by the cloud split, "
-             f"which reads decoded clouds high: docs/extraction.md, \"Decoded fields\"): {frac:.3f} vs "
+        line(f"interior fraction of the reconstruction line within 10% of the data's (both by the cloud split; "
+             f"docs/extraction.md, \"The valley projection\"): {frac:.3f} vs "
              f"{reference_fraction:.3f} ({100 * rel:+.1f}%)", abs(rel) <= g["interior_fraction"])
     if rec.get("interior_fraction") is not None and rec.get("interior_fraction_truth"):
         exact, truth = rec["interior_fraction"], rec["interior_fraction_truth"]
@@ -506,17 +506,24 @@ def make_quality_release(name: str, paths, q: Path, manifest: Path | None = None
              + head.replace("# Generation quality on CPU", "## Generation quality on CPU"))
     folder = make_release(name, {"vqudf": paths.vqudf, "gpt": paths.gpt}, manifest=manifest, notes=notes,
                           root=root)
+    write_reference_sample(folder)
+    return folder
+
+
+def write_reference_sample(folder: Path) -> Path:
+    """Draw a release folder's :data:`REFERENCE_SAMPLE` from its own ``vqudf.pt`` / ``gpt.pt`` (so it is what a
+    fresh clone draws; re-run it when the decoding changes, the tokens stay the same) -> its path."""
+    folder = Path(folder)
     with tempfile.TemporaryDirectory() as tmp:
-        # loaded from the release files themselves, so the reference is what a fresh clone will draw
-        ref_root = Path(root or WEIGHTS_DIR)
-        res = sample_shapes(ref_root / name / "vqudf.pt", ref_root / name / "gpt.pt", 1, Path(tmp) / "s",
-                            seed=REFERENCE_SEED, n_points=REFERENCE_POINTS, device="cpu", progress=False,
-                            preview_engine="none")
+        res = sample_shapes(folder / "vqudf.pt", folder / "gpt.pt", 1, Path(tmp) / "s", seed=REFERENCE_SEED,
+                            n_points=REFERENCE_POINTS, device="cpu", progress=False, preview_engine="none")
         with np.load(Path(tmp) / "s" / "sample_000.npz") as z:
             points, codes = z["points"].astype(np.float32), z["tokens"]
-    np.savez_compressed(folder / REFERENCE_SAMPLE, points=points, tokens=codes, seed=REFERENCE_SEED,
-                        n_points=REFERENCE_POINTS, settings=json.dumps(res.get("settings", {})))
-    return folder
+    path = folder / REFERENCE_SAMPLE
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, points=points, tokens=codes, seed=REFERENCE_SEED, n_points=REFERENCE_POINTS,
+                            settings=json.dumps(res.get("settings", {})))
+    return path
 
 
 DATA_STAGES = ("synth", "filter", "split", "publish", "prep")

@@ -58,8 +58,13 @@ EXTRACT_ATTEMPTS = 4
 #: the even extraction of a decoded (trained) field, under the caller's options: 1.5x the points are made and
 #: thinned to even density. A trained field's minima are soft (slopes of 0.1-0.4 near its surface, where a
 #: true UDF has 1), so the seed band f < level + band is a thicker slab around its softest parts -- thin
-#: interior parts most -- and they got more than their area's share (docs/extraction.md, "Decoded fields")
-DECODED_FIELD_OPTIONS = {"oversample": 1.5, "thin_k": 16}
+#: interior parts most -- and they got more than their area's share (docs/extraction.md, "Decoded fields").
+#: One unit-slope step also leaves those points spread across the slab (a decoded body panel reads as two
+#: layers), so each point moves 0.6 of the way to its descent line's minimum instead (project="valley";
+#: the fraction chosen on validation cars: all the way gathers the slab but loses interior recall, because
+#: the decoder's minima of thin interior parts are not always where the true faces are; docs/extraction.md,
+#: "Decoded fields: the valley projection")
+DECODED_FIELD_OPTIONS = {"oversample": 1.5, "thin_k": 16, "project": "valley", "valley_fraction": 0.6}
 
 
 @dataclass

@@ -21,7 +21,10 @@ Instead:
 3. projection: ``project_steps`` steps of ``x <- x - normalize(grad f) * (f - level)``, ``level`` the field's
    value on its surface (0 for a true UDF; measured on a trained decoder, whose minima sit a little above 0,
    by a line search along the descent direction of a few thousand seeds); points with f < ``keep_below`` are
-   kept (NDF's 0.009), and the band of step 2 is f < level + ``band``;
+   kept (NDF's 0.009), and the band of step 2 is f < level + ``band``. A trained field is soft (its slope
+   near thin parts is well below 1), so one such step stops short and leaves a slab of points around the
+   surface: ``project="valley"`` moves each point instead a fraction of the way to the first minimum of f
+   along its descent line (a line search; the decoded-field default, :data:`fullformer.decode.DECODED_FIELD_OPTIONS`);
 4. thinning: ``oversample`` times the wanted points are made, then thinned to ``n_points`` with keep weights
    proportional to each point's area share (squared distance to its ``thin_k``-th neighbour), which removes
    what is left of the piles on convex edges.
@@ -89,6 +92,7 @@ EVEN_SLACK = 1.5                 # candidate test: f(centre) < band + 1.5 x half
 EVEN_PROJECT_STEPS = 1           # descent steps from the band onto the surface (2 cost 1.4x, same Chamfer)
 EVEN_OVERSAMPLE = 1.0            # points made per point returned; the excess is thinned to even density
 EVEN_THIN_K = 8                  # neighbour whose distance measures a point's share of the surface
+PROJECTIONS = ("step", "valley")  # step 3: unit-slope steps to the surface level, or to the descent line's minimum
 
 
 @dataclass
@@ -177,6 +181,57 @@ def _descend(udf_fn, x: torch.Tensor, steps: int, clamp: float, step_scale: floa
         with torch.no_grad():
             f = udf_fn(x).float().clamp(max=clamp)
     return x.detach(), f.detach()
+
+
+def _to_valley(udf_fn, x: torch.Tensor, clamp: float, samples: int, refine: int, reach: float,
+               batch_size: int, fraction: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Move (M, 3) points toward the first minimum of f along their descent line -> (x moved, f (M,) there).
+
+    The line is x - t n (n the normalised gradient), t in [0, T], T = 1.5 f / |grad f| capped at ``reach``
+    (frame units): for a field rising with slope s from a minimum m >= 0 the minimum lies at (f - m) / s <= T.
+    f is read at ``samples`` evenly spaced t; the first sample after which f rises brackets the minimum (the
+    first, not the lowest: a lower f farther along the line is another part). ``refine`` halvings of the
+    bracket (2 new samples each) and a parabola through the last three place it; the point then moves
+    ``fraction`` of the way there. Why: a trained field is soft (slope well below 1 near thin parts), so a
+    unit-slope step stops short of its minimum and leaves the points spread across a slab around the
+    surface, while the minimum itself is one sheet (docs/extraction.md, "Decoded fields: the valley projection")."""
+    x = x.detach().requires_grad_(True)
+    with torch.enable_grad():
+        f = udf_fn(x).float().clamp(max=clamp)
+        (grad,) = torch.autograd.grad(f.sum(), x)
+    x = x.detach()
+    with torch.no_grad():
+        norm = grad.norm(dim=-1)
+        n = grad / norm.clamp(min=1e-12)[:, None]
+        far = (1.5 * f.detach().clamp(min=0.0) / norm.clamp(min=1e-6)).clamp(max=reach)    # (M,) T per point
+
+        def f_at(t):                                                                        # t (M, S) -> (M, S)
+            line = (x[:, None, :] - t[..., None] * n[:, None, :]).reshape(-1, 3)
+            return _evaluate(udf_fn, line, batch_size).clamp(max=clamp).reshape(t.shape)
+
+        t = far[:, None] * torch.linspace(0.0, 1.0, samples, device=x.device)[None, :]
+        fl = torch.cat([f.detach()[:, None], f_at(t[:, 1:])], dim=1)                       # t = 0 is x itself
+        rising = torch.cat([fl[:, 1:] > fl[:, :-1], torch.ones_like(fl[:, :1], dtype=torch.bool)], dim=1)
+        j = rising.float().argmax(dim=1).clamp(1, samples - 2)[:, None]                     # (M, 1)
+        tri_t = torch.cat([t.gather(1, j - 1), t.gather(1, j), t.gather(1, j + 1)], dim=1)  # (M, 3) bracket
+        tri_f = torch.cat([fl.gather(1, j - 1), fl.gather(1, j), fl.gather(1, j + 1)], dim=1)
+        for _ in range(refine):
+            half = 0.5 * (tri_t[:, 1:] - tri_t[:, :-1])                                     # (M, 2)
+            mid_t = tri_t[:, :-1] + half
+            mid_f = f_at(mid_t)
+            five_t = torch.stack([tri_t[:, 0], mid_t[:, 0], tri_t[:, 1], mid_t[:, 1], tri_t[:, 2]], dim=1)
+            five_f = torch.stack([tri_f[:, 0], mid_f[:, 0], tri_f[:, 1], mid_f[:, 1], tri_f[:, 2]], dim=1)
+            k = five_f[:, 1:4].argmin(dim=1, keepdim=True) + 1                               # centre 1..3
+            tri_t = torch.cat([five_t.gather(1, k - 1), five_t.gather(1, k), five_t.gather(1, k + 1)], dim=1)
+            tri_f = torch.cat([five_f.gather(1, k - 1), five_f.gather(1, k), five_f.gather(1, k + 1)], dim=1)
+        f0, f1, f2 = tri_f.unbind(dim=1)
+        curv = f0 - 2 * f1 + f2
+        shift = torch.where(curv > 1e-12, 0.5 * (f0 - f2) / curv.clamp(min=1e-12), torch.zeros_like(f1))
+        step = tri_t[:, 2] - tri_t[:, 1]
+        t_min = (tri_t[:, 1] + shift.clamp(-1.0, 1.0) * step).clamp(min=0.0)
+        x_new = x - (fraction * t_min)[:, None] * n
+        f_new = _evaluate(udf_fn, x_new, batch_size).clamp(max=clamp)
+    return x_new, f_new
 
 
 def _evaluate(udf_fn, x: torch.Tensor, batch_size: int) -> torch.Tensor:
@@ -269,7 +324,9 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
                      keep_below: float = NDF_KEEP_BELOW, clamp: float = NDF_CLAMP,
                      oversample: float = EVEN_OVERSAMPLE, thin_k: int = EVEN_THIN_K, max_rounds: int = 50,
                      box_half_extent: float = frame.FRAME_HALF_EXTENT, guard: "ExtractionGuard | None" = None,
-                     floor: float | None = None, stats: dict | None = None) -> np.ndarray:
+                     floor: float | None = None, project: str = "step", valley_samples: int = 5,
+                     valley_refine: int = 1, valley_reach: float = 0.05, valley_fraction: float = 1.0,
+                     stats: dict | None = None) -> np.ndarray:
     """Points spread evenly over the zero level set of ``udf_fn`` (module docstring) -> (P, 3) float32,
     P == n_points unless the field has too little surface within ``max_rounds`` rounds (then a warning).
 
@@ -277,10 +334,20 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
     band: width of the seed band above the field's surface level (frame units); floor: that level (None:
     measured, :func:`_surface_level`; a true UDF has 0, a trained decoder stays a little above 0 on its
     surface); levels: candidate-cell refinement (cells per axis); project_steps: descent steps from the band
-    to the surface; oversample: points made per point returned
+    to the surface (``project="step"``); project: ``"step"`` (unit-slope steps, exact on a true UDF) or
+    ``"valley"`` (:func:`_to_valley`: ``valley_fraction`` of the way to the first minimum of each point's
+    descent line, read at ``valley_samples`` points over at most ``valley_reach`` frame units and refined
+    ``valley_refine`` times; for soft, trained fields); oversample: points made per point returned
     (>= 1; the excess is thinned, :func:`thin_evenly`). Seeded: the same seed gives the same cloud."""
     if oversample < 1:
         raise ValueError(f"oversample must be >= 1, got {oversample}")
+    if project not in PROJECTIONS:
+        raise ValueError(f"project must be one of {PROJECTIONS}, got {project!r}")
+    if project == "valley" and not (valley_samples >= 3 and valley_refine >= 0 and valley_reach > 0
+                                    and 0 < valley_fraction <= 1):
+        raise ValueError(f"valley projection: need valley_samples >= 3, valley_refine >= 0, valley_reach > 0 and "
+                         f"0 < valley_fraction <= 1, got {valley_samples}, {valley_refine}, {valley_reach}, "
+                         f"{valley_fraction}")
     device = torch.device(device)
     gen = torch.Generator(device=device).manual_seed(int(seed))
     # the coarse levels with a band wide enough for any surface level, then the level, then the fine levels
@@ -309,7 +376,11 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
             in_band = chunk[_evaluate(udf_fn, chunk, batch_size) < level + band]
             used += len(chunk)
             if len(in_band):
-                x, f = _descend(udf_fn, in_band.clone(), project_steps, clamp, 1.0, level=level)
+                if project == "valley":
+                    x, f = _to_valley(udf_fn, in_band, clamp, valley_samples, valley_refine, valley_reach,
+                                      batch_size, valley_fraction)
+                else:
+                    x, f = _descend(udf_fn, in_band.clone(), project_steps, clamp, 1.0, level=level)
                 good = _guarded(guard, udf_fn, x, f, f < keep_below, dropped)
                 kept.append(x[good])
                 got += int(good.sum())
@@ -346,7 +417,8 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
         stats.update({"method": "even", "rounds": rnd + 1, "kept": int(len(points)), "dropped": dropped,
                       "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge,
                       "seeds_evaluated": n_evaluated, "topped_up_by_resample": int(topped_up),
-                      "oversample": float(oversample), "thin_k": int(thin_k),
+                      "oversample": float(oversample), "thin_k": int(thin_k), "project": project,
+                      **({"valley_fraction": float(valley_fraction)} if project == "valley" else {}),
                       "guard": _guard_stats(guard)})
     if len(points) == 0:
         warnings.warn(f"dense_point_cloud: no point reached f < {keep_below} (the field may have no surface); "

@@ -328,7 +328,7 @@ def test_quick_benchmark_prints_its_numbers(name, tmp_path):
 def test_extraction_decoder_paths_rows_on_the_release_vqudf():
     """`benchmarks/extraction.py --decoder-paths`' rows, on the release VQUDF and a box with a plate inside
     (made here with trimesh): the folded path extracts the grid_sample path's cloud (same UDF to rounding:
-    no threshold flips at this size), the thinned one a cloud of the same surface."""
+    no threshold flips at this size), the thinned and the decoded-default ones clouds of the same surface."""
     import trimesh
 
     from fullformer.geometry.voxel import voxelize_points
@@ -339,9 +339,9 @@ def test_extraction_decoder_paths_rows_on_the_release_vqudf():
     surface = np.asarray(trimesh.util.concatenate([box, plate]).sample(20000, seed=0), np.float32)
     model = load_run(WEIGHTS_DIR / "synthetic-cars" / "vqudf.pt", "vqudf").model
     rows = _benchmark_module("extraction").decoder_path_rows(model, voxelize_points(surface, 32), surface, 3000)
-    assert [r["path"] for r in rows] == ["grid_sample", "folded", "folded+thin"]
+    assert [r["path"] for r in rows] == ["grid_sample", "folded", "folded+thin", "decoded"]
     assert all(r["points"] == 3000 and r["seconds"] > 0 for r in rows), rows
-    assert rows[1]["to_grid_sample"] < 1e-9 and rows[2]["to_grid_sample"] < 5e-3, rows
+    assert rows[1]["to_grid_sample"] < 1e-9 and max(r["to_grid_sample"] for r in rows[2:]) < 5e-3, rows
     assert all(r["to_truth"] < 5e-2 for r in rows), rows
 
 

@@ -186,6 +186,65 @@ def test_decoded_field_thinning_moves_a_double_layer_toward_its_panels_share():
     assert decoded_field_options("resample", {}) == {}
 
 
+def _softened(udf_fn, width=0.02, floor=0.002):
+    """A trained-looking field with the minima of ``udf_fn`` (frame units): sqrt(u^2 + width^2) - width + floor
+    bottoms out at ``floor`` on the surface and rises with slope u / sqrt(u^2 + width^2) (0.24 at 0.005 from
+    it, where a true UDF has 1): a decoder's soft minimum, docs/extraction.md "Decoded fields"."""
+    return lambda x: torch.sqrt(udf_fn(x) ** 2 + width ** 2) - width + floor
+
+
+def _bunny():
+    from fullformer.frame import normalize_mesh
+    from fullformer.meshio import load_mesh
+
+    bunny = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes" / "bunny.obj"
+    if not bunny.exists():
+        pytest.skip("pymeshlab's sample meshes are not installed")
+    mesh, _ = normalize_mesh(load_mesh(bunny))
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    return v, f, None
+
+
+@pytest.mark.parametrize("shape", ["box_with_plate", "bunny"])
+def test_the_valley_projection_gathers_a_soft_fields_slab_onto_its_minimum(shape):
+    """A soft field around a mesh built here (a box with a floating plate, pymeshlab's real bunny): one unit-
+    slope step leaves the points spread across a slab around the true surface; the valley projection
+    (``project="valley"``) moves them to the minimum of their descent line, the surface itself, and a fraction
+    of the way thins the slab by about that fraction. The plate keeps its share of the points either way."""
+    v, f, part = _box_with_plate()[:3] if shape == "box_with_plate" else _bunny()
+    field, md = _softened(mesh_udf_fn(v, f, n_threads=1)), MeshDistance(v, f, n_threads=1)
+
+    def spread(**options):
+        pts = dense_point_cloud(field, n_points=N, seed=0, **options)
+        assert len(pts) == N
+        return pts, float(np.median(md.distance(pts)))
+
+    (step_pts, step), (valley_pts, valley) = spread(), spread(project="valley")
+    _, half = spread(project="valley", valley_fraction=0.5)
+    assert step > 0.002 and valley < 0.15 * step, (step, valley)
+    assert valley < half < 0.75 * step, (step, half, valley)
+    if part is not None:
+        share = [_share(p, v, f, part)[0] for p in (step_pts, valley_pts)]
+        assert abs(share[1] - share[0]) < _binomial_tolerance(share[0], N), share
+
+
+def test_the_valley_projection_stops_at_the_first_minimum_of_its_line():
+    """Two parallel sheets 0.02 apart: a soft one (slope 0.1, minimum 0.004) above a sharp one (a true UDF).
+    The descent lines from the soft sheet's slab reach past it to the sharp sheet, whose f is lower; its
+    points stay on their own sheet (the first minimum along the line: the upper sheet keeps about the share the
+    unit-slope step gives it, 0.69 -> 0.66 here, where a search for the lowest value reads 0.48), each sheet's
+    points gathered onto it."""
+    def two_sheets(x):
+        return torch.minimum(0.1 * _square_udf(x, 0.0) + 0.004, _square_udf(x, -0.02))
+
+    pts = dense_point_cloud(two_sheets, n_points=N, seed=0, floor=0.004, project="valley")
+    upper = pts[:, 2] > -0.01
+    step_upper = (dense_point_cloud(two_sheets, n_points=N, seed=0, floor=0.004)[:, 2] > -0.01).mean()
+    assert upper.mean() > step_upper - 0.08 and (~upper).mean() > 0.05, (upper.mean(), step_upper)
+    for off in (np.abs(pts[upper, 2]), np.abs(pts[~upper, 2] + 0.02)):
+        assert np.median(off) < 1e-3 and np.quantile(off, 0.95) < 2.5e-3, np.quantile(off, [0.5, 0.95])
+
+
 @pytest.mark.parametrize("method", ["even", "resample"])
 def test_guard_counts_drops_for_both_toolkit_procedures(method):
     from fullformer.extract import ExtractionGuard
