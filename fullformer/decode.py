@@ -60,11 +60,12 @@ EXTRACT_ATTEMPTS = 4
 #: true UDF has 1), so the seed band f < level + band is a thicker slab around its softest parts -- thin
 #: interior parts most -- and they got more than their area's share (docs/extraction.md, "Decoded fields").
 #: One unit-slope step also leaves those points spread across the slab (a decoded body panel reads as two
-#: layers), so each point moves 0.6 of the way to its descent line's minimum instead (project="valley";
-#: the fraction chosen on validation cars: all the way gathers the slab but loses interior recall, because
-#: the decoder's minima of thin interior parts are not always where the true faces are; docs/extraction.md,
-#: "Decoded fields: the valley projection")
-DECODED_FIELD_OPTIONS = {"oversample": 1.5, "thin_k": 16, "project": "valley", "valley_fraction": 0.6}
+#: layers), so points move to their descent line's first minimum instead (project="valley") -- where the field
+#: is not too soft: below a slope of 0.1 (thin interior parts, whose decoded minimum is not always where the
+#: true faces are) a point keeps the unit-slope step, blended up to 0.25 (chosen on validation cars;
+#: docs/extraction.md, "Decoded fields: the valley projection")
+DECODED_FIELD_OPTIONS = {"oversample": 1.5, "thin_k": 16, "project": "valley", "valley_fraction": 1.0,
+                         "valley_slopes": (0.1, 0.25)}
 
 
 @dataclass

@@ -23,8 +23,9 @@ Instead:
    by a line search along the descent direction of a few thousand seeds); points with f < ``keep_below`` are
    kept (NDF's 0.009), and the band of step 2 is f < level + ``band``. A trained field is soft (its slope
    near thin parts is well below 1), so one such step stops short and leaves a slab of points around the
-   surface: ``project="valley"`` moves each point instead a fraction of the way to the first minimum of f
-   along its descent line (a line search; the decoded-field default, :data:`fullformer.decode.DECODED_FIELD_OPTIONS`);
+   surface: ``project="valley"`` moves each point instead (a fraction of the way) to the first minimum of f
+   along its descent line, keeping the step where the field is softest (``valley_slopes``; a line search;
+   the decoded-field default, :data:`fullformer.decode.DECODED_FIELD_OPTIONS`);
 4. thinning: ``oversample`` times the wanted points are made, then thinned to ``n_points`` with keep weights
    proportional to each point's area share (squared distance to its ``thin_k``-th neighbour), which removes
    what is left of the piles on convex edges.
@@ -184,7 +185,8 @@ def _descend(udf_fn, x: torch.Tensor, steps: int, clamp: float, step_scale: floa
 
 
 def _to_valley(udf_fn, x: torch.Tensor, clamp: float, samples: int, refine: int, reach: float,
-               batch_size: int, fraction: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+               batch_size: int, fraction: float = 1.0,
+               slopes: tuple[float, float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Move (M, 3) points toward the first minimum of f along their descent line -> (x moved, f (M,) there).
 
     The line is x - t n (n the normalised gradient), t in [0, T], T = 1.5 f / |grad f| capped at ``reach``
@@ -192,9 +194,13 @@ def _to_valley(udf_fn, x: torch.Tensor, clamp: float, samples: int, refine: int,
     f is read at ``samples`` evenly spaced t; the first sample after which f rises brackets the minimum (the
     first, not the lowest: a lower f farther along the line is another part). ``refine`` halvings of the
     bracket (2 new samples each) and a parabola through the last three place it; the point then moves
-    ``fraction`` of the way there. Why: a trained field is soft (slope well below 1 near thin parts), so a
-    unit-slope step stops short of its minimum and leaves the points spread across a slab around the
-    surface, while the minimum itself is one sheet (docs/extraction.md, "Decoded fields: the valley projection")."""
+    ``fraction`` of the way there. ``slopes`` (s0, s1): by the point's slope |grad f|, below s0 it takes one
+    unit-slope step instead (by f minus the parabola's minimum value, at most all the way), from s1 up it
+    moves ``fraction`` of the way, linear in between. Why: a trained field is soft (slope well below 1 near
+    thin parts), so a unit-slope step stops short of its minimum and leaves the points spread across a slab
+    around the surface, while the minimum itself is one sheet; where it is softest (a decoded thin interior
+    part), its minimum can lie beside the true faces (docs/extraction.md, "Decoded fields: the valley
+    projection")."""
     x = x.detach().requires_grad_(True)
     with torch.enable_grad():
         f = udf_fn(x).float().clamp(max=clamp)
@@ -228,8 +234,15 @@ def _to_valley(udf_fn, x: torch.Tensor, clamp: float, samples: int, refine: int,
         curv = f0 - 2 * f1 + f2
         shift = torch.where(curv > 1e-12, 0.5 * (f0 - f2) / curv.clamp(min=1e-12), torch.zeros_like(f1))
         step = tri_t[:, 2] - tri_t[:, 1]
-        t_min = (tri_t[:, 1] + shift.clamp(-1.0, 1.0) * step).clamp(min=0.0)
-        x_new = x - (fraction * t_min)[:, None] * n
+        shift = shift.clamp(-1.0, 1.0)
+        t_min = (tri_t[:, 1] + shift * step).clamp(min=0.0)
+        t_move = fraction * t_min
+        if slopes is not None:
+            f_min = f1 + 0.5 * (f2 - f0) * shift + 0.5 * curv.clamp(min=0.0) * shift ** 2   # the parabola there
+            t_step = torch.minimum((f.detach() - f_min).clamp(min=0.0), t_min)
+            weight = ((norm - slopes[0]) / (slopes[1] - slopes[0])).clamp(0.0, 1.0)
+            t_move = t_step + weight * (t_move - t_step)
+        x_new = x - t_move[:, None] * n
         f_new = _evaluate(udf_fn, x_new, batch_size).clamp(max=clamp)
     return x_new, f_new
 
@@ -326,7 +339,7 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
                      box_half_extent: float = frame.FRAME_HALF_EXTENT, guard: "ExtractionGuard | None" = None,
                      floor: float | None = None, project: str = "step", valley_samples: int = 5,
                      valley_refine: int = 1, valley_reach: float = 0.05, valley_fraction: float = 1.0,
-                     stats: dict | None = None) -> np.ndarray:
+                     valley_slopes: tuple[float, float] | None = None, stats: dict | None = None) -> np.ndarray:
     """Points spread evenly over the zero level set of ``udf_fn`` (module docstring) -> (P, 3) float32,
     P == n_points unless the field has too little surface within ``max_rounds`` rounds (then a warning).
 
@@ -337,7 +350,8 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
     to the surface (``project="step"``); project: ``"step"`` (unit-slope steps, exact on a true UDF) or
     ``"valley"`` (:func:`_to_valley`: ``valley_fraction`` of the way to the first minimum of each point's
     descent line, read at ``valley_samples`` points over at most ``valley_reach`` frame units and refined
-    ``valley_refine`` times; for soft, trained fields); oversample: points made per point returned
+    ``valley_refine`` times; for soft, trained fields; ``valley_slopes`` (s0, s1): points whose slope is below
+    s0 take a unit-slope step instead, blended linearly up to s1); oversample: points made per point returned
     (>= 1; the excess is thinned, :func:`thin_evenly`). Seeded: the same seed gives the same cloud."""
     if oversample < 1:
         raise ValueError(f"oversample must be >= 1, got {oversample}")
@@ -348,6 +362,10 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
         raise ValueError(f"valley projection: need valley_samples >= 3, valley_refine >= 0, valley_reach > 0 and "
                          f"0 < valley_fraction <= 1, got {valley_samples}, {valley_refine}, {valley_reach}, "
                          f"{valley_fraction}")
+    if valley_slopes is not None:
+        valley_slopes = tuple(float(v) for v in valley_slopes)
+        if not (len(valley_slopes) == 2 and 0 <= valley_slopes[0] < valley_slopes[1]):
+            raise ValueError(f"valley_slopes must be (s0, s1) with 0 <= s0 < s1, got {valley_slopes}")
     device = torch.device(device)
     gen = torch.Generator(device=device).manual_seed(int(seed))
     # the coarse levels with a band wide enough for any surface level, then the level, then the fine levels
@@ -378,7 +396,7 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
             if len(in_band):
                 if project == "valley":
                     x, f = _to_valley(udf_fn, in_band, clamp, valley_samples, valley_refine, valley_reach,
-                                      batch_size, valley_fraction)
+                                      batch_size, valley_fraction, valley_slopes)
                 else:
                     x, f = _descend(udf_fn, in_band.clone(), project_steps, clamp, 1.0, level=level)
                 good = _guarded(guard, udf_fn, x, f, f < keep_below, dropped)
@@ -418,7 +436,8 @@ def even_point_cloud(udf_fn: Callable[[torch.Tensor], torch.Tensor], n_points: i
                       "candidate_cells": int(len(cells)), "surface_level": level, "cell_edge": edge,
                       "seeds_evaluated": n_evaluated, "topped_up_by_resample": int(topped_up),
                       "oversample": float(oversample), "thin_k": int(thin_k), "project": project,
-                      **({"valley_fraction": float(valley_fraction)} if project == "valley" else {}),
+                      **({"valley_fraction": float(valley_fraction), "valley_slopes": valley_slopes}
+                         if project == "valley" else {}),
                       "guard": _guard_stats(guard)})
     if len(points) == 0:
         warnings.warn(f"dense_point_cloud: no point reached f < {keep_below} (the field may have no surface); "

@@ -172,7 +172,7 @@ def check_vqudf(out: str, work: Path) -> None:
 
 def check_gpt_tokens(tokens: dict, n_tokens: int, min_speedup: float = 1.0) -> None:
     """The token table: cached sampling gives the uncached tokens (and is faster, at 512 tokens six-fold); the
-    rates follow from the times (printed rounded: seconds to 3 decimals)."""
+    rates follow from the times (printed rounded: cached seconds to 3 decimals, uncached to 2)."""
     model = load_config(GPTConfig, "cpu-small").model
     assert tokens["first_64_tokens_equal"] is True  # the KV cache changes speed, never the samples
     assert (tokens["tokens"], tokens["n_layer"], tokens["n_embd"]) == (n_tokens, model.n_layer, model.n_embd)
@@ -183,8 +183,11 @@ def check_gpt_tokens(tokens: dict, n_tokens: int, min_speedup: float = 1.0) -> N
     assert [int(k) for k in tokens["uncached_step_s_at"]] == [1] + [n_tokens // 8 * i for i in range(1, 9)]
     finite_positive(*tokens["uncached_step_s_at"].values(), tokens["uncached_b1_s_per_sequence"])
     assert tokens["speedup_cached_vs_uncached_b1"] >= min_speedup
+    # the speed-up is computed before rounding; the printed times carry their rounding into this ratio (the
+    # uncached time to 2 decimals: 0.005 s of a ~0.04 s 64-token sequence on a fast machine is 12%)
+    uncached, cached = tokens["uncached_b1_s_per_sequence"], tokens["cached_b1_s_per_sequence"]
     assert tokens["speedup_cached_vs_uncached_b1"] == pytest.approx(
-        tokens["uncached_b1_s_per_sequence"] / tokens["cached_b1_s_per_sequence"], rel=0.05, abs=0.1)
+        uncached / cached, rel=0.05 + 0.005 / uncached + 0.0005 / cached, abs=0.1)
 
 
 def check_gpt(out: str, work: Path) -> None:

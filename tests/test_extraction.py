@@ -245,6 +245,39 @@ def test_the_valley_projection_stops_at_the_first_minimum_of_its_line():
         assert np.median(off) < 1e-3 and np.quantile(off, 0.95) < 2.5e-3, np.quantile(off, [0.5, 0.95])
 
 
+def test_the_valley_projection_keeps_the_step_where_the_field_is_softest():
+    """A box with a floating plate (built here), its field sharp-ish on the box (slope 0.5) and very soft on the
+    plate (slope 0.07, a decoded thin part): with ``valley_slopes=(0.1, 0.25)`` (the decoded-field default) the
+    box's points go to the valley, as with the plain valley projection, and the plate's keep the unit-slope
+    step's spread, slope by slope; the share of the plate is the same for all three."""
+    v, f, part, _ = _box_with_plate()
+    box_udf, plate_udf = mesh_udf_fn(v, f[~part], n_threads=1), mesh_udf_fn(v, f[part], n_threads=1)
+
+    def field(x):
+        return torch.minimum(0.5 * box_udf(x), 0.07 * plate_udf(x)) + 0.002
+
+    md = MeshDistance(v, f, n_threads=1)
+    med, shares = {}, []
+    for name, options in (("step", {}), ("valley", {"project": "valley"}),
+                          ("ramp", {"project": "valley", "valley_slopes": (0.1, 0.25)})):
+        pts = dense_point_cloud(field, n_points=N, seed=0, **options)
+        on_plate, dist = part[md.closest_triangle(pts)], md.distance(pts)
+        med[name] = (float(np.median(dist[on_plate])), float(np.median(dist[~on_plate])))
+        shares.append(on_plate.mean())
+    (plate_step, box_step), (plate_valley, box_valley), (plate_ramp, box_ramp) = med["step"], med["valley"], med["ramp"]
+    assert box_ramp < 0.2 * box_step and box_ramp < 1.5 * box_valley + 1e-4, med
+    assert plate_ramp > 0.8 * plate_step and plate_ramp > 5 * plate_valley, med
+    assert max(shares) - min(shares) < _binomial_tolerance(shares[0], N), shares
+
+
+def test_valley_options_are_checked():
+    for bad in ({"valley_fraction": 0.0}, {"valley_samples": 2}, {"valley_slopes": (0.3, 0.1)}):
+        with pytest.raises(ValueError, match="valley"):
+            dense_point_cloud(lambda x: _square_udf(x, 0.0), n_points=100, project="valley", **bad)
+    with pytest.raises(ValueError, match="project"):
+        dense_point_cloud(lambda x: _square_udf(x, 0.0), n_points=100, project="nearest")
+
+
 @pytest.mark.parametrize("method", ["even", "resample"])
 def test_guard_counts_drops_for_both_toolkit_procedures(method):
     from fullformer.extract import ExtractionGuard
