@@ -432,7 +432,7 @@ def decoder_goals(recon_line: dict, data_line: dict, reference_fraction, rec: di
     if frac is not None and reference_fraction:
         rel = (frac - reference_fraction) / reference_fraction
         line(f"interior fraction of the reconstruction line within 10% of the data's (both by the cloud split; "
-             f"docs/extraction.md, \"The valley projection\"): {frac:.3f} vs "
+             f"docs/extraction.md, \"Decoded fields: the valley projection\"): {frac:.3f} vs "
              f"{reference_fraction:.3f} ({100 * rel:+.1f}%)", abs(rel) <= g["interior_fraction"])
     if rec.get("interior_fraction") is not None and rec.get("interior_fraction_truth"):
         exact, truth = rec["interior_fraction"], rec["interior_fraction_truth"]

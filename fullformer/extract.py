@@ -219,17 +219,15 @@ def _to_valley(udf_fn, x: torch.Tensor, clamp: float, samples: int, refine: int,
         fl = torch.cat([f.detach()[:, None], f_at(t[:, 1:])], dim=1)                       # t = 0 is x itself
         rising = torch.cat([fl[:, 1:] > fl[:, :-1], torch.ones_like(fl[:, :1], dtype=torch.bool)], dim=1)
         j = rising.float().argmax(dim=1).clamp(1, samples - 2)[:, None]                     # (M, 1)
-        tri_t = torch.cat([t.gather(1, j - 1), t.gather(1, j), t.gather(1, j + 1)], dim=1)  # (M, 3) bracket
-        tri_f = torch.cat([fl.gather(1, j - 1), fl.gather(1, j), fl.gather(1, j + 1)], dim=1)
+        around = torch.tensor([-1, 0, 1], device=x.device)
+        tri_t, tri_f = t.gather(1, j + around), fl.gather(1, j + around)                    # (M, 3) bracket
         for _ in range(refine):
-            half = 0.5 * (tri_t[:, 1:] - tri_t[:, :-1])                                     # (M, 2)
-            mid_t = tri_t[:, :-1] + half
+            mid_t = 0.5 * (tri_t[:, 1:] + tri_t[:, :-1])                                    # (M, 2) midpoints
             mid_f = f_at(mid_t)
             five_t = torch.stack([tri_t[:, 0], mid_t[:, 0], tri_t[:, 1], mid_t[:, 1], tri_t[:, 2]], dim=1)
             five_f = torch.stack([tri_f[:, 0], mid_f[:, 0], tri_f[:, 1], mid_f[:, 1], tri_f[:, 2]], dim=1)
             k = five_f[:, 1:4].argmin(dim=1, keepdim=True) + 1                               # centre 1..3
-            tri_t = torch.cat([five_t.gather(1, k - 1), five_t.gather(1, k), five_t.gather(1, k + 1)], dim=1)
-            tri_f = torch.cat([five_f.gather(1, k - 1), five_f.gather(1, k), five_f.gather(1, k + 1)], dim=1)
+            tri_t, tri_f = five_t.gather(1, k + around), five_f.gather(1, k + around)
         f0, f1, f2 = tri_f.unbind(dim=1)
         curv = f0 - 2 * f1 + f2
         shift = torch.where(curv > 1e-12, 0.5 * (f0 - f2) / curv.clamp(min=1e-12), torch.zeros_like(f1))

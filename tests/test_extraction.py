@@ -5,7 +5,6 @@ real bunny: every part gets its area's share of the points (within sampling erro
 on edges (the earlier "resample" procedure, kept for comparison, piles them there)."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -69,20 +68,23 @@ def test_points_do_not_pile_up_on_the_edges_of_a_cube():
     assert np.all(np.abs(counts - 1 / 6) < _binomial_tolerance(1 / 6, N)), counts
 
 
-def test_a_real_mesh_is_covered_evenly():
-    """pymeshlab's bunny (a real scan): the even cloud sits on the surface and its spread matches area-uniform
-    samples (mean nearest-neighbour spacing within 10%)."""
+def _bunny(meshes: Path):
+    """pymeshlab's bunny (a real scan) in the toolkit frame -> (vertices (V, 3), faces (F, 3))."""
     from fullformer.frame import normalize_mesh
-    from fullformer.geometry.sampling import SurfaceSampler
     from fullformer.meshio import load_mesh
 
-    bunny = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes" / "bunny.obj"
-    if not bunny.exists():
-        pytest.skip("pymeshlab's sample meshes are not installed")
+    mesh, _ = normalize_mesh(load_mesh(meshes / "bunny.obj"))
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+
+
+def test_a_real_mesh_is_covered_evenly(pymeshlab_meshes):
+    """pymeshlab's bunny (a real scan): the even cloud sits on the surface and its spread matches area-uniform
+    samples (mean nearest-neighbour spacing within 10%)."""
     from scipy.spatial import cKDTree
 
-    mesh, _ = normalize_mesh(load_mesh(bunny))
-    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    from fullformer.geometry.sampling import SurfaceSampler
+
+    v, f = _bunny(pymeshlab_meshes)
     pts = dense_point_cloud(mesh_udf_fn(v, f, n_threads=1), n_points=N, seed=2)
     uniform = SurfaceSampler(v, f).sample(N, np.random.default_rng(3))
     assert MeshDistance(v, f, n_threads=1).distance(pts).max() < 1e-6
@@ -193,25 +195,13 @@ def _softened(udf_fn, width=0.02, floor=0.002):
     return lambda x: torch.sqrt(udf_fn(x) ** 2 + width ** 2) - width + floor
 
 
-def _bunny():
-    from fullformer.frame import normalize_mesh
-    from fullformer.meshio import load_mesh
-
-    bunny = Path(importlib.util.find_spec("pymeshlab").origin).parent / "tests" / "sample_meshes" / "bunny.obj"
-    if not bunny.exists():
-        pytest.skip("pymeshlab's sample meshes are not installed")
-    mesh, _ = normalize_mesh(load_mesh(bunny))
-    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-    return v, f, None
-
-
 @pytest.mark.parametrize("shape", ["box_with_plate", "bunny"])
-def test_the_valley_projection_gathers_a_soft_fields_slab_onto_its_minimum(shape):
+def test_the_valley_projection_gathers_a_soft_fields_slab_onto_its_minimum(shape, pymeshlab_meshes):
     """A soft field around a mesh built here (a box with a floating plate, pymeshlab's real bunny): one unit-
     slope step leaves the points spread across a slab around the true surface; the valley projection
     (``project="valley"``) moves them to the minimum of their descent line, the surface itself, and a fraction
     of the way thins the slab by about that fraction. The plate keeps its share of the points either way."""
-    v, f, part = _box_with_plate()[:3] if shape == "box_with_plate" else _bunny()
+    v, f, part = _box_with_plate()[:3] if shape == "box_with_plate" else (*_bunny(pymeshlab_meshes), None)
     field, md = _softened(mesh_udf_fn(v, f, n_threads=1)), MeshDistance(v, f, n_threads=1)
 
     def spread(**options):
@@ -264,7 +254,7 @@ def test_the_valley_projection_keeps_the_step_where_the_field_is_softest():
         on_plate, dist = part[md.closest_triangle(pts)], md.distance(pts)
         med[name] = (float(np.median(dist[on_plate])), float(np.median(dist[~on_plate])))
         shares.append(on_plate.mean())
-    (plate_step, box_step), (plate_valley, box_valley), (plate_ramp, box_ramp) = med["step"], med["valley"], med["ramp"]
+    (plate_step, box_step), (plate_valley, box_valley), (plate_ramp, box_ramp) = med.values()
     assert box_ramp < 0.2 * box_step and box_ramp < 1.5 * box_valley + 1e-4, med
     assert plate_ramp > 0.8 * plate_step and plate_ramp > 5 * plate_valley, med
     assert max(shares) - min(shares) < _binomial_tolerance(shares[0], N), shares
